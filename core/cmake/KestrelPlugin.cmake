@@ -1,0 +1,49 @@
+# kestrel_add_plugin(NAME SOURCES src... [VERSION v] [LINK libs...] [NO_INSTALL]
+#                    [OUTPUT_DIRECTORY dir])
+#
+# Builds one plugin shared object from node sources (each with its KESTREL_NODE line): hidden
+# visibility so only the plugin's entry is exported, the generated KESTREL_PLUGIN entry, the
+# link to Kestrel::core, and an install rule into the folder the runner searches.
+set(_KESTREL_PLUGIN_DIR ${CMAKE_CURRENT_LIST_DIR})
+
+function(kestrel_add_plugin name)
+  cmake_parse_arguments(ARG "NO_INSTALL" "VERSION;OUTPUT_DIRECTORY" "SOURCES;LINK" ${ARGN})
+  if(NOT ARG_SOURCES)
+    message(FATAL_ERROR "kestrel_add_plugin(${name}): SOURCES is required")
+  endif()
+  if(NOT ARG_VERSION)
+    set(ARG_VERSION "${PROJECT_VERSION}")
+  endif()
+  if(NOT ARG_VERSION)
+    set(ARG_VERSION "0.0.0")
+  endif()
+  set(KESTREL_ENTRY_NAME ${name})
+  set(KESTREL_ENTRY_VERSION ${ARG_VERSION})
+  set(entry ${CMAKE_CURRENT_BINARY_DIR}/${name}_plugin_entry.cpp)
+  configure_file(${_KESTREL_PLUGIN_DIR}/plugin_entry.cpp.in ${entry} @ONLY)
+  add_library(${name} MODULE ${ARG_SOURCES} ${entry})
+  target_link_libraries(${name} PRIVATE Kestrel::core ${ARG_LINK})
+  set(out_dir ${ARG_OUTPUT_DIRECTORY})
+  if(NOT out_dir AND DEFINED KESTREL_PLUGIN_OUTPUT_DIR)
+    set(out_dir ${KESTREL_PLUGIN_OUTPUT_DIR})
+  endif()
+  if(NOT out_dir)
+    set(out_dir ${CMAKE_BINARY_DIR}/plugins)
+  endif()
+  set_target_properties(${name} PROPERTIES
+    PREFIX "" OUTPUT_NAME ${name}
+    CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON
+    LIBRARY_OUTPUT_DIRECTORY ${out_dir})
+  # Catch a missing symbol at link time rather than at load time; sanitizer runtimes are
+  # provided by the executable, so they are left undefined there.
+  if(NOT KESTREL_SANITIZE AND NOT CMAKE_CXX_FLAGS MATCHES "sanitize")
+    target_link_options(${name} PRIVATE -Wl,--no-undefined)
+  endif()
+  if(NOT ARG_NO_INSTALL)
+    if(DEFINED KESTREL_PLUGIN_SUBDIR)
+      install(TARGETS ${name} LIBRARY DESTINATION ${KESTREL_PLUGIN_SUBDIR})
+    else()
+      install(TARGETS ${name} LIBRARY DESTINATION lib/kestrel/plugins)
+    endif()
+  endif()
+endfunction()

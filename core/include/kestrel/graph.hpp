@@ -1,0 +1,129 @@
+// Graph files: parsing, `--set` overrides and validation against the registry.
+#pragma once
+
+#include <cstddef>
+#include <filesystem>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "kestrel/api.hpp"
+#include "kestrel/error.hpp"
+
+namespace kestrel {
+
+class Registry;
+struct NodeType;
+
+/// What a full input queue does: `block` back-pressures the producer (no loss); `latest`
+/// keeps the newest packets and counts the dropped ones.
+enum class Policy { kBlock, kLatest };
+/// How an input joins a set: matched by source sequence number, or its most recent value.
+enum class Sync { kMatch, kLatest };
+/// What a node's exception does: stop the run, or drop that input set and go on.
+enum class OnError { kStop, kSkip };
+
+inline constexpr std::size_t kDefaultQueue = 16;
+
+/// One wired input, as the graph file says.
+struct InputDecl {
+  std::string port;
+  std::string from_node, from_port;
+  std::size_t queue = kDefaultQueue;
+  Policy policy = Policy::kBlock;
+  std::optional<Sync> sync;  ///< unset: the port's declared default
+  bool back_edge = false;
+  std::string json_path;  ///< "/nodes/2/inputs/image"
+};
+
+/// One node of the graph file.
+struct NodeDecl {
+  std::string id, type;
+  nlohmann::json params = nlohmann::json::object();
+  std::vector<InputDecl> inputs;
+  std::optional<double> max_fps;    ///< sources: ticks per second at most
+  std::optional<OnError> on_error;  ///< unset: the executor's
+  std::string json_path;            ///< "/nodes/2"
+  std::set<std::string> overridden; ///< params set by --set, for messages
+};
+
+struct ExecutorDecl {
+  std::string kind = "sequential";  ///< "sequential" or "pipelined"
+  double max_fps = 0;               ///< 0: unpaced
+  OnError on_error = OnError::kStop;
+  double spin_us = 20;  ///< pipelined: how long an idle worker spins before it sleeps
+};
+
+/// Byte offsets of every value of a JSON text, by JSON pointer, to put line numbers on errors.
+class KESTREL_API SourceMap {
+ public:
+  SourceMap() = default;
+  explicit SourceMap(const std::string& text);
+  /// "file:line:col" of the value at `pointer`, or of its nearest located parent.
+  std::string where(const std::string& file, const std::string& pointer) const;
+  /// 1-based line and column of byte `offset`.
+  std::pair<int, int> line_col(std::size_t offset) const;
+
+ private:
+  std::map<std::string, std::size_t> offsets_;
+  std::vector<std::size_t> line_starts_;
+};
+
+/// A parsed graph file.
+struct KESTREL_API GraphDecl {
+  std::string file;               ///< as given, for messages
+  std::filesystem::path base_dir; ///< relative path params resolve against it
+  std::string name;
+  ExecutorDecl executor;
+  std::vector<NodeDecl> nodes;
+  SourceMap source;
+
+  /// "file:line:col: /json/path: " for messages about the value at `pointer`.
+  std::string at(const std::string& pointer) const;
+  const NodeDecl* find(const std::string& id) const;
+};
+
+/// Every problem found in a graph, one message per line; thrown by parse and validate.
+class KESTREL_API GraphError : public Error {
+ public:
+  explicit GraphError(std::vector<std::string> problems);
+  ~GraphError() override;
+  const std::vector<std::string>& problems() const { return problems_; }
+
+ private:
+  std::vector<std::string> problems_;
+};
+
+/// Reads and parses a graph file (shape only: field types and names).
+KESTREL_API GraphDecl parse_graph_file(const std::filesystem::path& file);
+/// Parses graph text; `file` names it in messages, `base_dir` resolves relative paths.
+KESTREL_API GraphDecl parse_graph_text(const std::string& text, const std::string& file,
+                                       const std::filesystem::path& base_dir);
+
+/// Applies `node.param=value` overrides; the value is read as JSON, else as a string.
+KESTREL_API void apply_sets(GraphDecl& graph, const std::vector<std::string>& sets);
+
+/// Checks the graph against the registry: node types, ports, port types, params (type,
+/// range, choices), wiring, required inputs, cycles without a back edge. Fills in param
+/// defaults and resolves path params. Throws GraphError listing every problem.
+KESTREL_API void validate(GraphDecl& graph, const Registry& registry);
+
+/// The ids of `graph`'s nodes in an order where each comes after its forward inputs.
+KESTREL_API std::vector<std::size_t> topological_order(const GraphDecl& graph);
+
+/// The closest of `candidates` to `name`, or "" when none is close.
+KESTREL_API std::string nearest(const std::string& name, const std::vector<std::string>& candidates);
+
+/// The JSON Schema for graph files, with one branch per node type of `registry`.
+KESTREL_API nlohmann::json graph_schema(const Registry& registry);
+
+/// Graphviz DOT of a validated graph, port names on the edges.
+KESTREL_API std::string to_dot(const GraphDecl& graph, const Registry& registry);
+
+/// The contract of every node type as JSON (what `kestrel plugins --json` prints).
+KESTREL_API nlohmann::json describe_plugins(const Registry& registry);
+
+}  // namespace kestrel

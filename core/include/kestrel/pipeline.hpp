@@ -1,0 +1,80 @@
+// Loading a graph, running it, tapping its ports and reading what was measured.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "kestrel/api.hpp"
+#include "kestrel/graph.hpp"
+#include "kestrel/packet.hpp"
+#include "kestrel/registry.hpp"
+#include "kestrel/stats.hpp"
+
+namespace kestrel {
+
+/// Called with every packet a tapped output emits, on the producing node's thread.
+using TapFn = std::function<void(const Packet&)>;
+
+struct RunOptions {
+  std::optional<std::string> executor;   ///< overrides the graph's executor kind
+  std::optional<std::uint64_t> frames;   ///< stop each source after this many ticks
+  std::optional<double> duration_s;      ///< stop sources after this long
+};
+
+/// What one run did.
+struct KESTREL_API RunResult {
+  bool ok = true;
+  std::string error;            ///< the first failure, naming the node; empty when ok
+  bool stopped = false;         ///< ended by request_stop (a signal) rather than end of stream
+  std::int64_t wall_ns = 0;     ///< from the first tick to the last node closed
+  std::string executor;         ///< which executor ran
+  std::vector<NodeStats> nodes; ///< in graph-file order
+  const NodeStats* find(const std::string& id) const;
+};
+
+/// A loaded, validated and configured graph ready to run.
+///
+/// @code
+/// auto registry = std::make_shared<kestrel::Registry>();
+/// registry->load(kestrel::Registry::search_dirs({}));
+/// auto p = kestrel::Pipeline::load("graphs/cap_tracker.json", registry);
+/// p->tap("glvq.detections", [](const kestrel::Packet& pk) { /* ... */ });
+/// kestrel::RunResult r = p->run({.frames = 100});
+/// @endcode
+class KESTREL_API Pipeline {
+ public:
+  /// Parses, applies `sets`, validates, constructs and configures every node. Throws
+  /// GraphError for a bad graph and Error(kNode) naming the node whose configure failed.
+  static std::unique_ptr<Pipeline> load(const std::filesystem::path& file,
+                                        std::shared_ptr<const Registry> registry,
+                                        const std::vector<std::string>& sets = {});
+  /// The same from a parsed declaration.
+  static std::unique_ptr<Pipeline> from_decl(GraphDecl decl, std::shared_ptr<const Registry> registry,
+                                             const std::vector<std::string>& sets = {});
+  ~Pipeline();
+
+  /// Calls `fn` with every packet emitted on output "node.port". Throws Error naming the
+  /// endpoint when it does not exist. Add taps before run().
+  void tap(const std::string& endpoint, TapFn fn);
+
+  /// Runs to end of stream (or the limits in `options`, or request_stop). A pipeline runs once.
+  RunResult run(const RunOptions& options = {});
+
+  /// Asks a running pipeline to stop: sources stop ticking, queued packets drain, nodes
+  /// close in order. Safe from any thread; idempotent.
+  void request_stop();
+
+  const GraphDecl& decl() const;
+
+ private:
+  Pipeline();
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace kestrel

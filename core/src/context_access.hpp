@@ -1,0 +1,18 @@
+// Executor-side access to a Context: fill inputs, collect what a node emitted.
+#pragma once
+
+#include "kestrel/context.hpp"
+
+namespace kestrel::detail {
+
+struct ContextAccess {
+  static Packet& input(Context& c, std::size_t i) { return c.inputs_[i].packet; }
+  static std::size_t input_count(const Context& c) { return c.inputs_.size(); }
+  static std::vector<std::pair<std::uint32_t, Packet>>& emitted(Context& c) { return c.emitted_; }
+  static void begin(Context& c, const PacketHeader& h) { c.header_ = h; }
+  static void clear_inputs(Context& c) {
+    for (auto& s : c.inputs_) s.packet = Packet{};
+  }
+};
+
+}  // namespace kestrel::detail

@@ -1,0 +1,531 @@
+// Graph files: parse the shape, apply --set, validate against the registry.
+#include "kestrel/graph.hpp"
+
+#include <algorithm>
+#include <fstream>
+#include <regex>
+#include <set>
+#include <sstream>
+
+#include "kestrel/registry.hpp"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace kestrel {
+
+GraphError::GraphError(std::vector<std::string> problems)
+    : Error(ErrorCode::kGraph,
+            [&] {
+              std::string s;
+              for (std::size_t i = 0; i < problems.size(); ++i) s += (i ? "\n" : "") + problems[i];
+              return s;
+            }()),
+      problems_(std::move(problems)) {}
+
+GraphError::~GraphError() = default;
+
+std::string GraphDecl::at(const std::string& pointer) const {
+  return source.where(file, pointer) + ": " + (pointer.empty() ? "/" : pointer) + ": ";
+}
+
+const NodeDecl* GraphDecl::find(const std::string& id) const {
+  for (const auto& n : nodes) {
+    if (n.id == id) return &n;
+  }
+  return nullptr;
+}
+
+namespace {
+
+std::size_t edit_distance(const std::string& a, const std::string& b) {
+  std::vector<std::size_t> prev(b.size() + 1), cur(b.size() + 1);
+  for (std::size_t j = 0; j <= b.size(); ++j) prev[j] = j;
+  for (std::size_t i = 1; i <= a.size(); ++i) {
+    cur[0] = i;
+    for (std::size_t j = 1; j <= b.size(); ++j) {
+      std::size_t sub = prev[j - 1] + (a[i - 1] == b[j - 1] ? 0 : 1);
+      cur[j] = std::min({prev[j] + 1, cur[j - 1] + 1, sub});
+    }
+    std::swap(prev, cur);
+  }
+  return prev[b.size()];
+}
+
+std::string did_you_mean(const std::string& name, const std::vector<std::string>& candidates) {
+  std::string n = nearest(name, candidates);
+  return n.empty() ? std::string() : " (did you mean '" + n + "'?)";
+}
+
+std::string list_names(const std::vector<std::string>& names) {
+  if (names.empty()) return "none";
+  std::string s;
+  for (std::size_t i = 0; i < names.size(); ++i) s += (i ? ", " : "") + names[i];
+  return s;
+}
+
+const char* json_kind(const json& v) {
+  switch (v.type()) {
+    case json::value_t::null: return "null";
+    case json::value_t::boolean: return "a boolean";
+    case json::value_t::number_integer:
+    case json::value_t::number_unsigned: return "an integer";
+    case json::value_t::number_float: return "a number";
+    case json::value_t::string: return "a string";
+    case json::value_t::array: return "an array";
+    case json::value_t::object: return "an object";
+    default: return "a value";
+  }
+}
+
+// Collects the problems of one graph, each prefixed with file:line:col and the JSON path.
+struct Problems {
+  const GraphDecl& g;
+  std::vector<std::string> list;
+  void add(const std::string& pointer, const std::string& msg) { list.push_back(g.at(pointer) + msg); }
+  void unknown_keys(const json& obj, const std::string& pointer,
+                    const std::vector<std::string>& known, const char* what) {
+    for (const auto& [k, v] : obj.items()) {
+      if (std::find(known.begin(), known.end(), k) == known.end()) {
+        add(pointer + "/" + k, std::string("unknown ") + what + " key '" + k + "'" +
+                                   did_you_mean(k, known) + "; known: " + list_names(known));
+      }
+    }
+  }
+};
+
+std::optional<OnError> parse_on_error(const json& v, const std::string& ptr, Problems& p) {
+  if (v == "stop") return OnError::kStop;
+  if (v == "skip") return OnError::kSkip;
+  p.add(ptr, std::string("expected \"stop\" or \"skip\", got ") + v.dump());
+  return std::nullopt;
+}
+
+bool positive_number(const json& v, const std::string& ptr, Problems& p, bool allow_zero) {
+  if (v.is_number() && (v.get<double>() > 0 || (allow_zero && v.get<double>() == 0))) return true;
+  p.add(ptr, std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + v.dump());
+  return false;
+}
+
+void parse_input(const std::string& port, const json& v, const std::string& ptr, NodeDecl& node,
+                 Problems& p) {
+  InputDecl in;
+  in.port = port;
+  in.json_path = ptr;
+  std::string from;
+  if (v.is_string()) {
+    from = v.get<std::string>();
+  } else if (v.is_object()) {
+    p.unknown_keys(v, ptr, {"from", "queue", "policy", "back_edge", "sync"}, "input");
+    if (!v.contains("from") || !v["from"].is_string()) {
+      p.add(ptr, "an input object needs \"from\": \"node.port\"");
+      return;
+    }
+    from = v["from"].get<std::string>();
+    if (v.contains("queue")) {
+      const json& q = v["queue"];
+      if (q.is_number_integer() && q.get<long long>() >= 1 && q.get<long long>() <= 1 << 20) {
+        in.queue = q.get<std::size_t>();
+      } else {
+        p.add(ptr + "/queue", "expected an integer in [1, 1048576], got " + q.dump());
+      }
+    }
+    if (v.contains("policy")) {
+      if (v["policy"] == "block") in.policy = Policy::kBlock;
+      else if (v["policy"] == "latest") in.policy = Policy::kLatest;
+      else p.add(ptr + "/policy", "expected \"block\" or \"latest\", got " + v["policy"].dump());
+    }
+    if (v.contains("sync")) {
+      if (v["sync"] == "match") in.sync = Sync::kMatch;
+      else if (v["sync"] == "latest") in.sync = Sync::kLatest;
+      else p.add(ptr + "/sync", "expected \"match\" or \"latest\", got " + v["sync"].dump());
+    }
+    if (v.contains("back_edge")) {
+      if (v["back_edge"].is_boolean()) in.back_edge = v["back_edge"].get<bool>();
+      else p.add(ptr + "/back_edge", "expected a boolean, got " + v["back_edge"].dump());
+      if (in.back_edge && v.contains("policy") && v["policy"] == "block") {
+        p.add(ptr + "/policy", "a back edge never blocks (it would deadlock the loop); use \"latest\"");
+      }
+    }
+  } else {
+    p.add(ptr, std::string("expected \"node.port\" or an input object, got ") + json_kind(v));
+    return;
+  }
+  auto dot = from.find('.');
+  if (dot == std::string::npos || dot == 0 || dot + 1 == from.size()) {
+    p.add(v.is_object() ? ptr + "/from" : ptr, "expected \"node.port\", got \"" + from + "\"");
+    return;
+  }
+  in.from_node = from.substr(0, dot);
+  in.from_port = from.substr(dot + 1);
+  if (in.back_edge) {
+    in.policy = Policy::kLatest;
+    in.sync = Sync::kLatest;
+    if (!v.contains("queue")) in.queue = 1;
+  }
+  node.inputs.push_back(std::move(in));
+}
+
+void parse_shape(const json& root, GraphDecl& g, Problems& p) {
+  if (!root.is_object()) {
+    p.add("", std::string("a graph file holds an object, got ") + json_kind(root));
+    return;
+  }
+  p.unknown_keys(root, "", {"$schema", "name", "description", "executor", "nodes"}, "graph");
+  if (root.contains("name")) {
+    if (root["name"].is_string()) g.name = root["name"];
+    else p.add("/name", std::string("expected a string, got ") + json_kind(root["name"]));
+  }
+  if (g.name.empty()) g.name = fs::path(g.file).stem().string();
+  if (root.contains("executor")) {
+    const json& e = root["executor"];
+    if (!e.is_object()) {
+      p.add("/executor", std::string("expected an object, got ") + json_kind(e));
+    } else {
+      p.unknown_keys(e, "/executor", {"kind", "max_fps", "on_error", "spin_us"}, "executor");
+      if (e.contains("kind")) {
+        if (e["kind"] == "sequential" || e["kind"] == "pipelined") {
+          g.executor.kind = e["kind"];
+        } else {
+          p.add("/executor/kind", "expected \"sequential\" or \"pipelined\", got " + e["kind"].dump());
+        }
+      }
+      if (e.contains("max_fps") && positive_number(e["max_fps"], "/executor/max_fps", p, true)) {
+        g.executor.max_fps = e["max_fps"];
+      }
+      if (e.contains("on_error")) {
+        if (auto oe = parse_on_error(e["on_error"], "/executor/on_error", p)) g.executor.on_error = *oe;
+      }
+      if (e.contains("spin_us") && positive_number(e["spin_us"], "/executor/spin_us", p, true)) {
+        g.executor.spin_us = e["spin_us"];
+      }
+    }
+  }
+  if (!root.contains("nodes") || !root["nodes"].is_array()) {
+    p.add(root.contains("nodes") ? "/nodes" : "", "a graph needs \"nodes\": an array of node objects");
+    return;
+  }
+  static const std::regex id_re("[A-Za-z_][A-Za-z0-9_]*");
+  const json& nodes = root["nodes"];
+  for (std::size_t i = 0; i < nodes.size(); ++i) {
+    const json& n = nodes[i];
+    std::string ptr = "/nodes/" + std::to_string(i);
+    if (!n.is_object()) {
+      p.add(ptr, std::string("expected a node object, got ") + json_kind(n));
+      continue;
+    }
+    p.unknown_keys(n, ptr, {"id", "type", "params", "inputs", "max_fps", "on_error", "doc"}, "node");
+    NodeDecl d;
+    d.json_path = ptr;
+    if (!n.contains("id") || !n["id"].is_string()) {
+      p.add(ptr, "a node needs \"id\": a string");
+    } else {
+      d.id = n["id"];
+      if (!std::regex_match(d.id, id_re)) {
+        p.add(ptr + "/id", "node id '" + d.id + "' must match [A-Za-z_][A-Za-z0-9_]*");
+      }
+    }
+    if (!n.contains("type") || !n["type"].is_string()) {
+      p.add(ptr, "a node needs \"type\": a node type name (see `kestrel plugins`)");
+    } else {
+      d.type = n["type"];
+    }
+    if (n.contains("params")) {
+      if (n["params"].is_object()) d.params = n["params"];
+      else p.add(ptr + "/params", std::string("expected an object, got ") + json_kind(n["params"]));
+    }
+    if (n.contains("inputs")) {
+      if (!n["inputs"].is_object()) {
+        p.add(ptr + "/inputs", std::string("expected an object, got ") + json_kind(n["inputs"]));
+      } else {
+        for (const auto& [port, v] : n["inputs"].items()) {
+          parse_input(port, v, ptr + "/inputs/" + port, d, p);
+        }
+      }
+    }
+    if (n.contains("max_fps") && positive_number(n["max_fps"], ptr + "/max_fps", p, false)) {
+      d.max_fps = n["max_fps"].get<double>();
+    }
+    if (n.contains("on_error")) d.on_error = parse_on_error(n["on_error"], ptr + "/on_error", p);
+    g.nodes.push_back(std::move(d));
+  }
+}
+
+}  // namespace
+
+std::string nearest(const std::string& name, const std::vector<std::string>& candidates) {
+  std::string best;
+  std::size_t best_d = std::max<std::size_t>(2, (name.size() + 1) / 2) + 1;
+  for (const auto& c : candidates) {
+    std::size_t d = edit_distance(name, c);
+    if (d < best_d) {
+      best_d = d;
+      best = c;
+    }
+  }
+  return best;
+}
+
+GraphDecl parse_graph_text(const std::string& text, const std::string& file,
+                           const fs::path& base_dir) {
+  GraphDecl g;
+  g.file = file;
+  g.base_dir = base_dir;
+  json root;
+  try {
+    root = json::parse(text);
+  } catch (const json::parse_error& e) {
+    SourceMap lines(std::string{});
+    std::string msg = e.what();
+    // nlohmann says "[json.exception.parse_error.101] parse error at line L, column C: why".
+    auto colon = msg.find(": ", msg.find("column"));
+    std::string why = colon == std::string::npos ? msg : msg.substr(colon + 2);
+    std::size_t offset = e.byte > 0 ? e.byte - 1 : 0;
+    int line = 1, col = 1;
+    for (std::size_t i = 0; i < offset && i < text.size(); ++i) {
+      if (text[i] == '\n') {
+        ++line;
+        col = 1;
+      } else {
+        ++col;
+      }
+    }
+    throw GraphError({file + ":" + std::to_string(line) + ":" + std::to_string(col) +
+                      ": malformed JSON: " + why});
+  }
+  g.source = SourceMap(text);
+  Problems p{g, {}};
+  parse_shape(root, g, p);
+  if (!p.list.empty()) throw GraphError(std::move(p.list));
+  return g;
+}
+
+GraphDecl parse_graph_file(const fs::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  if (!in) {
+    throw GraphError({file.string() + ": cannot read graph file (" +
+                      (fs::exists(file) ? "permission denied" : "no such file") + ")"});
+  }
+  std::stringstream ss;
+  ss << in.rdbuf();
+  fs::path base = fs::absolute(file).parent_path();
+  return parse_graph_text(ss.str(), file.string(), base);
+}
+
+void apply_sets(GraphDecl& g, const std::vector<std::string>& sets) {
+  std::vector<std::string> problems;
+  std::vector<std::string> ids;
+  for (const auto& n : g.nodes) ids.push_back(n.id);
+  for (const auto& s : sets) {
+    auto eq = s.find('=');
+    auto dot = s.find('.');
+    if (eq == std::string::npos || dot == std::string::npos || dot > eq || dot == 0 ||
+        dot + 1 == eq) {
+      problems.push_back("--set '" + s + "': expected node.param=value");
+      continue;
+    }
+    std::string id = s.substr(0, dot), param = s.substr(dot + 1, eq - dot - 1);
+    std::string text = s.substr(eq + 1);
+    auto it = std::find_if(g.nodes.begin(), g.nodes.end(), [&](auto& n) { return n.id == id; });
+    if (it == g.nodes.end()) {
+      problems.push_back("--set '" + s + "': no node '" + id + "' in " + g.file +
+                         did_you_mean(id, ids));
+      continue;
+    }
+    json value = json::parse(text, nullptr, false);
+    if (value.is_discarded()) value = text;  // a bare word is a string
+    it->params[param] = value;
+    it->overridden.insert(param);
+  }
+  if (!problems.empty()) throw GraphError(std::move(problems));
+}
+
+std::vector<std::size_t> topological_order(const GraphDecl& g) {
+  std::map<std::string, std::size_t> index;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) index[g.nodes[i].id] = i;
+  std::vector<std::size_t> indegree(g.nodes.size(), 0);
+  std::vector<std::vector<std::size_t>> out(g.nodes.size());
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    for (const auto& in : g.nodes[i].inputs) {
+      auto it = index.find(in.from_node);
+      if (in.back_edge || it == index.end()) continue;
+      out[it->second].push_back(i);
+      ++indegree[i];
+    }
+  }
+  std::vector<std::size_t> order;
+  std::set<std::size_t> ready;  // smallest file index first: a stable, readable order
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    if (indegree[i] == 0) ready.insert(i);
+  }
+  while (!ready.empty()) {
+    std::size_t n = *ready.begin();
+    ready.erase(ready.begin());
+    order.push_back(n);
+    for (std::size_t m : out[n]) {
+      if (--indegree[m] == 0) ready.insert(m);
+    }
+  }
+  return order;  // shorter than nodes when there is a cycle
+}
+
+namespace {
+
+void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problems& p) {
+  std::vector<std::string> names;
+  for (const auto& ps : t.spec.params()) names.push_back(ps.name);
+  json filled = json::object();
+  for (const auto& [k, v] : n.params.items()) {
+    std::string ptr = n.json_path + "/params/" + k;
+    std::string from_cli = n.overridden.count(k) ? " (from --set " + n.id + "." + k + ")" : "";
+    const ParamSpec* ps = t.spec.find_param(k);
+    if (!ps) {
+      p.add(ptr, "node '" + n.id + "' (type '" + n.type + "') has no param '" + k + "'" +
+                     did_you_mean(k, names) + from_cli + "; params: " + list_names(names));
+      continue;
+    }
+    std::string expected = ps->check(v);
+    if (!expected.empty()) {
+      p.add(ptr, "expected " + expected + ", got " + v.dump() + from_cli + " (node '" + n.id +
+                     "', type '" + n.type + "')");
+      continue;
+    }
+    filled[k] = v;
+  }
+  for (const auto& ps : t.spec.params()) {
+    if (!filled.contains(ps.name)) filled[ps.name] = ps.default_value;
+    if (ps.type == ParamType::kPath) {
+      fs::path v = filled[ps.name].get<std::string>();
+      if (!v.empty() && v.is_relative()) filled[ps.name] = (g.base_dir / v).lexically_normal().string();
+    }
+  }
+  n.params = std::move(filled);
+}
+
+std::string describe_cycle(const GraphDecl& g, const std::vector<bool>& in_cycle_set) {
+  // Walk forward edges among the nodes left over by Kahn's algorithm until one repeats.
+  std::map<std::string, std::size_t> index;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) index[g.nodes[i].id] = i;
+  std::size_t start = 0;
+  while (start < g.nodes.size() && !in_cycle_set[start]) ++start;
+  std::vector<std::size_t> path;
+  std::vector<int> pos(g.nodes.size(), -1);
+  std::size_t cur = start;
+  while (pos[cur] < 0) {
+    pos[cur] = static_cast<int>(path.size());
+    path.push_back(cur);
+    for (const auto& in : g.nodes[cur].inputs) {  // follow an input back to its producer
+      auto it = index.find(in.from_node);
+      if (!in.back_edge && it != index.end() && in_cycle_set[it->second]) {
+        cur = it->second;
+        break;
+      }
+    }
+  }
+  std::vector<std::size_t> cycle(path.begin() + pos[cur], path.end());
+  std::reverse(cycle.begin(), cycle.end());  // walked against the data flow
+  std::rotate(cycle.begin(), std::min_element(cycle.begin(), cycle.end()), cycle.end());
+  std::vector<std::string> names;
+  for (std::size_t i : cycle) names.push_back(g.nodes[i].id);
+  std::string s;
+  for (const auto& n : names) s += n + " -> ";
+  return s + names.front();
+}
+
+}  // namespace
+
+void validate(GraphDecl& g, const Registry& registry) {
+  Problems p{g, {}};
+  std::vector<std::string> type_names, ids;
+  for (const auto* t : registry.types()) type_names.push_back(t->name);
+  std::map<std::string, std::size_t> first_at;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    const auto& n = g.nodes[i];
+    auto [it, fresh] = first_at.emplace(n.id, i);
+    if (!fresh) {
+      p.add(n.json_path + "/id", "duplicate node id '" + n.id + "' (first defined at " +
+                                     g.nodes[it->second].json_path + ")");
+    } else {
+      ids.push_back(n.id);
+    }
+  }
+  std::vector<const NodeType*> types(g.nodes.size(), nullptr);
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    auto& n = g.nodes[i];
+    types[i] = registry.find(n.type);
+    if (!types[i]) {
+      p.add(n.json_path + "/type", "unknown node type '" + n.type + "'" +
+                                       did_you_mean(n.type, type_names) +
+                                       "; `kestrel plugins` lists the known types");
+      continue;
+    }
+    validate_params(n, *types[i], g, p);
+  }
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    auto& n = g.nodes[i];
+    const NodeType* t = types[i];
+    if (!t) continue;
+    std::vector<std::string> in_names;
+    for (const auto& ps : t->spec.inputs()) in_names.push_back(ps.name);
+    bool forward_input = false;
+    for (auto& in : n.inputs) {
+      const PortSpec* port = t->spec.find_input(in.port);
+      if (!port) {
+        p.add(in.json_path, "node '" + n.id + "' (type '" + n.type + "') has no input '" + in.port +
+                                "'" + did_you_mean(in.port, in_names) +
+                                "; inputs: " + list_names(in_names));
+        continue;
+      }
+      if (!in.sync) in.sync = port->sync_latest ? Sync::kLatest : Sync::kMatch;
+      if (!in.back_edge) forward_input = true;
+      auto src = first_at.find(in.from_node);
+      if (src == first_at.end()) {
+        p.add(in.json_path, "input '" + in.port + "' of node '" + n.id + "' is wired to '" +
+                                in.from_node + "." + in.from_port + "', but there is no node '" +
+                                in.from_node + "'" + did_you_mean(in.from_node, ids));
+        continue;
+      }
+      const NodeType* st = types[src->second];
+      if (!st) continue;
+      const PortSpec* out = st->spec.find_output(in.from_port);
+      if (!out) {
+        std::vector<std::string> outs;
+        for (const auto& o : st->spec.outputs()) outs.push_back(o.name);
+        p.add(in.json_path, "node '" + in.from_node + "' (type '" + st->name +
+                                "') has no output '" + in.from_port + "'" +
+                                did_you_mean(in.from_port, outs) + "; outputs: " + list_names(outs));
+        continue;
+      }
+      if (out->type != port->type) {
+        p.add(in.json_path, "port type mismatch: '" + in.from_node + "." + in.from_port +
+                                "' emits '" + out->type + "' but '" + n.id + "." + in.port +
+                                "' takes '" + port->type + "'");
+      }
+    }
+    for (const auto& ps : t->spec.inputs()) {
+      bool wired = std::any_of(n.inputs.begin(), n.inputs.end(),
+                               [&](const InputDecl& in) { return in.port == ps.name; });
+      if (!wired && !ps.is_optional) {
+        p.add(n.json_path, "required input '" + ps.name + "' (" + ps.type + ") of node '" + n.id +
+                               "' (type '" + n.type + "') is not wired");
+      }
+    }
+    if (n.max_fps && forward_input) {
+      p.add(n.json_path + "/max_fps", "max_fps paces sources only, and node '" + n.id +
+                                          "' has wired inputs; set it on its source");
+    }
+  }
+  if (g.nodes.empty()) p.add("/nodes", "a graph needs at least one node");
+  if (p.list.empty()) {
+    auto order = topological_order(g);
+    if (order.size() < g.nodes.size()) {
+      std::vector<bool> left(g.nodes.size(), true);
+      for (auto i : order) left[i] = false;
+      p.add("/nodes", "cycle without a back edge: " + describe_cycle(g, left) +
+                          "; mark one of its inputs \"back_edge\": true");
+    }
+  }
+  if (!p.list.empty()) throw GraphError(std::move(p.list));
+}
+
+}  // namespace kestrel

@@ -1,0 +1,10 @@
+#include "kestrel/node.hpp"
+
+namespace kestrel {
+
+Node::~Node() = default;
+void Node::configure(const Params&) {}
+void Node::start() {}
+void Node::stop() {}
+
+}  // namespace kestrel

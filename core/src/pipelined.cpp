@@ -1,0 +1,300 @@
+// The pipelined executor: a worker thread per node and a bounded single-producer,
+// single-consumer queue per edge, so stages overlap across cores.
+//
+// Handoff: a condvar wake costs ~10 us on these boards and a spinning handoff ~150 ns, so an
+// idle worker spins for `spin_us` before it sleeps on its doorbell (a futex through
+// std::atomic::wait), a producer rings a consumer's doorbell only when that consumer sleeps,
+// and a woken worker drains everything queued before it waits again.
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <thread>
+
+#include "kestrel/clock.hpp"
+#include "runtime.hpp"
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define KESTREL_CPU_RELAX() _mm_pause()
+#elif defined(__aarch64__)
+#define KESTREL_CPU_RELAX() asm volatile("yield" ::: "memory")
+#else
+#define KESTREL_CPU_RELAX() std::this_thread::yield()
+#endif
+
+namespace kestrel::detail {
+
+namespace {
+
+// A worker's wake-up primitive. Anyone who may have made the worker's wait condition true
+// rings it; ringing costs one load unless the worker sleeps. seq_cst on `sleeping_` and on
+// the queue indices orders "publish, then check sleeping" against "announce sleep, then check
+// the condition", so a wake-up is never lost.
+class Doorbell {
+ public:
+  void ring() {
+    if (sleeping_.load(std::memory_order_seq_cst)) {
+      epoch_.fetch_add(1, std::memory_order_seq_cst);
+      epoch_.notify_one();
+    }
+  }
+  template <class Ready>
+  void wait(Ready ready, std::int64_t spin_ns) {
+    if (spin_ns > 0) {
+      std::int64_t until = now_ns() + spin_ns;
+      for (int i = 0;; ++i) {
+        if (ready()) return;
+        KESTREL_CPU_RELAX();
+        if ((i & 63) == 63 && now_ns() > until) break;
+      }
+    }
+    for (;;) {
+      std::uint32_t e = epoch_.load(std::memory_order_seq_cst);
+      sleeping_.store(true, std::memory_order_seq_cst);
+      if (ready()) break;
+      epoch_.wait(e, std::memory_order_seq_cst);
+      sleeping_.store(false, std::memory_order_seq_cst);
+      if (ready()) return;
+    }
+    sleeping_.store(false, std::memory_order_seq_cst);
+  }
+
+ private:
+  alignas(64) std::atomic<std::uint32_t> epoch_{0};
+  std::atomic<bool> sleeping_{false};
+};
+
+// Bounded SPSC ring. `block`: the producer waits for space. `latest`: a full queue drops its
+// oldest packet; since that moves the consumer's index, both sides take a small lock then.
+class EdgeQueue {
+ public:
+  EdgeQueue(std::size_t capacity, Policy policy) : cap_(capacity), policy_(policy) {
+    std::size_t n = 1;
+    while (n < capacity) n <<= 1;
+    slots_.resize(n);
+    mask_ = n - 1;
+  }
+
+  // Producer side. False when full under `block`.
+  bool try_push(Packet& p) {
+    if (consumer_gone_.load(std::memory_order_acquire)) {
+      p = Packet{};
+      ++discarded_;
+      return true;
+    }
+    if (policy_ == Policy::kLatest) {
+      std::lock_guard lock(mu_);
+      std::uint64_t t = tail_.load(std::memory_order_relaxed);
+      std::uint64_t h = head_.load(std::memory_order_relaxed);
+      if (t - h >= cap_) {
+        slots_[h & mask_] = Packet{};
+        head_.store(h + 1, std::memory_order_seq_cst);
+        overwritten_.fetch_add(1, std::memory_order_relaxed);
+      }
+      slots_[t & mask_] = std::move(p);
+      tail_.store(t + 1, std::memory_order_seq_cst);
+      note_depth(t + 1 - head_.load(std::memory_order_relaxed));
+      return true;
+    }
+    std::uint64_t t = tail_.load(std::memory_order_relaxed);
+    std::uint64_t h = head_.load(std::memory_order_acquire);
+    if (t - h >= cap_) return false;
+    slots_[t & mask_] = std::move(p);
+    tail_.store(t + 1, std::memory_order_seq_cst);
+    note_depth(t + 1 - h);
+    return true;
+  }
+  // Consumer side.
+  bool try_pop(Packet& out) {
+    if (policy_ == Policy::kLatest) {
+      std::lock_guard lock(mu_);
+      return pop_unlocked(out);
+    }
+    return pop_unlocked(out);
+  }
+  bool empty() const {
+    return head_.load(std::memory_order_seq_cst) == tail_.load(std::memory_order_seq_cst);
+  }
+  bool full() const {
+    return tail_.load(std::memory_order_seq_cst) - head_.load(std::memory_order_seq_cst) >= cap_;
+  }
+  void close() { closed_.store(true, std::memory_order_seq_cst); }
+  bool closed() const { return closed_.load(std::memory_order_seq_cst); }
+  void consumer_gone() { consumer_gone_.store(true, std::memory_order_seq_cst); }
+  bool is_consumer_gone() const { return consumer_gone_.load(std::memory_order_seq_cst); }
+  // After the run: packets lost to `latest`, to a finished consumer, or left queued.
+  std::uint64_t overwritten() const { return overwritten_.load(std::memory_order_relaxed); }
+  std::uint64_t discarded() const { return discarded_; }
+  std::uint64_t left() const { return tail_.load() - head_.load(); }
+  std::uint64_t max_depth() const { return max_depth_; }
+
+  Doorbell* producer = nullptr;
+  Doorbell* consumer = nullptr;
+
+ private:
+  bool pop_unlocked(Packet& out) {
+    std::uint64_t h = head_.load(std::memory_order_relaxed);
+    if (h == tail_.load(std::memory_order_acquire)) return false;
+    out = std::move(slots_[h & mask_]);
+    head_.store(h + 1, std::memory_order_seq_cst);
+    return true;
+  }
+  void note_depth(std::uint64_t d) {
+    if (d > max_depth_) max_depth_ = d;  // producer-only field
+  }
+
+  std::vector<Packet> slots_;
+  std::size_t mask_ = 0, cap_;
+  Policy policy_;
+  alignas(64) std::atomic<std::uint64_t> head_{0};
+  alignas(64) std::atomic<std::uint64_t> tail_{0};
+  std::uint64_t max_depth_ = 0, discarded_ = 0;  // producer-only
+  alignas(64) std::atomic<bool> closed_{false}, consumer_gone_{false};
+  std::atomic<std::uint64_t> overwritten_{0};
+  std::mutex mu_;
+};
+
+struct Worker {
+  Doorbell bell;
+  std::vector<Packet> staged, latest;
+};
+
+struct Queues {
+  std::vector<std::unique_ptr<EdgeQueue>>& q;
+  bool pop(std::size_t e, Packet& p) {
+    if (!q[e]->try_pop(p)) return false;
+    q[e]->producer->ring();  // it may be waiting for the space just freed
+    return true;
+  }
+  bool finished(std::size_t e) const { return q[e]->closed() && q[e]->empty(); }
+};
+
+}  // namespace
+
+RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& options) {
+  std::vector<std::unique_ptr<EdgeQueue>> edges;
+  std::vector<std::unique_ptr<Worker>> workers;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    auto w = std::make_unique<Worker>();
+    w->staged.resize(g.nodes[i].input_edge.size());
+    w->latest.resize(g.nodes[i].input_edge.size());
+    workers.push_back(std::move(w));
+  }
+  for (const auto& e : g.edges) {
+    auto q = std::make_unique<EdgeQueue>(e.capacity, e.policy);
+    q->producer = &workers[e.from]->bell;
+    q->consumer = &workers[e.to]->bell;
+    edges.push_back(std::move(q));
+  }
+  const std::int64_t spin_ns = static_cast<std::int64_t>(g.executor.spin_us * 1000);
+  const std::int64_t t_start = now_ns();
+
+  auto push = [&](Worker& self, std::size_t e, Packet&& p) {
+    EdgeQueue& q = *edges[e];
+    while (!q.try_push(p)) {
+      self.bell.wait([&] { return !q.full() || q.is_consumer_gone(); }, spin_ns);
+    }
+    q.consumer->ring();
+  };
+
+  auto close_outputs = [&](RtNode& n) {
+    for (const auto& out : n.out_edges) {
+      for (std::size_t e : out) {
+        edges[e]->close();
+        edges[e]->consumer->ring();
+      }
+    }
+  };
+  // A finished consumer frees producers that would wait on it forever.
+  auto release_inputs = [&](RtNode& n) {
+    for (int e : n.input_edge) {
+      if (e < 0) continue;
+      edges[static_cast<std::size_t>(e)]->consumer_gone();
+      edges[static_cast<std::size_t>(e)]->producer->ring();
+    }
+  };
+
+  auto run_source = [&](std::size_t idx) {
+    RtNode& n = g.nodes[idx];
+    Worker& w = *workers[idx];
+    Queues qs{edges};
+    SourceClock clock(n.max_fps > 0 ? n.max_fps : g.executor.max_fps, options, t_start);
+    auto emit = [&](std::size_t e, Packet&& p) { push(w, e, std::move(p)); };
+    for (;;) {
+      std::int64_t now = now_ns();
+      if (control.stopping() || clock.limits_reached(now)) break;
+      if (clock.period_ns > 0) {
+        std::int64_t due = clock.take_due(now);
+        if (due > now && !control.sleep_until(due)) break;
+      }
+      std::int64_t t0 = now_ns();
+      ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, t0});
+      refresh_latest(n, w.latest, qs);
+      ++clock.ticks;
+      ++n.stats.calls;
+      bool ok = call_process(n, control);
+      n.stats.wall_ns.record(static_cast<std::uint64_t>(now_ns() - t0));
+      ContextAccess::clear_inputs(*n.ctx);
+      if (ok) deliver(n, emit);
+      if (n.ctx->end_of_stream_requested()) break;
+    }
+    release_inputs(n);
+    close_outputs(n);
+  };
+
+  auto run_node = [&](std::size_t idx) {
+    RtNode& n = g.nodes[idx];
+    Worker& w = *workers[idx];
+    Queues qs{edges};
+    auto emit = [&](std::size_t e, Packet&& p) { push(w, e, std::move(p)); };
+    auto ready = [&] {
+      for (std::size_t i : n.match_inputs) {
+        if (w.staged[i]) continue;
+        EdgeQueue& q = *edges[static_cast<std::size_t>(n.input_edge[i])];
+        if (!q.empty() || q.closed()) return true;
+      }
+      return false;
+    };
+    bool failed = false;
+    for (;;) {
+      SetState st = form_set(n, w.staged, w.latest, qs);
+      if (st == SetState::kExhausted) break;
+      if (st == SetState::kWaiting) {
+        w.bell.wait(ready, spin_ns);
+        continue;
+      }
+      if (failed) {  // after a stopping error: drain without processing
+        ContextAccess::clear_inputs(*n.ctx);
+        continue;
+      }
+      ++n.stats.calls;
+      std::int64_t t0 = now_ns();
+      bool ok = call_process(n, control);
+      n.stats.wall_ns.record(static_cast<std::uint64_t>(now_ns() - t0));
+      ContextAccess::clear_inputs(*n.ctx);
+      if (ok) deliver(n, emit);
+      else failed = n.on_error == OnError::kStop;
+    }
+    release_inputs(n);
+    close_outputs(n);
+  };
+
+  std::vector<std::thread> threads;
+  threads.reserve(g.nodes.size());
+  for (std::size_t i : g.order) {
+    if (g.nodes[i].source) threads.emplace_back(run_source, i);
+    else threads.emplace_back(run_node, i);
+  }
+  for (auto& t : threads) t.join();
+
+  for (std::size_t e = 0; e < g.edges.size(); ++e) {
+    InputStats& in = g.nodes[g.edges[e].to].stats.inputs[g.edges[e].to_port];
+    in.dropped += edges[e]->overwritten() + edges[e]->discarded() + edges[e]->left();
+    in.max_depth = std::max(in.max_depth, edges[e]->max_depth());
+  }
+  RunResult r;
+  r.wall_ns = now_ns() - t_start;
+  return r;
+}
+
+}  // namespace kestrel::detail

@@ -1,0 +1,106 @@
+#include "runtime.hpp"
+
+#include <spdlog/spdlog.h>
+
+#include "kestrel/clock.hpp"
+#include "kestrel/error.hpp"
+
+namespace kestrel::detail {
+
+void RunControl::request_stop() {
+  {
+    std::lock_guard lock(mu_);
+    stop_.store(true, std::memory_order_release);
+  }
+  cv_.notify_all();
+}
+
+bool RunControl::sleep_until(std::int64_t deadline_ns) {
+  std::unique_lock lock(mu_);
+  auto tp = std::chrono::steady_clock::time_point(std::chrono::nanoseconds(deadline_ns));
+  return !cv_.wait_until(lock, tp, [&] { return stop_.load(std::memory_order_acquire); });
+}
+
+void RunControl::fail(const std::string& message) {
+  {
+    std::lock_guard lock(mu_);
+    if (error_.empty()) error_ = message;
+  }
+  request_stop();
+}
+
+std::string RunControl::error() const {
+  std::lock_guard lock(mu_);
+  return error_;
+}
+
+void RunControl::reset() {
+  std::lock_guard lock(mu_);
+  stop_.store(false);
+  requested_.store(false);
+  error_.clear();
+}
+
+SourceClock::SourceClock(double max_fps, const RunOptions& options, std::int64_t start_ns)
+    : period_ns(max_fps > 0 ? static_cast<std::int64_t>(1e9 / max_fps) : 0),
+      next_due_ns(start_ns),
+      end_ns(options.duration_s ? start_ns + static_cast<std::int64_t>(*options.duration_s * 1e9)
+                                : 0),
+      max_ticks(options.frames.value_or(0)) {}
+
+std::int64_t SourceClock::take_due(std::int64_t now) {
+  std::int64_t due = next_due_ns;
+  // A tick that comes more than one period late restarts the schedule rather than bursting
+  // to catch up: a late frame is not worth two.
+  if (now - due > period_ns) due = now;
+  next_due_ns = due + period_ns;
+  return due;
+}
+
+bool call_process(RtNode& n, RunControl& control) {
+  try {
+    n.node->process(*n.ctx);
+    return true;
+  } catch (const std::exception& e) {
+    ++n.stats.errors;
+    ContextAccess::emitted(*n.ctx).clear();
+    std::string msg = "node '" + n.id + "' (type '" + n.type + "') failed in process at seq " +
+                      std::to_string(n.ctx->header().seq) + ": " + e.what();
+    if (n.on_error == OnError::kSkip) {
+      if (n.stats.errors <= 3) spdlog::warn("{} (on_error: skip, input set dropped)", msg);
+    } else {
+      control.fail(msg);
+    }
+    return false;
+  }
+}
+
+bool start_nodes(RtGraph& g, RunControl& control) {
+  for (std::size_t i : g.order) {
+    RtNode& n = g.nodes[i];
+    try {
+      n.node->start();
+      n.started = true;
+    } catch (const std::exception& e) {
+      control.fail("node '" + n.id + "' (type '" + n.type + "') failed to start: " + e.what());
+      stop_nodes(g, control);
+      return false;
+    }
+  }
+  return true;
+}
+
+void stop_nodes(RtGraph& g, RunControl& control) {
+  for (std::size_t i : g.order) {
+    RtNode& n = g.nodes[i];
+    if (!n.started) continue;
+    n.started = false;
+    try {
+      n.node->stop();
+    } catch (const std::exception& e) {
+      control.fail("node '" + n.id + "' (type '" + n.type + "') failed to stop: " + e.what());
+    }
+  }
+}
+
+}  // namespace kestrel::detail

@@ -1,0 +1,177 @@
+// The wired graph the executors run, and the pieces both executors share.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <vector>
+
+#include "context_access.hpp"
+#include "kestrel/context.hpp"
+#include "kestrel/graph.hpp"
+#include "kestrel/node.hpp"
+#include "kestrel/pipeline.hpp"
+#include "kestrel/registry.hpp"
+#include "kestrel/stats.hpp"
+
+namespace kestrel::detail {
+
+struct RtEdge {
+  std::size_t from, from_port, to, to_port;
+  std::size_t capacity;
+  Policy policy;
+  Sync sync;
+  bool back_edge;
+};
+
+struct RtNode {
+  std::string id, type;
+  std::shared_ptr<Node> node;
+  std::unique_ptr<Context> ctx;
+  std::vector<int> input_edge;                    // per input port; -1 when unwired
+  std::vector<Sync> input_sync;                   // per input port
+  std::vector<std::size_t> match_inputs;          // wired ports that gate a set
+  std::vector<std::size_t> latest_inputs;         // wired ports read as their newest value
+  std::vector<std::vector<std::size_t>> out_edges;  // per output port
+  std::vector<std::vector<TapFn>> taps;             // per output port
+  bool source = false;
+  double max_fps = 0;
+  OnError on_error = OnError::kStop;
+  bool started = false;
+  NodeStats stats;
+};
+
+struct RtGraph {
+  std::vector<RtNode> nodes;
+  std::vector<RtEdge> edges;
+  std::vector<std::size_t> order;  // topological, back edges ignored
+  ExecutorDecl executor;
+};
+
+/// Stop requests, paced sleeps and the first error, shared by every thread of a run.
+class RunControl {
+ public:
+  bool stopping() const { return stop_.load(std::memory_order_acquire); }
+  void request_stop();
+  /// Sleeps until `deadline_ns` (steady clock); false when a stop came first.
+  bool sleep_until(std::int64_t deadline_ns);
+  /// Records a failure (the first one wins) and stops the run.
+  void fail(const std::string& message);
+  std::string error() const;
+  void reset();
+  bool requested() const { return requested_.load(std::memory_order_acquire); }
+  void mark_requested() { requested_.store(true, std::memory_order_release); }
+
+ private:
+  std::atomic<bool> stop_{false}, requested_{false};
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  std::string error_;
+};
+
+/// Source ticks: when the next one is due, and whether limits end the stream.
+struct SourceClock {
+  std::int64_t period_ns = 0, next_due_ns = 0, end_ns = 0;
+  std::uint64_t ticks = 0, max_ticks = 0;
+  SourceClock(double max_fps, const RunOptions& options, std::int64_t start_ns);
+  bool limits_reached(std::int64_t now) const {
+    return (max_ticks && ticks >= max_ticks) || (end_ns && now >= end_ns);
+  }
+  /// The due time of this tick; advances the schedule without bursting after a stall.
+  std::int64_t take_due(std::int64_t now);
+};
+
+/// Calls process, catching what it throws; false when the call failed.
+bool call_process(RtNode& n, RunControl& control);
+
+/// Hands what the node emitted to its taps and to `push(edge, packet)`.
+template <class Push>
+void deliver(RtNode& n, Push&& push) {
+  auto& emitted = ContextAccess::emitted(*n.ctx);
+  for (auto& [port, packet] : emitted) {
+    ++n.stats.packets_out;
+    for (auto& tap : n.taps[port]) tap(packet);
+    const auto& edges = n.out_edges[port];
+    for (std::size_t k = 0; k < edges.size(); ++k) {
+      if (k + 1 < edges.size()) push(edges[k], Packet(packet));
+      else push(edges[k], std::move(packet));
+    }
+  }
+  emitted.clear();
+}
+
+enum class SetState { kReady, kWaiting, kExhausted };
+
+/// Forms the next input set of `n` from its queues: inputs of `sync: match` must agree on
+/// the source sequence number (older packets are dropped and counted), `latest` inputs take
+/// their newest value. `q` provides pop(edge, Packet&) and finished(edge).
+template <class Queues>
+SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& latest, Queues& q) {
+  for (;;) {
+    for (std::size_t i : n.match_inputs) {
+      if (staged[i]) continue;
+      auto e = static_cast<std::size_t>(n.input_edge[i]);
+      if (!q.pop(e, staged[i])) {
+        if (!q.finished(e)) return SetState::kWaiting;
+        for (std::size_t j : n.match_inputs) {
+          if (staged[j]) {
+            staged[j] = Packet{};
+            ++n.stats.inputs[j].dropped;
+          }
+        }
+        return SetState::kExhausted;
+      }
+      ++n.stats.inputs[i].received;
+    }
+    std::uint64_t newest = 0;
+    for (std::size_t i : n.match_inputs) newest = std::max(newest, staged[i].header.seq);
+    bool dropped = false;
+    for (std::size_t i : n.match_inputs) {
+      if (staged[i].header.seq < newest) {
+        staged[i] = Packet{};
+        ++n.stats.inputs[i].dropped;
+        dropped = true;
+      }
+    }
+    if (dropped) continue;
+    ContextAccess::begin(*n.ctx, staged[n.match_inputs.front()].header);
+    for (std::size_t i : n.match_inputs) ContextAccess::input(*n.ctx, i) = std::move(staged[i]);
+    for (std::size_t i : n.latest_inputs) {
+      auto e = static_cast<std::size_t>(n.input_edge[i]);
+      Packet p;
+      while (q.pop(e, p)) {
+        ++n.stats.inputs[i].received;
+        latest[i] = std::move(p);
+      }
+      ContextAccess::input(*n.ctx, i) = latest[i];
+    }
+    return SetState::kReady;
+  }
+}
+
+/// Reads the newest value of each back-edge (latest) input of a source before its tick.
+template <class Queues>
+void refresh_latest(RtNode& n, std::vector<Packet>& latest, Queues& q) {
+  for (std::size_t i : n.latest_inputs) {
+    auto e = static_cast<std::size_t>(n.input_edge[i]);
+    Packet p;
+    while (q.pop(e, p)) {
+      ++n.stats.inputs[i].received;
+      latest[i] = std::move(p);
+    }
+    ContextAccess::input(*n.ctx, i) = latest[i];
+  }
+}
+
+/// Calls start on every node in order; on failure stops those started and returns false.
+bool start_nodes(RtGraph& g, RunControl& control);
+/// Calls stop on every started node, in topological order.
+void stop_nodes(RtGraph& g, RunControl& control);
+
+RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& options);
+RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& options);
+
+}  // namespace kestrel::detail

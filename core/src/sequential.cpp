@@ -1,0 +1,164 @@
+// The sequential executor: one thread, topological order, every source tick runs to the end
+// of the graph before the next. Deterministic; the reference for tests and single-core boards.
+#include <algorithm>
+
+#include "kestrel/clock.hpp"
+#include "runtime.hpp"
+
+namespace kestrel::detail {
+
+namespace {
+
+// A growable ring of packets; one per edge.
+class LocalQueue {
+ public:
+  LocalQueue(std::size_t capacity, Policy policy) : cap_(capacity), policy_(policy), ring_(4) {}
+  // Returns how many packets the `latest` policy overwrote (0 or 1).
+  int push(Packet&& p) {
+    int dropped = 0;
+    if (policy_ == Policy::kLatest && size_ == cap_) {
+      pop_front();
+      dropped = 1;
+    }
+    if (size_ == ring_.size()) grow();
+    ring_[(head_ + size_) & (ring_.size() - 1)] = std::move(p);
+    ++size_;
+    return dropped;
+  }
+  bool pop(Packet& out) {
+    if (size_ == 0) return false;
+    out = std::move(ring_[head_]);
+    pop_front();
+    return true;
+  }
+  std::size_t size() const { return size_; }
+
+ private:
+  void pop_front() {
+    ring_[head_] = Packet{};
+    head_ = (head_ + 1) & (ring_.size() - 1);
+    --size_;
+  }
+  void grow() {
+    std::vector<Packet> bigger(ring_.size() * 2);
+    for (std::size_t i = 0; i < size_; ++i) bigger[i] = std::move(ring_[(head_ + i) & (ring_.size() - 1)]);
+    ring_ = std::move(bigger);
+    head_ = 0;
+  }
+  std::size_t cap_;
+  Policy policy_;
+  std::vector<Packet> ring_;
+  std::size_t head_ = 0, size_ = 0;
+};
+
+struct Queues {
+  std::vector<LocalQueue> q;
+  std::vector<bool> closed;
+  bool pop(std::size_t e, Packet& p) { return q[e].pop(p); }
+  bool finished(std::size_t e) const { return closed[e] && q[e].size() == 0; }
+};
+
+}  // namespace
+
+RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& options) {
+  Queues queues;
+  for (const auto& e : g.edges) queues.q.emplace_back(e.capacity, e.policy);
+  queues.closed.assign(g.edges.size(), false);
+  std::vector<std::vector<Packet>> staged(g.nodes.size()), latest(g.nodes.size());
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    staged[i].resize(g.nodes[i].input_edge.size());
+    latest[i].resize(g.nodes[i].input_edge.size());
+  }
+  auto push = [&](std::size_t e, Packet&& p) {
+    const RtEdge& edge = g.edges[e];
+    InputStats& in = g.nodes[edge.to].stats.inputs[edge.to_port];
+    in.dropped += static_cast<std::uint64_t>(queues.q[e].push(std::move(p)));
+    in.max_depth = std::max<std::uint64_t>(in.max_depth, queues.q[e].size());
+  };
+
+  std::vector<std::size_t> sources, downstream;
+  for (std::size_t i : g.order) (g.nodes[i].source ? sources : downstream).push_back(i);
+  const std::int64_t t_start = now_ns();
+  std::vector<SourceClock> clocks;
+  for (std::size_t s : sources) {
+    double fps = g.nodes[s].max_fps > 0 ? g.nodes[s].max_fps : g.executor.max_fps;
+    clocks.emplace_back(fps, options, t_start);
+  }
+  std::vector<bool> active(sources.size(), true);
+  std::size_t n_active = sources.size();
+
+  auto close_source = [&](std::size_t k) {
+    active[k] = false;
+    --n_active;
+    for (const auto& edges : g.nodes[sources[k]].out_edges) {
+      for (std::size_t e : edges) queues.closed[e] = true;
+    }
+  };
+
+  // Runs every downstream node while it has complete input sets. One clock read per call:
+  // a node's end is the next one's start.
+  auto run_downstream = [&](std::int64_t t_prev) {
+    for (std::size_t i : downstream) {
+      RtNode& n = g.nodes[i];
+      for (;;) {
+        SetState st = form_set(n, staged[i], latest[i], queues);
+        if (st != SetState::kReady) {
+          if (st == SetState::kExhausted) {
+            for (const auto& edges : n.out_edges) {
+              for (std::size_t e : edges) queues.closed[e] = true;
+            }
+          }
+          break;
+        }
+        ++n.stats.calls;
+        bool ok = call_process(n, control);
+        std::int64_t t = now_ns();
+        n.stats.wall_ns.record(static_cast<std::uint64_t>(t - t_prev));
+        t_prev = t;
+        ContextAccess::clear_inputs(*n.ctx);
+        if (ok) deliver(n, push);
+      }
+    }
+  };
+
+  while (n_active > 0) {
+    // The source due soonest ticks next (ties: topological order).
+    std::size_t k = sources.size();
+    for (std::size_t j = 0; j < sources.size(); ++j) {
+      if (active[j] && (k == sources.size() || clocks[j].next_due_ns < clocks[k].next_due_ns)) k = j;
+    }
+    RtNode& src = g.nodes[sources[k]];
+    SourceClock& clock = clocks[k];
+    std::int64_t now = now_ns();
+    if (control.stopping() || clock.limits_reached(now)) {
+      close_source(k);
+      run_downstream(now_ns());
+      continue;
+    }
+    if (clock.period_ns > 0) {
+      std::int64_t due = clock.take_due(now);
+      if (due > now && !control.sleep_until(due)) continue;
+    }
+    std::int64_t t0 = now_ns();
+    ContextAccess::begin(*src.ctx, PacketHeader{clock.ticks, t0});
+    refresh_latest(src, latest[sources[k]], queues);
+    ++clock.ticks;
+    ++src.stats.calls;
+    bool ok = call_process(src, control);
+    std::int64_t t1 = now_ns();
+    src.stats.wall_ns.record(static_cast<std::uint64_t>(t1 - t0));
+    ContextAccess::clear_inputs(*src.ctx);
+    if (ok) deliver(src, push);
+    if (src.ctx->end_of_stream_requested()) close_source(k);
+    run_downstream(t1);
+  }
+  // Whatever is still queued (sets that never matched) is dropped and counted.
+  for (std::size_t e = 0; e < g.edges.size(); ++e) {
+    g.nodes[g.edges[e].to].stats.inputs[g.edges[e].to_port].dropped += queues.q[e].size();
+  }
+  RunResult r;
+  r.wall_ns = now_ns() - t_start;
+  return r;
+}
+
+}  // namespace kestrel::detail

@@ -1,0 +1,43 @@
+find_package(GTest REQUIRED)
+
+# Test-only nodes, loaded exactly as users' plugins are (not installed).
+kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
+  plugins/testnodes/test_add.cpp
+  plugins/testnodes/test_counter.cpp
+  plugins/testnodes/test_pass.cpp
+  plugins/testnodes/test_scale.cpp
+  plugins/testnodes/test_sink.cpp
+  plugins/testnodes/test_slow.cpp
+  plugins/testnodes/test_throw.cpp)
+
+# Broken plugins, each alone in its folder, for the registry's error paths.
+set(KESTREL_BAD_PLUGIN_DIR ${CMAKE_CURRENT_BINARY_DIR}/bad_plugins)
+kestrel_add_plugin(wrong_abi NO_INSTALL SOURCES plugins/bad/wrong_abi.cpp
+  OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/wrong_abi)
+kestrel_add_plugin(duplicate_node NO_INSTALL SOURCES plugins/bad/duplicate_node.cpp
+  OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/duplicate_node)
+add_library(not_a_plugin MODULE plugins/bad/not_a_plugin.cpp)
+set_target_properties(not_a_plugin PROPERTIES PREFIX ""
+  LIBRARY_OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/not_a_plugin)
+
+set(KESTREL_TEST_DEFINES
+  KESTREL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  KESTREL_BAD_PLUGIN_DIR="${KESTREL_BAD_PLUGIN_DIR}"
+  KESTREL_RUNNER="$<TARGET_FILE:kestrel>")
+
+function(kestrel_unit_test name)
+  add_executable(${name} unit/${name}.cpp unit/test_util.cpp)
+  target_link_libraries(${name} PRIVATE kestrel_core GTest::gmock GTest::gtest GTest::gtest_main)
+  target_compile_definitions(${name} PRIVATE ${KESTREL_TEST_DEFINES})
+  add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node not_a_plugin kestrel)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS "${ARGN}")
+endfunction()
+include(GoogleTest)
+
+kestrel_unit_test(spec_test core)
+kestrel_unit_test(graph_test core)
+kestrel_unit_test(registry_test core)
+kestrel_unit_test(executor_test core executor)
+kestrel_unit_test(cli_test core)
+
+add_subdirectory(bench)

@@ -1,0 +1,38 @@
+#include "test_value.hpp"
+
+namespace {
+
+class TestScale final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc("Test scaler: value = round(value * factor) + offset.\n"
+          "  {\"id\": \"x2\", \"type\": \"test_scale\", \"inputs\": {\"value\": \"src.value\"},\n"
+          "   \"params\": {\"factor\": 2}}");
+    s.input<kestrel_test::Value>("value");
+    s.output<kestrel_test::Value>("value");
+    s.param<double>("factor", 1.0, "multiplier").range(-1000, 1000);
+    s.param<int>("offset", 0, "added after scaling").range(-1000000, 1000000);
+    s.param("mode", "round", "how the product becomes an integer").choices({"round", "floor"});
+    s.param<bool>("negate", false, "negate the result");
+  }
+  void configure(const kestrel::Params& p) override {
+    factor_ = p.get<double>("factor");
+    offset_ = p.get<int>("offset");
+    floor_ = p.get<std::string>("mode") == "floor";
+    negate_ = p.get<bool>("negate");
+  }
+  void process(kestrel::Context& ctx) override {
+    double x = double(ctx.input<kestrel_test::Value>("value")->v) * factor_;
+    auto v = static_cast<std::int64_t>(floor_ ? std::floor(x) : std::round(x)) + offset_;
+    ctx.emit("value", kestrel_test::Value{negate_ ? -v : v});
+  }
+
+ private:
+  double factor_ = 1;
+  int offset_ = 0;
+  bool floor_ = false, negate_ = false;
+};
+
+}  // namespace
+
+KESTREL_NODE(TestScale, "test_scale");

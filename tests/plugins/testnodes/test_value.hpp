@@ -1,0 +1,12 @@
+// A user payload type registered by name, as any plugin may define its own.
+#pragma once
+
+#include <kestrel/plugin.hpp>
+
+namespace kestrel_test {
+struct Value {
+  std::int64_t v = 0;
+};
+}  // namespace kestrel_test
+
+KESTREL_TYPE(kestrel_test::Value, "test.value");

@@ -1,0 +1,119 @@
+// Param declarations and their checks, the histogram, and the Context port rules.
+#include <gmock/gmock.h>
+
+#include <kestrel/plugin.hpp>
+#include <kestrel/stats.hpp>
+
+#include "../../core/src/context_access.hpp"
+
+using nlohmann::json;
+
+namespace {
+
+kestrel::Spec sample_spec() {
+  kestrel::Spec s;
+  s.doc("sample");
+  s.input<kestrel::Image>("image");
+  s.output<kestrel::Image>("image");
+  s.output<kestrel::Rois>("rois");
+  s.param<int>("low", 0, "lowest level").range(0, 255);
+  s.param<double>("gain", 1.5, "gain").range(0.0, 10.0);
+  s.param("path", "circle", "trajectory").choices({"circle", "line"});
+  s.param<std::vector<double>>("weights", {0.5, 0.5}, "weights").range(0, 1);
+  return s;
+}
+
+TEST(ParamSpec, IntegerRange) {
+  auto s = sample_spec();
+  const auto* low = s.find_param("low");
+  ASSERT_NE(low, nullptr);
+  EXPECT_EQ(low->check(json(12)), "");
+  EXPECT_EQ(low->check(json(300)), "an integer in [0, 255]");
+  EXPECT_EQ(low->check(json(2.5)), "an integer in [0, 255]");
+  EXPECT_EQ(low->check(json("12")), "an integer in [0, 255]");
+  EXPECT_EQ(low->default_value, json(0));
+}
+
+TEST(ParamSpec, NumberChoicesAndLists) {
+  auto s = sample_spec();
+  EXPECT_EQ(s.find_param("gain")->check(json(3)), "");  // an integer is a number
+  EXPECT_EQ(s.find_param("gain")->check(json(10.5)), "a number in [0, 10]");
+  EXPECT_EQ(s.find_param("path")->check(json("line")), "");
+  EXPECT_EQ(s.find_param("path")->check(json("spiral")),
+            "a string, one of \"circle\", \"line\"");
+  EXPECT_EQ(s.find_param("weights")->check(json({0.1, 0.9})), "");
+  EXPECT_EQ(s.find_param("weights")->check(json({0.1, 1.9})), "an array of numbers each in [0, 1]");
+  EXPECT_EQ(s.find_param("weights")->default_value, json({0.5, 0.5}));
+}
+
+TEST(Spec, DuplicateDeclarationsAreRefused) {
+  kestrel::Spec s;
+  s.param<int>("x", 1, "x");
+  EXPECT_THROW(s.param<int>("x", 2, "again"), kestrel::Error);
+  s.input<kestrel::Image>("image");
+  EXPECT_THROW(s.input<kestrel::Image>("image"), kestrel::Error);
+}
+
+TEST(Params, GetTypedAndUnknown) {
+  kestrel::Params p("slice", json{{"low", 7}, {"gain", 2.5}, {"out", "/tmp/x"}});
+  EXPECT_EQ(p.get<int>("low"), 7);
+  EXPECT_DOUBLE_EQ(p.get<double>("gain"), 2.5);
+  EXPECT_EQ(p.get<std::filesystem::path>("out"), std::filesystem::path("/tmp/x"));
+  try {
+    p.get<int>("high");
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_EQ(std::string(e.what()), "node 'slice': no param 'high' is declared");
+    EXPECT_EQ(e.code(), kestrel::ErrorCode::kParam);
+  }
+}
+
+TEST(Histogram, QuantilesWithinBucketError) {
+  kestrel::Histogram h;
+  for (std::uint64_t v = 1; v <= 10000; ++v) h.record(v * 100);  // 100 ns .. 1 ms
+  EXPECT_EQ(h.count(), 10000u);
+  EXPECT_EQ(h.max(), 1000000u);
+  EXPECT_NEAR(h.quantile(0.5), 500000, 500000 * 0.125);
+  EXPECT_NEAR(h.quantile(0.99), 990000, 990000 * 0.125);
+  EXPECT_NEAR(h.mean(), 500050, 1);
+  kestrel::Histogram small;
+  small.record(3);
+  EXPECT_LE(small.quantile(0.5), 3.0);
+  EXPECT_GE(small.quantile(0.5), 3.0);
+}
+
+TEST(Context, PortsAreCheckedByNameAndType) {
+  auto spec = sample_spec();
+  kestrel::Context ctx("slice", spec);
+  using Access = kestrel::detail::ContextAccess;
+  auto img = std::make_shared<const kestrel::Image>();
+  Access::begin(ctx, kestrel::PacketHeader{5, 1234});
+  Access::input(ctx, 0) = kestrel::Packet{{5, 1234}, img, kestrel::intern_type_name("image")};
+  EXPECT_EQ(ctx.input<kestrel::Image>("image").get(), img.get());
+  try {
+    ctx.input<kestrel::Image>("imgae");
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_EQ(std::string(e.what()), "node 'slice': no input port 'imgae'");
+  }
+  try {
+    ctx.input<kestrel::Rois>("image");
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_EQ(std::string(e.what()), "node 'slice': input port 'image' carries another type than 'rois'");
+  }
+  EXPECT_THROW(ctx.forward("image", "rois"), kestrel::Error);  // image -> rois: type differs
+  ctx.forward("image", "image");
+  ctx.emit("rois", kestrel::Rois{{cv::Rect(1, 2, 3, 4)}, cv::Size(10, 10)});
+  auto& out = Access::emitted(ctx);
+  ASSERT_EQ(out.size(), 2u);
+  EXPECT_EQ(out[0].first, 0u);
+  EXPECT_EQ(out[0].second.payload.get(), img.get());  // forwarded, not copied
+  EXPECT_EQ(out[0].second.header.seq, 5u);
+  EXPECT_EQ(out[1].first, 1u);
+  EXPECT_EQ(out[1].second.header.capture_ns, 1234);
+  EXPECT_EQ(out[1].second.as<kestrel::Rois>()->boxes[0], cv::Rect(1, 2, 3, 4));
+  EXPECT_EQ(out[1].second.as<kestrel::Image>(), nullptr);
+}
+
+}  // namespace

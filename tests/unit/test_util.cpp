@@ -1,0 +1,56 @@
+#include "test_util.hpp"
+
+#include <sys/wait.h>
+
+#include <cstdio>
+
+namespace kestrel::test {
+
+std::shared_ptr<const Registry> registry() {
+  static std::shared_ptr<const Registry> r = [] {
+    auto reg = std::make_shared<Registry>();
+    reg->load(Registry::search_dirs({}));
+    return reg;
+  }();
+  return r;
+}
+
+GraphDecl parse(const std::string& text, const std::string& file) {
+  return parse_graph_text(text, file, std::string(KESTREL_SOURCE_DIR) + "/tests/graphs");
+}
+
+std::unique_ptr<Pipeline> load(const std::string& text, const std::vector<std::string>& sets) {
+  return Pipeline::from_decl(parse(text), registry(), sets);
+}
+
+std::string graph_error(const std::string& text, const std::vector<std::string>& sets) {
+  try {
+    GraphDecl g = parse(text);
+    apply_sets(g, sets);
+    validate(g, *registry());
+  } catch (const Error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+std::vector<std::uint64_t> Collector::seqs() {
+  std::lock_guard lock(mu);
+  std::vector<std::uint64_t> s;
+  for (const auto& p : packets) s.push_back(p.header.seq);
+  return s;
+}
+
+Command run_command(const std::string& command_line) {
+  Command c;
+  FILE* f = popen((command_line + " 2>&1").c_str(), "r");
+  if (!f) return c;
+  char buf[4096];
+  std::size_t n;
+  while ((n = fread(buf, 1, sizeof buf, f)) > 0) c.out.append(buf, n);
+  int st = pclose(f);
+  c.status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  return c;
+}
+
+}  // namespace kestrel::test

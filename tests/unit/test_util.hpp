@@ -1,0 +1,48 @@
+// Helpers shared by the unit tests.
+#pragma once
+
+#include <gmock/gmock.h>
+
+#include <kestrel/graph.hpp>
+#include <kestrel/pipeline.hpp>
+#include <kestrel/registry.hpp>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <vector>
+
+namespace kestrel::test {
+
+/// The registry over the build tree's plugins (test nodes included), loaded once.
+std::shared_ptr<const Registry> registry();
+
+/// Parses `text` as if it were the file `file` in tests/graphs.
+GraphDecl parse(const std::string& text, const std::string& file = "g.json");
+
+/// Loads a pipeline from graph text.
+std::unique_ptr<Pipeline> load(const std::string& text, const std::vector<std::string>& sets = {});
+
+/// The message of the GraphError (or Error) that validating `text` throws; "" if none.
+std::string graph_error(const std::string& text, const std::vector<std::string>& sets = {});
+
+/// Collects what a tap sees, safely from any thread.
+struct Collector {
+  std::mutex mu;
+  std::vector<Packet> packets;
+  TapFn fn() {
+    return [this](const Packet& p) {
+      std::lock_guard lock(mu);
+      packets.push_back(p);
+    };
+  }
+  std::vector<std::uint64_t> seqs();
+};
+
+/// Runs a command line, returns its exit status and what it printed on stdout and stderr.
+struct Command {
+  int status = -1;
+  std::string out;
+};
+Command run_command(const std::string& command_line);
+
+}  // namespace kestrel::test
