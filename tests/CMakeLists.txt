@@ -30,14 +30,28 @@ function(kestrel_unit_test name)
   target_link_libraries(${name} PRIVATE kestrel_core GTest::gmock GTest::gtest GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE ${KESTREL_TEST_DEFINES})
   add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node not_a_plugin kestrel)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS "${ARGN}")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS ${ARGV1})
 endfunction()
 include(GoogleTest)
 
-kestrel_unit_test(spec_test core)
-kestrel_unit_test(graph_test core)
-kestrel_unit_test(registry_test core)
-kestrel_unit_test(executor_test core executor)
-kestrel_unit_test(cli_test core)
+kestrel_unit_test(spec_test unit)
+kestrel_unit_test(graph_test unit)
+kestrel_unit_test(registry_test unit)
+kestrel_unit_test(executor_test executor)
+kestrel_unit_test(cli_test cli)
 
 add_subdirectory(bench)
+
+# Graph files against the committed schema, with ajv (installed by .ci/install-deps).
+set(KESTREL_AJV ${PROJECT_SOURCE_DIR}/build/tools/node_modules/.bin/ajv CACHE FILEPATH "ajv-cli")
+add_test(NAME Schema.GraphFilesValidate
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/graphs/check_schema.sh ${PROJECT_SOURCE_DIR} ${KESTREL_AJV})
+set_tests_properties(Schema.GraphFilesValidate PROPERTIES LABELS core)
+
+# Every shipped graph runs as it is.
+file(GLOB KESTREL_SHIPPED_GRAPHS ${PROJECT_SOURCE_DIR}/graphs/*.json)
+foreach(graph ${KESTREL_SHIPPED_GRAPHS})
+  get_filename_component(name ${graph} NAME_WE)
+  add_test(NAME Graphs.${name} COMMAND kestrel run ${graph} --log-level warn)
+  set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)
+endforeach()

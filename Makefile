@@ -1,0 +1,52 @@
+# Thin wrapper over CMake. `make demo` and `make test` set up a fresh Debian 12 machine
+# themselves (.ci/install-deps), build with -j2 and run.
+BUILD ?= build
+JOBS ?= 2
+CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=RelWithDebInfo
+
+.PHONY: all deps build demo test test-unit test-asan test-tsan bench install schema clean
+
+all: build
+
+deps:
+	bash .ci/install-deps
+
+build: deps
+	cmake -S . -B $(BUILD) $(CMAKE_FLAGS)
+	cmake --build $(BUILD) -j$(JOBS)
+
+demo: build
+	$(BUILD)/bin/kestrel run graphs/demo.json
+
+# Every test: the normal build, then the whole suite under ASan+UBSan, then the executor
+# tests under TSan.
+test: test-unit test-asan test-tsan
+
+test-unit: build
+	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)
+
+test-asan: deps
+	cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=Debug -DKESTREL_SANITIZE=address
+	cmake --build build-asan -j$(JOBS)
+	cd build-asan && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
+	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 ctest --output-on-failure -j$(JOBS)
+
+test-tsan: deps
+	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread
+	cmake --build build-tsan -j$(JOBS) --target executor_test
+	cd build-tsan && TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1 \
+	  ctest --output-on-failure -L executor
+
+bench: build
+	bash .ci/install-deps --bench
+	bash tests/bench/passthrough.sh $(BUILD)
+
+# Regenerates schemas/graph.schema.json from the node contracts (a test checks it).
+schema: build
+	$(BUILD)/bin/kestrel schema > schemas/graph.schema.json
+
+install: build
+	cmake --install $(BUILD) --prefix $(or $(PREFIX),/usr/local)
+
+clean:
+	rm -rf $(BUILD) build-asan build-tsan

@@ -1,0 +1,71 @@
+// Pass-through chain under a Kestrel executor: source -> K x test_pass -> sink, carrying one
+// shared 640x480x3 frame. Prints one line of figures for tests/bench/passthrough.sh.
+//
+//   chain_bench --executor sequential|pipelined --k K --frames N [--latency]
+//
+// Throughput: unpaced, ns per hop = run wall time / (N * (K + 1)), K + 1 edges a frame.
+// Latency (--latency): source paced at 1 kHz, one frame in flight; capture-to-last-stage
+// latency p50/p99 divided by the K + 1 thread handoffs of the pipelined executor.
+#include <cstdio>
+#include <cstring>
+#include <kestrel/clock.hpp>
+#include <kestrel/pipeline.hpp>
+#include <kestrel/stats.hpp>
+#include <string>
+
+int main(int argc, char** argv) {
+  std::string executor = "sequential";
+  int k = 1;
+  long frames = 100000;
+  bool latency = false;
+  for (int i = 1; i < argc; ++i) {
+    std::string a = argv[i];
+    if (a == "--executor" && i + 1 < argc) executor = argv[++i];
+    else if (a == "--k" && i + 1 < argc) k = std::atoi(argv[++i]);
+    else if (a == "--frames" && i + 1 < argc) frames = std::atol(argv[++i]);
+    else if (a == "--latency") latency = true;
+    else {
+      std::fprintf(stderr, "usage: chain_bench --executor E --k K --frames N [--latency]\n");
+      return 2;
+    }
+  }
+  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "max_fps": )" +
+                  (latency ? "1000" : "0") + R"(}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": )" + std::to_string(frames) + "}}";
+  std::string prev = "src";
+  // The last pass-through stands for the sink, so that the tap sees every hop.
+  for (int i = 1; i <= k + 1; ++i) {
+    std::string id = "p" + std::to_string(i);
+    g += R"(, {"id": ")" + id + R"(", "type": "test_pass", "inputs": {"image": ")" + prev + R"(.image"}})";
+    prev = id;
+  }
+  g += "]}";
+  try {
+    auto registry = std::make_shared<kestrel::Registry>();
+    registry->load(kestrel::Registry::search_dirs({}));
+    auto p = kestrel::Pipeline::from_decl(kestrel::parse_graph_text(g, "chain", "."), registry);
+    kestrel::Histogram lat;
+    if (latency) {
+      p->tap(prev + ".image", [&](const kestrel::Packet& pk) {
+        lat.record(static_cast<std::uint64_t>(kestrel::now_ns() - pk.header.capture_ns));
+      });
+    }
+    kestrel::RunResult r = p->run();
+    if (!r.ok) {
+      std::fprintf(stderr, "%s\n", r.error.c_str());
+      return 1;
+    }
+    const double hops = k + 1;
+    if (latency) {
+      std::printf("latency executor=%s k=%d frames=%ld p50_ns_per_hop=%.0f p99_ns_per_hop=%.0f\n",
+                  executor.c_str(), k, frames, lat.quantile(0.5) / hops, lat.quantile(0.99) / hops);
+    } else {
+      std::printf("throughput executor=%s k=%d frames=%ld ns_per_hop=%.1f\n", executor.c_str(), k,
+                  frames, double(r.wall_ns) / (double(frames) * hops));
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "chain_bench: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

@@ -1,0 +1,102 @@
+// The unit costs the executors are built from, measured on this machine.
+#include <benchmark/benchmark.h>
+#include <time.h>
+
+#include <atomic>
+#include <kestrel/clock.hpp>
+#include <kestrel/packet.hpp>
+#include <kestrel/stats.hpp>
+#include <memory>
+#include <thread>
+
+namespace {
+
+void SteadyClockRead(benchmark::State& s) {
+  for (auto _ : s) benchmark::DoNotOptimize(kestrel::now_ns());
+}
+BENCHMARK(SteadyClockRead);
+
+void ThreadCpuClockRead(benchmark::State& s) {
+  timespec ts;
+  for (auto _ : s) {
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    benchmark::DoNotOptimize(ts);
+  }
+}
+BENCHMARK(ThreadCpuClockRead);
+
+void SharedPtrCopy(benchmark::State& s) {
+  auto p = std::make_shared<int>(1);
+  for (auto _ : s) {
+    std::shared_ptr<int> q = p;
+    benchmark::DoNotOptimize(q);
+  }
+}
+BENCHMARK(SharedPtrCopy);
+
+void HistogramRecord(benchmark::State& s) {
+  kestrel::Histogram h;
+  std::uint64_t v = 1234;
+  for (auto _ : s) {
+    h.record(v);
+    v = v * 1103515245 + 12345;
+    v &= 0xfffff;
+  }
+  benchmark::DoNotOptimize(h.count());
+}
+BENCHMARK(HistogramRecord);
+
+// A spinning handoff between two threads: one round trip per iteration.
+void SpinPingPong(benchmark::State& s) {
+  std::atomic<std::uint64_t> ping{0}, pong{0};
+  std::atomic<bool> done{false};
+  std::thread t([&] {
+    std::uint64_t seen = 0;
+    while (!done.load(std::memory_order_relaxed)) {
+      std::uint64_t v = ping.load(std::memory_order_acquire);
+      if (v != seen) {
+        seen = v;
+        pong.store(v, std::memory_order_release);
+      }
+    }
+  });
+  std::uint64_t i = 0;
+  for (auto _ : s) {
+    ping.store(++i, std::memory_order_release);
+    while (pong.load(std::memory_order_acquire) != i) {
+    }
+  }
+  done = true;
+  t.join();
+}
+BENCHMARK(SpinPingPong)->UseRealTime();
+
+// A futex handoff (std::atomic wait/notify): one round trip per iteration.
+void FutexPingPong(benchmark::State& s) {
+  std::atomic<std::uint32_t> ping{0}, pong{0};
+  std::atomic<bool> done{false};
+  std::thread t([&] {
+    std::uint32_t seen = 0;
+    for (;;) {
+      ping.wait(seen);
+      seen = ping.load();
+      if (done.load()) break;
+      pong.store(seen);
+      pong.notify_one();
+    }
+  });
+  std::uint32_t i = 0;
+  for (auto _ : s) {
+    ping.store(++i);
+    ping.notify_one();
+    std::uint32_t v;
+    while ((v = pong.load()) != i) pong.wait(v);
+  }
+  done = true;
+  ping.store(++i);
+  ping.notify_one();
+  t.join();
+}
+BENCHMARK(FutexPingPong)->UseRealTime();
+
+}  // namespace
