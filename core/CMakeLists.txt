@@ -1,5 +1,6 @@
 add_library(kestrel_core SHARED
   src/context.cpp
+  src/cycle_clock.cpp
   src/error.cpp
   src/graph.cpp
   src/node.cpp

@@ -34,29 +34,6 @@ void Context::fail_port(const char* what, std::string_view port, std::string_vie
   throw Error(ErrorCode::kNode, msg);
 }
 
-std::size_t Context::find_input(std::string_view port) const {
-  for (std::size_t i = 0; i < inputs_.size(); ++i) {
-    if (inputs_[i].name == port) return i;
-  }
-  fail_port("input", port, {});
-}
-
-std::size_t Context::input_index(std::string_view port, std::string_view type) const {
-  std::size_t i = find_input(port);
-  if (inputs_[i].type != type) fail_port("input", port, type);
-  return i;
-}
-
-std::size_t Context::output_index(std::string_view port, std::string_view type) const {
-  for (std::size_t i = 0; i < outputs_.size(); ++i) {
-    if (outputs_[i].name == port) {
-      if (outputs_[i].type != type) fail_port("output", port, type);
-      return i;
-    }
-  }
-  fail_port("output", port, {});
-}
-
 const Packet& Context::packet(std::string_view port) const {
   return inputs_[find_input(port)].packet;
 }
@@ -65,25 +42,9 @@ bool Context::has(std::string_view port) const {
   return static_cast<bool>(inputs_[find_input(port)].packet);
 }
 
-void Context::emit_payload(std::size_t port, std::shared_ptr<const void> payload) {
-  if (!payload) {
-    throw Error(ErrorCode::kNode,
-                "node '" + node_id_ + "': emitted a null payload on '" + outputs_[port].name + "'");
-  }
-  emitted_.emplace_back(static_cast<std::uint32_t>(port),
-                        Packet{header_, std::move(payload), outputs_[port].type});
-}
-
-void Context::forward(std::string_view in, std::string_view out) {
-  std::size_t i = find_input(in);
-  std::size_t o = output_index(out, inputs_[i].type);
-  Packet& p = inputs_[i].packet;
-  if (!p) {
-    throw Error(ErrorCode::kNode, "node '" + node_id_ + "': forward from empty input '" +
-                                      std::string(in) + "'");
-  }
-  p.type = outputs_[o].type;
-  emitted_.emplace_back(static_cast<std::uint32_t>(o), std::move(p));
+void Context::fail_empty(std::string_view port) const {
+  throw Error(ErrorCode::kNode, "node '" + node_id_ + "': nothing to emit or forward on '" +
+                                    std::string(port) + "' (empty payload or unset input)");
 }
 
 }  // namespace kestrel

@@ -10,6 +10,9 @@ struct ContextAccess {
   static std::size_t input_count(const Context& c) { return c.inputs_.size(); }
   static std::vector<std::pair<std::uint32_t, Packet>>& emitted(Context& c) { return c.emitted_; }
   static void begin(Context& c, const PacketHeader& h) { c.header_ = h; }
+  static void set_connected(Context& c, std::size_t output, bool on) {
+    c.outputs_[output].connected = on;
+  }
   static void clear_inputs(Context& c) {
     for (auto& s : c.inputs_) s.packet = Packet{};
   }

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <map>
 
+#include "cycle_clock.hpp"
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
 #include "runtime.hpp"
@@ -155,6 +156,12 @@ RunResult Pipeline::run(const RunOptions& options) {
   if (kind != "sequential" && kind != "pipelined") {
     throw Error(ErrorCode::kUsage, "unknown executor '" + kind + "' (sequential or pipelined)");
   }
+  for (auto& n : im.graph.nodes) {
+    for (std::size_t o = 0; o < n.out_edges.size(); ++o) {
+      detail::ContextAccess::set_connected(*n.ctx, o, !n.out_edges[o].empty() || !n.taps[o].empty());
+    }
+  }
+  detail::CycleClock::calibrate();
   RunResult r;
   if (detail::start_nodes(im.graph, im.control)) {
     r = kind == "pipelined" ? detail::run_pipelined(im.graph, im.control, options)

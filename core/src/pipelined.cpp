@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <thread>
 
+#include "cycle_clock.hpp"
 #include "kestrel/clock.hpp"
 #include "runtime.hpp"
 
@@ -41,12 +42,18 @@ class Doorbell {
   template <class Ready>
   void wait(Ready ready, std::int64_t spin_ns) {
     if (spin_ns > 0) {
-      std::int64_t until = now_ns() + spin_ns;
-      for (int i = 0;; ++i) {
+      // A short pause-spin catches a handoff already under way; then yield, so that with
+      // more workers than cores the thread about to produce gets this core, until the
+      // spin budget is spent and the worker sleeps.
+      for (int i = 0; i < 64; ++i) {
         if (ready()) return;
         KESTREL_CPU_RELAX();
-        if ((i & 63) == 63 && now_ns() > until) break;
       }
+      std::int64_t until = now_ns() + spin_ns;
+      do {
+        if (ready()) return;
+        std::this_thread::yield();
+      } while (now_ns() < until);
     }
     for (;;) {
       std::uint32_t e = epoch_.load(std::memory_order_seq_cst);
@@ -115,6 +122,10 @@ class EdgeQueue {
   bool empty() const {
     return head_.load(std::memory_order_seq_cst) == tail_.load(std::memory_order_seq_cst);
   }
+  std::uint64_t size() const {
+    return tail_.load(std::memory_order_seq_cst) - head_.load(std::memory_order_seq_cst);
+  }
+  std::size_t capacity() const { return cap_; }
   bool full() const {
     return tail_.load(std::memory_order_seq_cst) - head_.load(std::memory_order_seq_cst) >= cap_;
   }
@@ -162,8 +173,11 @@ struct Worker {
 struct Queues {
   std::vector<std::unique_ptr<EdgeQueue>>& q;
   bool pop(std::size_t e, Packet& p) {
-    if (!q[e]->try_pop(p)) return false;
-    q[e]->producer->ring();  // it may be waiting for the space just freed
+    EdgeQueue& queue = *q[e];
+    if (!queue.try_pop(p)) return false;
+    // A producer waiting for space is woken once the queue is half empty, not at the first
+    // free slot: it then refills a batch instead of ping-ponging one packet per wake-up.
+    if (queue.size() <= queue.capacity() / 2) queue.producer->ring();
     return true;
   }
   bool finished(std::size_t e) const { return q[e]->closed() && q[e]->empty(); }
@@ -227,13 +241,13 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
         std::int64_t due = clock.take_due(now);
         if (due > now && !control.sleep_until(due)) break;
       }
-      std::int64_t t0 = now_ns();
-      ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, t0});
+      ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, now_ns()});
       refresh_latest(n, w.latest, qs);
       ++clock.ticks;
       ++n.stats.calls;
+      std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      n.stats.wall_ns.record(static_cast<std::uint64_t>(now_ns() - t0));
+      n.stats.wall_ns.record(CycleClock::to_ns(CycleClock::now() - t0));
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, emit);
       if (n.ctx->end_of_stream_requested()) break;
@@ -268,9 +282,9 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
         continue;
       }
       ++n.stats.calls;
-      std::int64_t t0 = now_ns();
+      std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      n.stats.wall_ns.record(static_cast<std::uint64_t>(now_ns() - t0));
+      n.stats.wall_ns.record(CycleClock::to_ns(CycleClock::now() - t0));
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, emit);
       else failed = n.on_error == OnError::kStop;

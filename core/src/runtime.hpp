@@ -93,7 +93,9 @@ void deliver(RtNode& n, Push&& push) {
   auto& emitted = ContextAccess::emitted(*n.ctx);
   for (auto& [port, packet] : emitted) {
     ++n.stats.packets_out;
-    for (auto& tap : n.taps[port]) tap(packet);
+    if (!n.taps[port].empty()) {
+      for (auto& tap : n.taps[port]) tap(packet);
+    }
     const auto& edges = n.out_edges[port];
     for (std::size_t k = 0; k < edges.size(); ++k) {
       if (k + 1 < edges.size()) push(edges[k], Packet(packet));
@@ -110,6 +112,15 @@ enum class SetState { kReady, kWaiting, kExhausted };
 /// their newest value. `q` provides pop(edge, Packet&) and finished(edge).
 template <class Queues>
 SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& latest, Queues& q) {
+  if (n.match_inputs.size() == 1 && n.latest_inputs.empty()) {  // the common case, direct
+    std::size_t i = n.match_inputs.front();
+    auto e = static_cast<std::size_t>(n.input_edge[i]);
+    Packet& slot = ContextAccess::input(*n.ctx, i);
+    if (!q.pop(e, slot)) return q.finished(e) ? SetState::kExhausted : SetState::kWaiting;
+    ++n.stats.inputs[i].received;
+    ContextAccess::begin(*n.ctx, slot.header);
+    return SetState::kReady;
+  }
   for (;;) {
     for (std::size_t i : n.match_inputs) {
       if (staged[i]) continue;

@@ -2,6 +2,7 @@
 // of the graph before the next. Deterministic; the reference for tests and single-core boards.
 #include <algorithm>
 
+#include "cycle_clock.hpp"
 #include "kestrel/clock.hpp"
 #include "runtime.hpp"
 
@@ -97,7 +98,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
 
   // Runs every downstream node while it has complete input sets. One clock read per call:
   // a node's end is the next one's start.
-  auto run_downstream = [&](std::int64_t t_prev) {
+  auto run_downstream = [&](std::uint64_t t_prev) {
     for (std::size_t i : downstream) {
       RtNode& n = g.nodes[i];
       for (;;) {
@@ -112,8 +113,8 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
         }
         ++n.stats.calls;
         bool ok = call_process(n, control);
-        std::int64_t t = now_ns();
-        n.stats.wall_ns.record(static_cast<std::uint64_t>(t - t_prev));
+        std::uint64_t t = CycleClock::now();
+        n.stats.wall_ns.record(CycleClock::to_ns(t - t_prev));
         t_prev = t;
         ContextAccess::clear_inputs(*n.ctx);
         if (ok) deliver(n, push);
@@ -132,21 +133,24 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     std::int64_t now = now_ns();
     if (control.stopping() || clock.limits_reached(now)) {
       close_source(k);
-      run_downstream(now_ns());
+      run_downstream(CycleClock::now());
       continue;
     }
     if (clock.period_ns > 0) {
       std::int64_t due = clock.take_due(now);
-      if (due > now && !control.sleep_until(due)) continue;
+      if (due > now) {
+        if (!control.sleep_until(due)) continue;
+        now = now_ns();
+      }
     }
-    std::int64_t t0 = now_ns();
-    ContextAccess::begin(*src.ctx, PacketHeader{clock.ticks, t0});
+    ContextAccess::begin(*src.ctx, PacketHeader{clock.ticks, now});
     refresh_latest(src, latest[sources[k]], queues);
     ++clock.ticks;
     ++src.stats.calls;
+    std::uint64_t t0 = CycleClock::now();
     bool ok = call_process(src, control);
-    std::int64_t t1 = now_ns();
-    src.stats.wall_ns.record(static_cast<std::uint64_t>(t1 - t0));
+    std::uint64_t t1 = CycleClock::now();
+    src.stats.wall_ns.record(CycleClock::to_ns(t1 - t0));
     ContextAccess::clear_inputs(*src.ctx);
     if (ok) deliver(src, push);
     if (src.ctx->end_of_stream_requested()) close_source(k);

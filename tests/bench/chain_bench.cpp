@@ -2,6 +2,7 @@
 // shared 640x480x3 frame. Prints one line of figures for tests/bench/passthrough.sh.
 //
 //   chain_bench --executor sequential|pipelined --k K --frames N [--latency]
+//               [--spin-us US] [--queue CAPACITY]
 //
 // Throughput: unpaced, ns per hop = run wall time / (N * (K + 1)), K + 1 edges a frame.
 // Latency (--latency): source paced at 1 kHz, one frame in flight; capture-to-last-stage
@@ -18,25 +19,29 @@ int main(int argc, char** argv) {
   int k = 1;
   long frames = 100000;
   bool latency = false;
+  std::string spin = "20", queue = "16";
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     if (a == "--executor" && i + 1 < argc) executor = argv[++i];
     else if (a == "--k" && i + 1 < argc) k = std::atoi(argv[++i]);
     else if (a == "--frames" && i + 1 < argc) frames = std::atol(argv[++i]);
     else if (a == "--latency") latency = true;
+    else if (a == "--spin-us" && i + 1 < argc) spin = argv[++i];
+    else if (a == "--queue" && i + 1 < argc) queue = argv[++i];
     else {
       std::fprintf(stderr, "usage: chain_bench --executor E --k K --frames N [--latency]\n");
       return 2;
     }
   }
-  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "max_fps": )" +
-                  (latency ? "1000" : "0") + R"(}, "nodes": [
+  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "spin_us": )" + spin +
+                  R"(, "max_fps": )" + (latency ? "1000" : "0") + R"(}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": )" + std::to_string(frames) + "}}";
   std::string prev = "src";
   // The last pass-through stands for the sink, so that the tap sees every hop.
   for (int i = 1; i <= k + 1; ++i) {
     std::string id = "p" + std::to_string(i);
-    g += R"(, {"id": ")" + id + R"(", "type": "test_pass", "inputs": {"image": ")" + prev + R"(.image"}})";
+    g += R"(, {"id": ")" + id + R"(", "type": "test_pass", "inputs": {"image": {"from": ")" + prev +
+         R"(.image", "queue": )" + queue + "}}}";
     prev = id;
   }
   g += "]}";

@@ -3,7 +3,8 @@
 #   source -> K pass-through nodes -> sink, K = 1 and 10, a shared 640x480x3 frame,
 #   Kestrel sequential and pipelined; GStreamer `fakesrc ! identity xK ! fakesink` and the
 #   threaded `fakesrc ! (queue ! identity) xK ! fakesink`.
-# Prints ns per hop for each and the ratios against the targets. Builds nothing: it uses the
+# Prints ns per hop for each and the ratios against the targets. GStreamer's queue holds 200
+# buffers by default; the Kestrel pipelined chain runs with 64 and with its default 16. Builds nothing: it uses the
 # build tree given as $1 (default: build). Installs gstreamer1.0-tools if it is missing.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
@@ -42,10 +43,11 @@ gst_latency() {  # k
     awk -v k="$k" '{a[NR]=$1} END {printf "%d %d\n", a[int(NR*0.5)]/k, a[int(NR*0.99)]/k}'
 }
 
-ours() {  # executor k frames -> ns per hop, median of 3
+ours() {  # executor k frames [queue] -> ns per hop, median of 3
   local runs=()
   for _ in 1 2 3; do
-    runs+=("$("$bench" --executor "$1" --k "$2" --frames "$3" | sed -E 's/.*ns_per_hop=([0-9.]+).*/\1/')")
+    runs+=("$("$bench" --executor "$1" --k "$2" --frames "$3" --queue "${4:-16}" |
+      sed -E 's/.*ns_per_hop=([0-9.]+).*/\1/')")
   done
   printf '%s\n' "${runs[@]}" | median
 }
@@ -55,14 +57,16 @@ printf '\n%-34s %12s %12s\n' "throughput, ns per hop" "K=1" "K=10"
 declare -A t
 for k in 1 10; do
   t[seq,$k]=$(ours sequential $k 300000)
-  t[pipe,$k]=$(ours pipelined $k 100000)
+  t[pipe,$k]=$(ours pipelined $k 100000 64)
+  t[pipe16,$k]=$(ours pipelined $k 100000 16)
   t[gid,$k]=$(gst_throughput $k 0 200000)
   t[gq,$k]=$(gst_throughput $k 1 50000)
 done
 printf '%-34s %12s %12s\n' "kestrel sequential" "${t[seq,1]}" "${t[seq,10]}"
 printf '%-34s %12s %12s\n' "gstreamer identity chain" "${t[gid,1]}" "${t[gid,10]}"
-printf '%-34s %12s %12s\n' "kestrel pipelined" "${t[pipe,1]}" "${t[pipe,10]}"
-printf '%-34s %12s %12s\n' "gstreamer queue chain" "${t[gq,1]}" "${t[gq,10]}"
+printf '%-34s %12s %12s\n' "kestrel pipelined, queue 64" "${t[pipe,1]}" "${t[pipe,10]}"
+printf '%-34s %12s %12s\n' "kestrel pipelined, queue 16" "${t[pipe16,1]}" "${t[pipe16,10]}"
+printf '%-34s %12s %12s\n' "gstreamer queue chain (200 deep)" "${t[gq,1]}" "${t[gq,10]}"
 
 printf '\n%-34s %12s %12s\n' "latency at 1 kHz, ns per hop" "p50" "p99"
 for k in 1 10; do
@@ -77,7 +81,8 @@ ratio() { awk -v a="$1" -v b="$2" 'BEGIN {printf "%.2f", a / b}'; }
 echo
 echo "targets (K=1 / K=10):"
 echo "  sequential ns per hop <= 60 (issue bar 100):      ${t[seq,1]} / ${t[seq,10]}"
-echo "  pipelined throughput vs gst queue, >= 3x:         $(ratio "${t[gq,1]}" "${t[pipe,1]}")x / $(ratio "${t[gq,10]}" "${t[pipe,10]}")x"
+echo "  pipelined throughput vs gst queue, >= 3x:         $(ratio "${t[gq,1]}" "${t[pipe,1]}")x / $(ratio "${t[gq,10]}" "${t[pipe,10]}")x (queue 64)"
+echo "                                                    $(ratio "${t[gq,1]}" "${t[pipe16,1]}")x / $(ratio "${t[gq,10]}" "${t[pipe16,10]}")x (queue 16, the default)"
 echo "  pipelined p50 latency / gst queue p50, <= 0.5:    $(ratio "${t[lp50,1]}" "${t[gp50,1]}") / $(ratio "${t[lp50,10]}" "${t[gp50,10]}")"
 echo "  pipelined p99 / p50, <= 5:                        $(ratio "${t[lp99,1]}" "${t[lp50,1]}") / $(ratio "${t[lp99,10]}" "${t[lp50,10]}")"
 echo "  sequential vs gst identity chain:                 $(ratio "${t[seq,1]}" "${t[gid,1]}")x / $(ratio "${t[seq,10]}" "${t[gid,10]}")x"

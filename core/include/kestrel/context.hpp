@@ -51,7 +51,16 @@ class KESTREL_API Context {
     emit(port, std::shared_ptr<const V>(std::make_shared<V>(std::forward<T>(value))));
   }
   /// Passes the packet on input `in` to output `out` unchanged (no copy, header kept).
-  void forward(std::string_view in, std::string_view out);
+  void forward(std::string_view in, std::string_view out) {
+    std::size_t i = find_input(in);
+    std::size_t o = output_index(out, inputs_[i].type);
+    Packet& p = inputs_[i].packet;
+    if (!p) fail_empty(in);
+    emitted_.emplace_back(static_cast<std::uint32_t>(o), std::move(p));
+  }
+  /// Whether anything consumes output `port` (an edge or a tap): a node may skip the work
+  /// of a payload nobody reads.
+  bool connected(std::string_view port) const { return outputs_[find_output(port)].connected; }
 
   /// Header of the packet being processed: for a source, the tick's; otherwise the input set's.
   const PacketHeader& header() const { return header_; }
@@ -73,12 +82,47 @@ class KESTREL_API Context {
   struct OutputSlot {
     std::string name;
     std::string_view type;
+    bool connected = false;
   };
 
-  std::size_t input_index(std::string_view port, std::string_view type) const;
-  std::size_t output_index(std::string_view port, std::string_view type) const;
-  std::size_t find_input(std::string_view port) const;
-  void emit_payload(std::size_t port, std::shared_ptr<const void> payload);
+  // Port names are short and usually string literals; types are interned. A plain loop
+  // beats a call to memcmp at these lengths, and this runs on every call of every node.
+  static bool same(std::string_view a, std::string_view b) {
+    if (a.size() != b.size()) return false;
+    if (a.data() == b.data()) return true;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      if (a[i] != b[i]) return false;
+    }
+    return true;
+  }
+  std::size_t find_input(std::string_view port) const {
+    for (std::size_t i = 0; i < inputs_.size(); ++i) {
+      if (same(inputs_[i].name, port)) return i;
+    }
+    fail_port("input", port, {});
+  }
+  std::size_t find_output(std::string_view port) const {
+    for (std::size_t i = 0; i < outputs_.size(); ++i) {
+      if (same(outputs_[i].name, port)) return i;
+    }
+    fail_port("output", port, {});
+  }
+  std::size_t input_index(std::string_view port, std::string_view type) const {
+    std::size_t i = find_input(port);
+    if (!same(inputs_[i].type, type)) fail_port("input", port, type);
+    return i;
+  }
+  std::size_t output_index(std::string_view port, std::string_view type) const {
+    std::size_t i = find_output(port);
+    if (!same(outputs_[i].type, type)) fail_port("output", port, type);
+    return i;
+  }
+  void emit_payload(std::size_t port, std::shared_ptr<const void> payload) {
+    if (!payload) fail_empty(outputs_[port].name);
+    emitted_.emplace_back(static_cast<std::uint32_t>(port),
+                          Packet{header_, std::move(payload), outputs_[port].type});
+  }
+  [[noreturn]] void fail_empty(std::string_view port) const;
   [[noreturn]] void fail_port(const char* what, std::string_view port,
                               std::string_view type) const;
 

@@ -28,7 +28,7 @@ class TestCounter final : public kestrel::Node {
     if (count_ > 0 && seq >= count_) return ctx.end_of_stream();
     auto fb = ctx.input<kestrel_test::Value>("feedback");
     ctx.emit("image", frame_);
-    ctx.emit("value", kestrel_test::Value{seq + (fb ? fb->v : 0)});
+    if (ctx.connected("value")) ctx.emit("value", kestrel_test::Value{seq + (fb ? fb->v : 0)});
   }
 
  private:
