@@ -55,3 +55,8 @@ foreach(graph ${KESTREL_SHIPPED_GRAPHS})
   add_test(NAME Graphs.${name} COMMAND kestrel run ${graph} --log-level warn)
   set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)
 endforeach()
+
+# cmake --install into a fresh prefix gives a runner that works on its own.
+add_test(NAME Install.RunnerWorksFromPrefix
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/check_install.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+set_tests_properties(Install.RunnerWorksFromPrefix PROPERTIES LABELS install)

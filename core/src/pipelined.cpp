@@ -33,6 +33,7 @@ namespace {
 // the condition", so a wake-up is never lost.
 class Doorbell {
  public:
+  static constexpr int kMinYields = 64;
   void ring() {
     if (sleeping_.load(std::memory_order_seq_cst)) {
       epoch_.fetch_add(1, std::memory_order_seq_cst);
@@ -49,11 +50,15 @@ class Doorbell {
         if (ready()) return;
         KESTREL_CPU_RELAX();
       }
+      // The budget counts yields as well as time: with more workers than cores a yield
+      // lasts as long as the others run, and a worker that slept after a few of them would
+      // need a futex wake-up (microseconds) for its next packet.
       std::int64_t until = now_ns() + spin_ns;
-      do {
+      for (int yields = 0;; ++yields) {
         if (ready()) return;
         std::this_thread::yield();
-      } while (now_ns() < until);
+        if (yields >= kMinYields && now_ns() >= until) break;
+      }
     }
     for (;;) {
       std::uint32_t e = epoch_.load(std::memory_order_seq_cst);

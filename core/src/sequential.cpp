@@ -70,11 +70,13 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     staged[i].resize(g.nodes[i].input_edge.size());
     latest[i].resize(g.nodes[i].input_edge.size());
   }
+  std::vector<InputStats*> edge_stats;
+  for (const auto& e : g.edges) edge_stats.push_back(&g.nodes[e.to].stats.inputs[e.to_port]);
   auto push = [&](std::size_t e, Packet&& p) {
-    const RtEdge& edge = g.edges[e];
-    InputStats& in = g.nodes[edge.to].stats.inputs[edge.to_port];
-    in.dropped += static_cast<std::uint64_t>(queues.q[e].push(std::move(p)));
-    in.max_depth = std::max<std::uint64_t>(in.max_depth, queues.q[e].size());
+    InputStats& in = *edge_stats[e];
+    LocalQueue& q = queues.q[e];
+    in.dropped += static_cast<std::uint64_t>(q.push(std::move(p)));
+    if (q.size() > in.max_depth) in.max_depth = q.size();
   };
 
   std::vector<std::size_t> sources, downstream;

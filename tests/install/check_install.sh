@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Installs the build tree into a fresh prefix and checks that the installed runner works on
+# its own: it runs from the prefix, finds libkestrel through its rpath, reports its version,
+# and loads plugins from a --plugin-path.
+set -euo pipefail
+build=$1
+root=$2
+prefix=$(mktemp -d)
+trap 'rm -rf "$prefix"' EXIT
+cmake --install "$build" --prefix "$prefix" >/dev/null
+for f in bin/kestrel include/kestrel/plugin.hpp lib/cmake/Kestrel/KestrelConfig.cmake \
+         lib/cmake/Kestrel/KestrelConfigVersion.cmake lib/cmake/Kestrel/KestrelPlugin.cmake; do
+  [[ -e "$prefix/$f" ]] || { echo "FAIL: $f was not installed"; exit 1; }
+done
+ls "$prefix"/lib/libkestrel.so* >/dev/null
+"$prefix/bin/kestrel" --version | grep -q "kestrel 0.1.0 (plugin ABI 1)"
+# The test nodes are not installed, so validating a test graph needs their folder.
+if "$prefix/bin/kestrel" validate "$root/tests/graphs/chain.json" 2>/dev/null; then
+  echo "FAIL: the installed runner found test nodes it should not have"; exit 1
+fi
+"$prefix/bin/kestrel" run "$root/tests/graphs/chain.json" --log-level warn \
+  --plugin-path "$build/lib/kestrel/plugins" | grep -qE "^out +test_sink +50 "
+echo "install ok: $prefix"
