@@ -50,7 +50,7 @@ TEST(Cli, RunPrintsSummaryAndHonoursSet) {
   auto c = kestrel_cmd("run " + kGraphs + "chain.json --set src.count=7 --log-level warn");
   EXPECT_EQ(c.status, 0) << c.out;
   EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nout\s+test_sink\s+7\s+0\s+0\s+0\s)"))) << c.out;
-  EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nsrc\s+test_counter\s+8\s+14\s)"))) << c.out;
+  EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nsrc\s+test_counter\s+8\s+7\s)"))) << c.out;
   EXPECT_THAT(c.out, HasSubstr("executor sequential"));
 }
 
