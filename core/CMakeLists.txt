@@ -3,11 +3,15 @@ add_library(kestrel_core SHARED
   src/cycle_clock.cpp
   src/error.cpp
   src/graph.cpp
+  src/memory.cpp
+  src/monitor.cpp
   src/node.cpp
   src/params.cpp
   src/pipeline.cpp
   src/pipelined.cpp
   src/registry.cpp
+  src/report.cpp
+  src/report_html.cpp
   src/runtime.cpp
   src/schema.cpp
   src/sequential.cpp
@@ -28,6 +32,10 @@ target_compile_features(kestrel_core PUBLIC cxx_std_20)
 target_compile_definitions(kestrel_core
   PUBLIC BOOST_DLL_USE_STD_FS
   PRIVATE KESTREL_INSTALL_PLUGIN_DIR="${CMAKE_INSTALL_PREFIX}/${KESTREL_PLUGIN_SUBDIR}")
+if(KESTREL_SANITIZE)
+  # The sanitizer runtime owns operator new; memory attribution is then reported as off.
+  target_compile_definitions(kestrel_core PRIVATE KESTREL_NO_ALLOC_HOOKS)
+endif()
 target_link_libraries(kestrel_core
   PUBLIC opencv_core Eigen3::Eigen nlohmann_json::nlohmann_json Boost::headers Threads::Threads
   PRIVATE spdlog::spdlog ${CMAKE_DL_LIBS})

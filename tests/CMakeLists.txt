@@ -3,6 +3,8 @@ find_package(GTest REQUIRED)
 # Test-only nodes, loaded exactly as users' plugins are (not installed).
 kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
   plugins/testnodes/test_add.cpp
+  plugins/testnodes/test_alloc.cpp
+  plugins/testnodes/test_hold.cpp
   plugins/testnodes/test_counter.cpp
   plugins/testnodes/test_pass.cpp
   plugins/testnodes/test_scale.cpp
@@ -39,6 +41,7 @@ kestrel_unit_test(graph_test unit)
 kestrel_unit_test(registry_test unit)
 kestrel_unit_test(executor_test executor)
 kestrel_unit_test(cli_test cli)
+kestrel_unit_test(accounting_test accounting)
 
 add_subdirectory(bench)
 
@@ -60,3 +63,8 @@ endforeach()
 add_test(NAME Install.RunnerWorksFromPrefix
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/check_install.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
 set_tests_properties(Install.RunnerWorksFromPrefix PROPERTIES LABELS install)
+
+# --report against schemas/report.schema.json, and the HTML page in headless Chromium.
+add_test(NAME Report.SchemaAndBrowser
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/graphs/check_report.sh ${PROJECT_SOURCE_DIR} $<TARGET_FILE:kestrel> ${KESTREL_AJV})
+set_tests_properties(Report.SchemaAndBrowser PROPERTIES LABELS report SKIP_REGULAR_EXPRESSION "SKIP browser check")

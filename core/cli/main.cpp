@@ -8,6 +8,8 @@
 #include <kestrel/graph.hpp>
 #include <kestrel/pipeline.hpp>
 #include <kestrel/registry.hpp>
+#include <kestrel/report.hpp>
+#include <fstream>
 #include <map>
 #include <optional>
 #include <spdlog/sinks/basic_file_sink.h>
@@ -29,6 +31,7 @@ Commands:
   plugins         list every node type with its ports and params
   schema          print the JSON Schema for graph files
   dot GRAPH       print the wired graph as Graphviz DOT
+  report RUN.json --html OUT.html   make the HTML page from a saved run report
   help            this text
 
 Common options:
@@ -47,6 +50,11 @@ const std::map<std::string, std::string> kCommandHelp = {
   --frames N               stop each source after N ticks
   --duration SECONDS       stop sources after this long
   --executor KIND          sequential or pipelined (overrides the graph file)
+  --stats-interval SECONDS time-series sample and log line period (default 5; 0: none)
+  --report FILE            write the run report (schemas/report.schema.json)
+  --trace FILE             write every node call as a Chrome trace (opens in Perfetto)
+  --html FILE              write a self-contained HTML page with plots over time
+  --no-accounting          skip per-node CPU, memory and latency (for overhead benchmarks)
   --plugin-path DIR, --log-level LEVEL, --log-file PATH
 Prints a per-node summary at the end. SIGINT or SIGTERM stops the sources; queued packets
 drain and every node is closed. Exit status: 0 ok, 1 run failed, 2 invalid graph or usage.
@@ -64,6 +72,9 @@ range and doc. --json prints the same as JSON.
 Prints the JSON Schema (draft-07) for graph files, with a branch per node type so that an
 editor completes and checks params. schemas/graph.schema.json is this output.
 )"},
+    {"report", R"(usage: kestrel report RUN.json --html OUT.html
+Makes the HTML page of `kestrel run --html` from a report saved with --report.
+)"},
     {"dot", R"(usage: kestrel dot GRAPH [--set NODE.PARAM=VALUE]... [--plugin-path DIR]
 Prints the validated graph as Graphviz DOT, port names and types on the edges; back edges
 are dashed. Render with `kestrel dot g.json | dot -Tsvg > g.svg`.
@@ -79,7 +90,9 @@ struct Args {
   std::vector<std::string> positional, sets, plugin_paths;
   std::optional<std::uint64_t> frames;
   std::optional<double> duration;
-  std::optional<std::string> executor, log_file;
+  std::optional<std::string> executor, log_file, report, trace, html;
+  double stats_interval = 5;
+  bool accounting = true;
   std::string log_level = "info";
   bool json = false, help = false;
 };
@@ -123,6 +136,14 @@ Args parse_args(int argc, char** argv) {
     else if (s == "--log-level") a.log_level = value();
     else if (s == "--log-file") a.log_file = value();
     else if (s == "--json") a.json = true;
+    else if (s == "--report") a.report = value();
+    else if (s == "--trace") a.trace = value();
+    else if (s == "--html") a.html = value();
+    else if (s == "--no-accounting") a.accounting = false;
+    else if (s == "--stats-interval") {
+      std::string v = value();
+      a.stats_interval = v == "0" ? 0 : parse_seconds(s, v);
+    }
     else if (s.rfind("--", 0) == 0) throw UsageError("unknown option '" + s + "'");
     else a.positional.push_back(s);
   }
@@ -152,17 +173,23 @@ std::shared_ptr<kestrel::Registry> load_registry(const Args& a) {
 }
 
 void print_summary(const kestrel::RunResult& r) {
-  std::printf("%-16s %-18s %9s %9s %8s %7s %10s %10s %10s\n", "node", "type", "calls", "out",
-              "dropped", "errors", "p50 us", "p99 us", "max us");
+  std::printf("%-16s %-18s %9s %9s %8s %7s %10s %10s %10s %7s %11s %11s\n", "node", "type", "calls",
+              "out", "dropped", "errors", "p50 us", "p99 us", "max us", "cpu %", "peak kB", "lat p50 ms");
   for (const auto& n : r.nodes) {
     std::uint64_t dropped = 0;
     for (const auto& in : n.inputs) dropped += in.dropped;
-    std::printf("%-16s %-18s %9llu %9llu %8llu %7llu %10.1f %10.1f %10.1f\n", n.id.c_str(),
-                n.type.c_str(), (unsigned long long)n.calls, (unsigned long long)n.packets_out,
-                (unsigned long long)dropped, (unsigned long long)n.errors,
-                n.wall_ns.quantile(0.5) / 1e3, n.wall_ns.quantile(0.99) / 1e3,
-                double(n.wall_ns.max()) / 1e3);
+    std::printf("%-16s %-18s %9llu %9llu %8llu %7llu %10.1f %10.1f %10.1f %7.1f %11.1f %11.3f\n",
+                n.id.c_str(), n.type.c_str(), (unsigned long long)n.calls,
+                (unsigned long long)n.packets_out, (unsigned long long)dropped,
+                (unsigned long long)n.errors, n.wall_ns.quantile(0.5) / 1e3,
+                n.wall_ns.quantile(0.99) / 1e3, double(n.wall_ns.max()) / 1e3, n.cpu_share * 100,
+                double(n.peak_live_bytes) / 1e3, n.latency_ns.quantile(0.5) / 1e6);
+    for (const auto& [k, v] : n.metrics) std::printf("  %s.%s = %s\n", n.id.c_str(), k.c_str(), v.dump().c_str());
   }
+  const auto& p = r.process;
+  std::printf("process: cpu %.1f%% of a core, fps %.1f", p.cpu_share * 100, p.achieved_fps);
+  if (p.target_fps > 0) std::printf(" (target %g)", p.target_fps);
+  std::printf(", rss %.1f MB (peak %.1f MB)\n", double(p.rss_bytes) / 1e6, double(p.peak_rss_bytes) / 1e6);
   std::printf("executor %s, wall %.3f s%s\n", r.executor.c_str(), double(r.wall_ns) / 1e9,
               r.stopped ? ", stopped by signal" : "");
 }
@@ -175,6 +202,9 @@ int cmd_run(const Args& a) {
   opts.executor = a.executor;
   opts.frames = a.frames;
   opts.duration_s = a.duration;
+  opts.stats_interval_s = a.stats_interval;
+  opts.accounting = a.accounting;
+  opts.trace = a.trace.has_value();
 
   // Signals are taken by one watcher thread (blocked everywhere else), which asks the
   // pipeline to stop: the run drains and the summary is still printed.
@@ -205,10 +235,29 @@ int cmd_run(const Args& a) {
   done = true;
   watcher.join();
   print_summary(r);
+  if (a.report || a.html) {
+    nlohmann::json report = kestrel::report_json(r, pipeline->decl());
+    if (a.report) kestrel::write_file(*a.report, report.dump(1) + "\n");
+    if (a.html) kestrel::write_file(*a.html, kestrel::report_html(report));
+  }
+  if (a.trace) kestrel::write_file(*a.trace, r.trace.dump() + "\n");
   if (!r.ok) {
     std::fprintf(stderr, "kestrel: run failed: %s\n", r.error.c_str());
     return kRunFailed;
   }
+  return kOk;
+}
+
+int cmd_report(const Args& a) {
+  if (a.positional.size() != 1 || !a.html) throw UsageError("report takes RUN.json and --html OUT.html");
+  std::ifstream in(a.positional[0]);
+  if (!in) throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot read '" + a.positional[0] + "'");
+  nlohmann::json report = nlohmann::json::parse(in, nullptr, false);
+  if (report.is_discarded() || !report.contains("nodes") || !report.contains("series")) {
+    throw kestrel::Error(kestrel::ErrorCode::kIo,
+                         "'" + a.positional[0] + "' is not a Kestrel run report (kestrel run --report)");
+  }
+  kestrel::write_file(*a.html, kestrel::report_html(report));
   return kOk;
 }
 
@@ -309,6 +358,7 @@ int main(int argc, char** argv) {
     if (args.command == "plugins") return cmd_plugins(args);
     if (args.command == "schema") return cmd_schema(args);
     if (args.command == "dot") return cmd_dot(args);
+    if (args.command == "report") return cmd_report(args);
   } catch (const UsageError& e) {
     std::fprintf(stderr, "kestrel: %s\n\n%s", e.what(), kUsage);
     return kBadInput;

@@ -42,6 +42,11 @@ bool Context::has(std::string_view port) const {
   return static_cast<bool>(inputs_[find_input(port)].packet);
 }
 
+void Context::metric(std::string_view name, nlohmann::json value) {
+  std::lock_guard lock(metrics_mu_);
+  metrics_.insert_or_assign(std::string(name), std::move(value));
+}
+
 void Context::fail_empty(std::string_view port) const {
   throw Error(ErrorCode::kNode, "node '" + node_id_ + "': nothing to emit or forward on '" +
                                     std::string(port) + "' (empty payload or unset input)");

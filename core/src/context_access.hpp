@@ -1,6 +1,8 @@
 // Executor-side access to a Context: fill inputs, collect what a node emitted.
 #pragma once
 
+#include <map>
+
 #include "kestrel/context.hpp"
 
 namespace kestrel::detail {
@@ -12,6 +14,10 @@ struct ContextAccess {
   static void begin(Context& c, const PacketHeader& h) { c.header_ = h; }
   static void set_connected(Context& c, std::size_t output, bool on) {
     c.outputs_[output].connected = on;
+  }
+  static std::map<std::string, nlohmann::json> metrics(const Context& c) {
+    std::lock_guard lock(c.metrics_mu_);
+    return {c.metrics_.begin(), c.metrics_.end()};
   }
   static void clear_inputs(Context& c) {
     for (auto& s : c.inputs_) s.packet = Packet{};

@@ -6,6 +6,8 @@
 #include <map>
 
 #include "cycle_clock.hpp"
+#include "memory.hpp"
+#include "monitor.hpp"
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
 #include "runtime.hpp"
@@ -18,6 +20,40 @@ const NodeStats* RunResult::find(const std::string& id) const {
   }
   return nullptr;
 }
+
+namespace {
+
+// Chrome Trace Event Format: times in microseconds from the start of the run.
+nlohmann::json trace_json(const detail::RtGraph& g, const RunResult& r, std::int64_t t0) {
+  using nlohmann::json;
+  json events = json::array();
+  for (std::size_t k = 0; k < g.threads.size(); ++k) {
+    const auto& t = g.threads[k];
+    std::string name = t.nodes.size() == 1 ? "worker " + g.nodes[t.nodes[0]].id : "sequential";
+    events.push_back({{"name", "thread_name"}, {"ph", "M"}, {"pid", 1}, {"tid", k}, {"args", {{"name", name}}}});
+    for (const auto& e : t.events) {
+      events.push_back({{"name", g.nodes[e.node].id}, {"cat", g.nodes[e.node].type}, {"ph", "X"},
+                        {"ts", double(e.start_ns - t0) / 1e3}, {"dur", double(e.dur_ns) / 1e3},
+                        {"pid", 1}, {"tid", k}});
+    }
+  }
+  for (const auto& s : r.series) {
+    double ts = s.t_s * 1e6;
+    events.push_back({{"name", "rss"}, {"ph", "C"}, {"ts", ts}, {"pid", 1}, {"args", {{"bytes", s.rss_bytes}}}});
+    for (std::size_t i = 0; i < s.nodes.size(); ++i) {
+      events.push_back({{"name", "live bytes " + g.nodes[i].id}, {"ph", "C"}, {"ts", ts}, {"pid", 1},
+                        {"args", {{"bytes", s.nodes[i].live_bytes}}}});
+      for (std::size_t k = 0; k < s.nodes[i].queue_depth.size(); ++k) {
+        if (g.nodes[i].input_edge[k] < 0) continue;
+        events.push_back({{"name", "queue " + g.nodes[i].id + "." + r.nodes[i].inputs[k].port}, {"ph", "C"},
+                          {"ts", ts}, {"pid", 1}, {"args", {{"depth", s.nodes[i].queue_depth[k]}}}});
+      }
+    }
+  }
+  return {{"traceEvents", events}, {"displayTimeUnit", "ms"}};
+}
+
+}  // namespace
 
 struct Pipeline::Impl {
   std::shared_ptr<const Registry> registry;
@@ -62,12 +98,14 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
   std::map<std::string, std::size_t> index;
   for (std::size_t i = 0; i < im.decl.nodes.size(); ++i) index[im.decl.nodes[i].id] = i;
 
-  // Everything was checked above; construct and configure in file order.
-  g.nodes.resize(im.decl.nodes.size());
+  // Everything was checked above; construct and configure in file order. What a node
+  // allocates from its construction on is debited to it.
+  detail::mem::install_mat_allocator();
   for (std::size_t i = 0; i < im.decl.nodes.size(); ++i) {
     const NodeDecl& d = im.decl.nodes[i];
     const NodeType* t = im.registry->find(d.type);
-    detail::RtNode& n = g.nodes[i];
+    detail::RtNode& n = g.nodes.emplace_back();
+    n.mem_tag = detail::mem::new_tag();
     n.id = d.id;
     n.type = d.type;
     n.ctx = std::make_unique<Context>(d.id, t->spec);
@@ -77,9 +115,8 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.taps.resize(t->spec.outputs().size());
     n.max_fps = d.max_fps.value_or(0);
     n.on_error = d.on_error.value_or(im.decl.executor.on_error);
-    n.stats.id = d.id;
-    n.stats.type = d.type;
-    for (const auto& ps : t->spec.inputs()) n.stats.inputs.push_back(InputStats{ps.name, 0, 0, 0});
+    for (std::size_t k = 0; k < t->spec.inputs().size(); ++k) n.stats.inputs.emplace_back();
+    detail::mem::TagScope tag(n.mem_tag);
     try {
       n.node = im.registry->create(*t);
       n.node->configure(Params(d.id, d.params));
@@ -162,17 +199,71 @@ RunResult Pipeline::run(const RunOptions& options) {
     }
   }
   detail::CycleClock::calibrate();
+  auto& g = im.graph;
+  g.accounting = options.accounting;
+  g.trace = options.trace && options.accounting;
+  // The threads the monitor samples: one for everything, or one per node.
+  g.threads.clear();
+  if (kind == "pipelined") {
+    for (std::size_t i = 0; i < g.nodes.size(); ++i) g.threads.emplace_back().nodes.push_back(i);
+  } else {
+    auto& t = g.threads.emplace_back();
+    for (std::size_t i = 0; i < g.nodes.size(); ++i) t.nodes.push_back(i);
+  }
+  std::vector<std::size_t> sources;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    if (g.nodes[i].source) sources.push_back(i);
+  }
+  detail::Monitor monitor(g, options.accounting ? options.stats_interval_s : 0, sources);
+  std::int64_t monitor_start_ns = 0;
   RunResult r;
-  if (detail::start_nodes(im.graph, im.control)) {
-    r = kind == "pipelined" ? detail::run_pipelined(im.graph, im.control, options)
-                            : detail::run_sequential(im.graph, im.control, options);
-    detail::stop_nodes(im.graph, im.control);
+  if (detail::start_nodes(g, im.control)) {
+    monitor_start_ns = now_ns();
+    monitor.start();
+    r = kind == "pipelined" ? detail::run_pipelined(g, im.control, options)
+                            : detail::run_sequential(g, im.control, options);
+    monitor.finish();
+    detail::stop_nodes(g, im.control);
   }
   r.executor = kind;
   r.error = im.control.error();
   r.ok = r.error.empty();
   r.stopped = im.control.requested();
-  for (const auto& n : im.graph.nodes) r.nodes.push_back(n.stats);
+  r.process = monitor.process;
+  r.series = std::move(monitor.series);
+  r.memory_attributed = detail::mem::active();
+  double wall_s = r.process.wall_s > 0 ? r.process.wall_s : double(r.wall_ns) / 1e9;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    const auto& n = g.nodes[i];
+    const Spec& spec = im.registry->find(n.type)->spec;
+    NodeStats s;
+    s.id = n.id;
+    s.type = n.type;
+    s.calls = n.stats.calls;
+    s.packets_out = n.stats.packets_out;
+    s.errors = n.stats.errors;
+    for (std::size_t k = 0; k < spec.inputs().size(); ++k) {
+      const auto& in = n.stats.inputs[k];
+      s.inputs.push_back(InputStats{spec.inputs()[k].name, in.received, in.dropped, in.max_depth});
+      s.packets_in += in.received;
+    }
+    s.wall_ns = n.stats.wall_ns;
+    s.latency_ns = n.stats.latency_ns;
+    s.run_s = double(n.stats.run_ns) / 1e9;
+    s.wait_s = double(n.stats.wait_ns) / 1e9;
+    s.blocked_s = double(n.stats.blocked_ns) / 1e9;
+    s.cpu_s = monitor.node_cpu_ns[i] / 1e9;
+    s.cpu_share = wall_s > 0 ? s.cpu_s / wall_s : 0;
+    auto mem = detail::mem::read(n.mem_tag);
+    s.alloc_bytes = mem.alloc_bytes;
+    s.alloc_count = mem.alloc_count;
+    s.live_bytes = mem.live_bytes;
+    s.peak_live_bytes = mem.peak_live_bytes;
+    s.allocs_per_packet = monitor.node_allocs_per_call[i];
+    s.metrics = detail::ContextAccess::metrics(*n.ctx);
+    r.nodes.push_back(std::move(s));
+  }
+  if (g.trace) r.trace = trace_json(g, r, monitor_start_ns);
   return r;
 }
 

@@ -177,9 +177,11 @@ struct Worker {
 
 struct Queues {
   std::vector<std::unique_ptr<EdgeQueue>>& q;
+  std::vector<LiveInput*>& stats;
   bool pop(std::size_t e, Packet& p) {
     EdgeQueue& queue = *q[e];
     if (!queue.try_pop(p)) return false;
+    stats[e]->depth = queue.size();
     // A producer waiting for space is woken once the queue is half empty, not at the first
     // free slot: it then refills a batch instead of ping-ponging one packet per wake-up.
     if (queue.size() <= queue.capacity() / 2) queue.producer->ring();
@@ -207,13 +209,35 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   }
   const std::int64_t spin_ns = static_cast<std::int64_t>(g.executor.spin_us * 1000);
   const std::int64_t t_start = now_ns();
+  const bool accounting = g.accounting;
+  const bool tracing = g.trace;
+  std::vector<LiveInput*> edge_stats;
+  for (const auto& e : g.edges) edge_stats.push_back(&g.nodes[e.to].stats.inputs[e.to_port]);
 
-  auto push = [&](Worker& self, std::size_t e, Packet&& p) {
+  auto push = [&](Worker& self, RtNode& n, std::size_t e, Packet&& p) {
     EdgeQueue& q = *edges[e];
-    while (!q.try_push(p)) {
-      self.bell.wait([&] { return !q.full() || q.is_consumer_gone(); }, spin_ns);
+    if (!q.try_push(p)) {
+      std::uint64_t c0 = CycleClock::now();
+      while (!q.try_push(p)) {
+        self.bell.wait([&] { return !q.full() || q.is_consumer_gone(); }, spin_ns);
+      }
+      n.stats.blocked_ns += CycleClock::to_ns(CycleClock::now() - c0);
     }
+    edge_stats[e]->depth = q.size();
     q.consumer->ring();
+  };
+  // After process: wall time, and latency from capture without another clock read.
+  auto account = [&](std::size_t idx, SteadyFromCycles& steady, std::uint64_t t0) {
+    RtNode& n = g.nodes[idx];
+    std::uint64_t t1 = CycleClock::now();
+    std::uint64_t dt = CycleClock::to_ns(t1 - t0);
+    n.stats.wall_ns.record(dt);
+    if (accounting) {
+      std::int64_t end = steady.at(t1);
+      n.stats.run_ns += dt;
+      n.stats.latency_ns.record(static_cast<std::uint64_t>(end - n.ctx->header().capture_ns));
+      g.threads[idx].trace(tracing, static_cast<std::uint32_t>(idx), end - std::int64_t(dt), dt);
+    }
   };
 
   auto close_outputs = [&](RtNode& n) {
@@ -236,36 +260,46 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   auto run_source = [&](std::size_t idx) {
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
-    Queues qs{edges};
+    g.threads[idx].enter();
+    Queues qs{edges, edge_stats};
     SourceClock clock(n.max_fps > 0 ? n.max_fps : g.executor.max_fps, options, t_start);
-    auto emit = [&](std::size_t e, Packet&& p) { push(w, e, std::move(p)); };
+    SteadyFromCycles steady;
+    auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
     for (;;) {
       std::int64_t now = now_ns();
       if (control.stopping() || clock.limits_reached(now)) break;
       if (clock.period_ns > 0) {
         std::int64_t due = clock.take_due(now);
-        if (due > now && !control.sleep_until(due)) break;
+        if (due > now) {
+          if (!control.sleep_until(due)) break;
+          std::int64_t woke = now_ns();
+          n.stats.wait_ns += static_cast<std::uint64_t>(woke - now);
+          now = woke;
+        }
       }
-      ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, now_ns()});
+      ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, now});
       refresh_latest(n, w.latest, qs);
       ++clock.ticks;
       ++n.stats.calls;
       std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      n.stats.wall_ns.record(CycleClock::to_ns(CycleClock::now() - t0));
+      account(idx, steady, t0);
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, emit);
       if (n.ctx->end_of_stream_requested()) break;
     }
     release_inputs(n);
     close_outputs(n);
+    g.threads[idx].leave();
   };
 
   auto run_node = [&](std::size_t idx) {
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
-    Queues qs{edges};
-    auto emit = [&](std::size_t e, Packet&& p) { push(w, e, std::move(p)); };
+    g.threads[idx].enter();
+    Queues qs{edges, edge_stats};
+    SteadyFromCycles steady;
+    auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
     auto ready = [&] {
       for (std::size_t i : n.match_inputs) {
         if (w.staged[i]) continue;
@@ -279,7 +313,9 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       SetState st = form_set(n, w.staged, w.latest, qs);
       if (st == SetState::kExhausted) break;
       if (st == SetState::kWaiting) {
+        std::uint64_t c0 = CycleClock::now();
         w.bell.wait(ready, spin_ns);
+        n.stats.wait_ns += CycleClock::to_ns(CycleClock::now() - c0);
         continue;
       }
       if (failed) {  // after a stopping error: drain without processing
@@ -289,13 +325,14 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       ++n.stats.calls;
       std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      n.stats.wall_ns.record(CycleClock::to_ns(CycleClock::now() - t0));
+      account(idx, steady, t0);
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, emit);
       else failed = n.on_error == OnError::kStop;
     }
     release_inputs(n);
     close_outputs(n);
+    g.threads[idx].leave();
   };
 
   std::vector<std::thread> threads;
@@ -307,9 +344,10 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   for (auto& t : threads) t.join();
 
   for (std::size_t e = 0; e < g.edges.size(); ++e) {
-    InputStats& in = g.nodes[g.edges[e].to].stats.inputs[g.edges[e].to_port];
+    LiveInput& in = *edge_stats[e];
     in.dropped += edges[e]->overwritten() + edges[e]->discarded() + edges[e]->left();
-    in.max_depth = std::max(in.max_depth, edges[e]->max_depth());
+    if (edges[e]->max_depth() > in.max_depth) in.max_depth = edges[e]->max_depth();
+    in.depth = 0;
   }
   RunResult r;
   r.wall_ns = now_ns() - t_start;

@@ -2,8 +2,11 @@
 
 #include <spdlog/spdlog.h>
 
+#include <pthread.h>
+
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
+#include "memory.hpp"
 
 namespace kestrel::detail {
 
@@ -57,7 +60,38 @@ std::int64_t SourceClock::take_due(std::int64_t now) {
   return due;
 }
 
+namespace {
+std::int64_t read_cpu(clockid_t c) {
+  timespec ts{};
+  if (clock_gettime(c, &ts) != 0) return -1;
+  return std::int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
+}
+}  // namespace
+
+void ThreadSlot::enter() {
+  std::lock_guard lock(mu);
+  pthread_getcpuclockid(pthread_self(), &clock);
+  start_cpu_ns = last_cpu_ns = read_cpu(clock);
+  alive = true;
+}
+
+void ThreadSlot::leave() {
+  std::lock_guard lock(mu);
+  last_cpu_ns = read_cpu(clock);
+  alive = false;
+}
+
+std::int64_t ThreadSlot::cpu_ns() {
+  std::lock_guard lock(mu);
+  if (alive) {
+    std::int64_t now = read_cpu(clock);
+    if (now >= 0) last_cpu_ns = now;
+  }
+  return last_cpu_ns - start_cpu_ns;
+}
+
 bool call_process(RtNode& n, RunControl& control) {
+  mem::TagScope tag(n.mem_tag);
   try {
     n.node->process(*n.ctx);
     return true;
@@ -78,6 +112,7 @@ bool call_process(RtNode& n, RunControl& control) {
 bool start_nodes(RtGraph& g, RunControl& control) {
   for (std::size_t i : g.order) {
     RtNode& n = g.nodes[i];
+    mem::TagScope tag(n.mem_tag);
     try {
       n.node->start();
       n.started = true;
@@ -95,6 +130,7 @@ void stop_nodes(RtGraph& g, RunControl& control) {
     RtNode& n = g.nodes[i];
     if (!n.started) continue;
     n.started = false;
+    mem::TagScope tag(n.mem_tag);
     try {
       n.node->stop();
     } catch (const std::exception& e) {

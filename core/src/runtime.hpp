@@ -1,8 +1,11 @@
 // The wired graph the executors run, and the pieces both executors share.
 #pragma once
 
+#include <time.h>
+
 #include <atomic>
 #include <condition_variable>
+#include <deque>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -10,6 +13,7 @@
 #include <vector>
 
 #include "context_access.hpp"
+#include "cycle_clock.hpp"
 #include "kestrel/context.hpp"
 #include "kestrel/graph.hpp"
 #include "kestrel/node.hpp"
@@ -27,6 +31,89 @@ struct RtEdge {
   bool back_edge;
 };
 
+/// A counter with one writer (the node's thread) and any number of readers (the monitor):
+/// a relaxed load and store, not a locked read-modify-write.
+struct Counter {
+  std::atomic<std::uint64_t> v{0};
+  Counter& operator++() { return *this += 1; }
+  Counter& operator+=(std::uint64_t d) {
+    v.store(v.load(std::memory_order_relaxed) + d, std::memory_order_relaxed);
+    return *this;
+  }
+  Counter& operator=(std::uint64_t x) {
+    v.store(x, std::memory_order_relaxed);
+    return *this;
+  }
+  operator std::uint64_t() const { return v.load(std::memory_order_relaxed); }
+};
+
+struct LiveInput {
+  Counter received, dropped, max_depth;
+  Counter depth;  // now; kept by whoever changes the queue last (the monitor reads it)
+};
+
+/// What the executors count while a run goes on; NodeStats is made from it at the end.
+struct LiveStats {
+  Counter calls, packets_out, errors;
+  Counter run_ns, wait_ns, blocked_ns;
+  std::deque<LiveInput> inputs;
+  Histogram wall_ns, latency_ns;
+};
+
+/// Steady-clock nanoseconds from cycle-counter reads, re-anchored every 10 ms so that the
+/// two clocks cannot drift apart: latency from a capture time costs no extra clock read.
+class SteadyFromCycles {
+ public:
+  std::int64_t at(std::uint64_t cycles) {
+    std::uint64_t since = CycleClock::to_ns(cycles - base_cycles_);
+    if (base_ns_ == 0 || since > 10'000'000) {
+      base_cycles_ = CycleClock::now();
+      base_ns_ = now_ns();
+      return base_ns_;
+    }
+    return base_ns_ + static_cast<std::int64_t>(since);
+  }
+
+ private:
+  std::int64_t base_ns_ = 0;
+  std::uint64_t base_cycles_ = 0;
+};
+
+/// One process call, for --trace.
+struct TraceEvent {
+  std::uint32_t node;
+  std::int64_t start_ns;
+  std::uint64_t dur_ns;
+};
+inline constexpr std::size_t kMaxTraceEvents = 2'000'000;  // per thread, ~48 MB at most
+
+/// A thread that runs nodes, so the monitor can sample its CPU clock while it lives.
+struct ThreadSlot {
+  std::vector<TraceEvent> events;  // written by the thread, read after it ended
+  void trace(bool on, std::uint32_t node, std::int64_t start_ns, std::uint64_t dur_ns) {
+    if (!on || events.size() >= kMaxTraceEvents) return;
+    // Re-anchoring the cycle clock can move a start back by a few ns: keep calls in order.
+    if (!events.empty()) {
+      std::int64_t last_end = events.back().start_ns + std::int64_t(events.back().dur_ns);
+      if (start_ns < last_end) {
+        dur_ns -= std::min<std::uint64_t>(dur_ns, std::uint64_t(last_end - start_ns));
+        start_ns = last_end;
+      }
+    }
+    events.push_back({node, start_ns, dur_ns});
+  }
+  std::mutex mu;
+  clockid_t clock{};
+  bool alive = false;
+  std::int64_t start_cpu_ns = 0, last_cpu_ns = 0;
+  std::vector<std::size_t> nodes;
+  /// Called on the thread itself.
+  void enter();
+  void leave();
+  /// CPU time used since enter(); from any thread.
+  std::int64_t cpu_ns();
+};
+
 struct RtNode {
   std::string id, type;
   std::shared_ptr<Node> node;
@@ -41,14 +128,18 @@ struct RtNode {
   double max_fps = 0;
   OnError on_error = OnError::kStop;
   bool started = false;
-  NodeStats stats;
+  std::uint32_t mem_tag = 0;
+  LiveStats stats;
 };
 
 struct RtGraph {
-  std::vector<RtNode> nodes;
+  std::deque<RtNode> nodes;
   std::vector<RtEdge> edges;
   std::vector<std::size_t> order;  // topological, back edges ignored
   ExecutorDecl executor;
+  std::deque<ThreadSlot> threads;  // filled before the executor's threads start
+  bool accounting = true;
+  bool trace = false;
 };
 
 /// Stop requests, paced sleeps and the first error, shared by every thread of a run.
@@ -84,7 +175,8 @@ struct SourceClock {
   std::int64_t take_due(std::int64_t now);
 };
 
-/// Calls process, catching what it throws; false when the call failed.
+/// Calls process, catching what it throws, with allocations debited to the node; false
+/// when the call failed.
 bool call_process(RtNode& n, RunControl& control);
 
 /// Hands what the node emitted to its taps and to `push(edge, packet)`.

@@ -55,7 +55,12 @@ class LocalQueue {
 struct Queues {
   std::vector<LocalQueue> q;
   std::vector<bool> closed;
-  bool pop(std::size_t e, Packet& p) { return q[e].pop(p); }
+  std::vector<LiveInput*> stats;  // per edge: the consuming input's counters
+  bool pop(std::size_t e, Packet& p) {
+    if (!q[e].pop(p)) return false;
+    stats[e]->depth = q[e].size();
+    return true;
+  }
   bool finished(std::size_t e) const { return closed[e] && q[e].size() == 0; }
 };
 
@@ -70,14 +75,20 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     staged[i].resize(g.nodes[i].input_edge.size());
     latest[i].resize(g.nodes[i].input_edge.size());
   }
-  std::vector<InputStats*> edge_stats;
-  for (const auto& e : g.edges) edge_stats.push_back(&g.nodes[e.to].stats.inputs[e.to_port]);
+  for (const auto& e : g.edges) queues.stats.push_back(&g.nodes[e.to].stats.inputs[e.to_port]);
   auto push = [&](std::size_t e, Packet&& p) {
-    InputStats& in = *edge_stats[e];
+    LiveInput& in = *queues.stats[e];
     LocalQueue& q = queues.q[e];
-    in.dropped += static_cast<std::uint64_t>(q.push(std::move(p)));
+    if (q.push(std::move(p))) ++in.dropped;
+    in.depth = q.size();
     if (q.size() > in.max_depth) in.max_depth = q.size();
   };
+  // One thread runs every node: the monitor splits its CPU time by wall time per node.
+  ThreadSlot& thread = g.threads.front();
+  thread.enter();
+  SteadyFromCycles steady;
+  const bool accounting = g.accounting;
+  const bool tracing = g.trace;
 
   std::vector<std::size_t> sources, downstream;
   for (std::size_t i : g.order) (g.nodes[i].source ? sources : downstream).push_back(i);
@@ -116,7 +127,14 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
         ++n.stats.calls;
         bool ok = call_process(n, control);
         std::uint64_t t = CycleClock::now();
-        n.stats.wall_ns.record(CycleClock::to_ns(t - t_prev));
+        std::uint64_t dt = CycleClock::to_ns(t - t_prev);
+        n.stats.wall_ns.record(dt);
+        if (accounting) {
+          std::int64_t end = steady.at(t);
+          n.stats.run_ns += dt;
+          n.stats.latency_ns.record(static_cast<std::uint64_t>(end - n.ctx->header().capture_ns));
+          thread.trace(tracing, static_cast<std::uint32_t>(i), end - std::int64_t(dt), dt);
+        }
         t_prev = t;
         ContextAccess::clear_inputs(*n.ctx);
         if (ok) deliver(n, push);
@@ -152,7 +170,14 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     std::uint64_t t0 = CycleClock::now();
     bool ok = call_process(src, control);
     std::uint64_t t1 = CycleClock::now();
-    src.stats.wall_ns.record(CycleClock::to_ns(t1 - t0));
+    std::uint64_t dt = CycleClock::to_ns(t1 - t0);
+    src.stats.wall_ns.record(dt);
+    if (accounting) {
+      std::int64_t end = steady.at(t1);
+      src.stats.run_ns += dt;
+      src.stats.latency_ns.record(static_cast<std::uint64_t>(end - now));
+      thread.trace(tracing, static_cast<std::uint32_t>(sources[k]), end - std::int64_t(dt), dt);
+    }
     ContextAccess::clear_inputs(*src.ctx);
     if (ok) deliver(src, push);
     if (src.ctx->end_of_stream_requested()) close_source(k);
@@ -162,6 +187,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
   for (std::size_t e = 0; e < g.edges.size(); ++e) {
     g.nodes[g.edges[e].to].stats.inputs[g.edges[e].to_port].dropped += queues.q[e].size();
   }
+  thread.leave();
   RunResult r;
   r.wall_ns = now_ns() - t_start;
   return r;

@@ -2,7 +2,10 @@
 #pragma once
 
 #include <cstdint>
+#include <map>
 #include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <string_view>
 #include <type_traits>
@@ -71,6 +74,10 @@ class KESTREL_API Context {
   bool end_of_stream_requested() const { return end_of_stream_; }
   /// The id of the node in the graph file.
   const std::string& node_id() const { return node_id_; }
+  /// Publishes a named metric of the node (an evaluator's accuracy, a tracker's error): it
+  /// lands in the run report under nodes.<id>.metrics, in the summary and in Prometheus.
+  /// The last value set wins.
+  void metric(std::string_view name, nlohmann::json value);
 
  private:
   friend struct detail::ContextAccess;
@@ -132,6 +139,8 @@ class KESTREL_API Context {
   std::vector<InputSlot> inputs_;
   std::vector<OutputSlot> outputs_;
   std::vector<std::pair<std::uint32_t, Packet>> emitted_;
+  mutable std::mutex metrics_mu_;
+  std::map<std::string, nlohmann::json, std::less<>> metrics_;
 };
 
 }  // namespace kestrel

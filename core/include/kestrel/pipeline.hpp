@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
@@ -24,6 +25,9 @@ struct RunOptions {
   std::optional<std::string> executor;   ///< overrides the graph's executor kind
   std::optional<std::uint64_t> frames;   ///< stop each source after this many ticks
   std::optional<double> duration_s;      ///< stop sources after this long
+  double stats_interval_s = 5;           ///< time-series sample and log line period; 0: none
+  bool accounting = true;                ///< per-node CPU, memory and latency (benchmarks turn it off)
+  bool trace = false;                    ///< record every process call for RunResult::trace
 };
 
 /// What one run did.
@@ -34,6 +38,13 @@ struct KESTREL_API RunResult {
   std::int64_t wall_ns = 0;     ///< from the first tick to the last node closed
   std::string executor;         ///< which executor ran
   std::vector<NodeStats> nodes; ///< in graph-file order
+  ProcessStats process;
+  std::vector<Sample> series;   ///< one sample per stats interval, and one at the end
+  bool memory_attributed = false;  ///< false where a sanitizer owns operator new
+  /// With RunOptions::trace: Chrome Trace Event Format (Perfetto, chrome://tracing), a
+  /// complete event per process call on one track per thread, counters for queue depth and
+  /// memory at each stats interval.
+  nlohmann::json trace;
   const NodeStats* find(const std::string& id) const;
 };
 

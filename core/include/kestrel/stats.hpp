@@ -1,9 +1,12 @@
-// Counters and histograms the executors keep for every node.
+// What the executors and the monitor measure: per node, per input, per process, over time.
 #pragma once
 
 #include <array>
+#include <atomic>
 #include <bit>
 #include <cstdint>
+#include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
@@ -13,25 +16,35 @@ namespace kestrel {
 
 /// A log-linear histogram of non-negative integers (nanoseconds): 8 sub-buckets per power
 /// of two, so a percentile is within 12.5% of the truth. Recording is a few instructions.
+/// One thread records; any thread may read or copy it meanwhile.
 class KESTREL_API Histogram {
  public:
   static constexpr int kSub = 8;
   static constexpr int kBuckets = 64 * kSub;
 
+  Histogram() = default;
+  Histogram(const Histogram& o) { *this = o; }
+  Histogram& operator=(const Histogram& o);
+
   void record(std::uint64_t v) {
-    ++counts_[index(v)];
-    ++count_;
-    sum_ += v;
-    if (v > max_) max_ = v;
+    bump(counts_[index(v)], 1);
+    bump(count_, 1);
+    bump(sum_, v);
+    if (v > max_.load(std::memory_order_relaxed)) max_.store(v, std::memory_order_relaxed);
   }
   void merge(const Histogram& o);
-  std::uint64_t count() const { return count_; }
-  std::uint64_t max() const { return max_; }
-  double mean() const { return count_ ? double(sum_) / double(count_) : 0.0; }
+  /// The samples recorded since `earlier` (a copy of this histogram taken before).
+  Histogram since(const Histogram& earlier) const;
+  std::uint64_t count() const { return count_.load(std::memory_order_relaxed); }
+  std::uint64_t max() const { return max_.load(std::memory_order_relaxed); }
+  double mean() const { return count() ? double(sum_.load(std::memory_order_relaxed)) / double(count()) : 0.0; }
   /// The value below which `q` (0..1) of the samples lie; 0 when empty.
   double quantile(double q) const;
 
  private:
+  static void bump(std::atomic<std::uint64_t>& a, std::uint64_t d) {
+    a.store(a.load(std::memory_order_relaxed) + d, std::memory_order_relaxed);  // one writer
+  }
   static int index(std::uint64_t v) {
     if (v < kSub) return int(v);
     int msb = 63 - std::countl_zero(v);
@@ -40,26 +53,70 @@ class KESTREL_API Histogram {
   }
   static double lower_bound(int i);
 
-  std::array<std::uint64_t, kBuckets> counts_{};
-  std::uint64_t count_ = 0, sum_ = 0, max_ = 0;
+  std::array<std::atomic<std::uint64_t>, kBuckets> counts_{};
+  std::atomic<std::uint64_t> count_{0}, sum_{0}, max_{0};
 };
 
 /// What an executor counted for one input port.
 struct InputStats {
   std::string port;
-  std::uint64_t received = 0;  ///< packets that reached the port's queue
-  std::uint64_t dropped = 0;   ///< overwritten by the `latest` policy or left unmatched
-  std::uint64_t max_depth = 0; ///< most packets queued at once
+  std::uint64_t received = 0;   ///< packets taken from the port's queue
+  std::uint64_t dropped = 0;    ///< overwritten by the `latest` policy or left unmatched
+  std::uint64_t max_depth = 0;  ///< most packets queued at once
 };
 
-/// What an executor counted for one node.
+/// Totals for one node over a run.
 struct NodeStats {
   std::string id, type;
   std::uint64_t calls = 0;        ///< process calls
+  std::uint64_t packets_in = 0;   ///< packets taken from all inputs
   std::uint64_t packets_out = 0;  ///< packets emitted
   std::uint64_t errors = 0;       ///< process calls that threw
   std::vector<InputStats> inputs;
-  Histogram wall_ns;  ///< wall time per process call
+  Histogram wall_ns;     ///< wall time per process call
+  Histogram latency_ns;  ///< capture time to the end of the node's process call
+  double run_s = 0;      ///< wall time inside process
+  double wait_s = 0;     ///< pipelined: time waiting for input; sequential: 0
+  double blocked_s = 0;  ///< pipelined: time waiting for room downstream
+  double cpu_s = 0;      ///< sampled thread CPU time attributed to the node
+  double cpu_share = 0;  ///< cpu_s over the run's wall time (1.0 = one core)
+  std::uint64_t alloc_bytes = 0, alloc_count = 0;  ///< allocated by the node, whoever freed
+  std::int64_t live_bytes = 0, peak_live_bytes = 0;
+  double allocs_per_packet = 0;  ///< allocations per process call in the second half of the run
+  std::map<std::string, nlohmann::json> metrics;  ///< published by the node (Context::metric)
+  std::uint64_t dropped() const {
+    std::uint64_t d = 0;
+    for (const auto& in : inputs) d += in.dropped;
+    return d;
+  }
+};
+
+/// Whole-process figures over a run.
+struct ProcessStats {
+  double wall_s = 0;
+  double cpu_s = 0;                 ///< process CPU time (user + system)
+  double cpu_share = 0;             ///< cpu_s / wall_s (1.0 = one core)
+  std::vector<double> core_busy;    ///< each core's busy fraction, whole system (/proc/stat)
+  std::uint64_t rss_bytes = 0, peak_rss_bytes = 0;
+  double target_fps = 0;            ///< executor max_fps (0: unpaced)
+  double achieved_fps = 0;          ///< source ticks per second, the busiest source
+};
+
+/// One sample of the time series, taken every stats interval.
+struct Sample {
+  double t_s = 0;                 ///< since the run started
+  double cpu_share = 0;           ///< process, in the interval
+  std::vector<double> core_busy;  ///< per core, in the interval
+  std::uint64_t rss_bytes = 0;
+  double fps = 0;  ///< source ticks per second in the interval
+  struct Node {
+    double cpu_share = 0;
+    std::uint64_t calls = 0;  ///< in the interval
+    std::int64_t live_bytes = 0;
+    double latency_p50_ns = 0, latency_p99_ns = 0;  ///< in the interval
+    std::vector<std::uint64_t> queue_depth;          ///< per input, now
+  };
+  std::vector<Node> nodes;  ///< in graph-file order
 };
 
 }  // namespace kestrel

@@ -10,3 +10,13 @@ struct Value {
 }  // namespace kestrel_test
 
 KESTREL_TYPE(kestrel_test::Value, "test.value");
+
+namespace kestrel_test {
+/// A block of memory of known size, made by test_alloc.
+struct Blob {
+  std::vector<std::uint8_t> bytes;
+  cv::Mat mat;
+};
+}  // namespace kestrel_test
+
+KESTREL_TYPE(kestrel_test::Blob, "test.blob");

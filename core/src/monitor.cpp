@@ -1,0 +1,200 @@
+#include "monitor.hpp"
+
+#include <time.h>
+#include <unistd.h>
+
+#include <fstream>
+#include <sstream>
+#include <spdlog/spdlog.h>
+
+#include "memory.hpp"
+
+namespace kestrel::detail {
+
+namespace {
+
+// Busy and total jiffies of each core, from /proc/stat.
+void read_cores(std::vector<std::uint64_t>& busy, std::vector<std::uint64_t>& total) {
+  busy.clear();
+  total.clear();
+  std::ifstream in("/proc/stat");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("cpu", 0) != 0 || line.size() < 4 || !std::isdigit(static_cast<unsigned char>(line[3]))) continue;
+    std::istringstream ss(line.substr(line.find(' ')));
+    std::uint64_t v, sum = 0, idle = 0;
+    for (int field = 0; ss >> v; ++field) {
+      if (field < 8) sum += v;  // user nice system idle iowait irq softirq steal
+      if (field == 3 || field == 4) idle += v;
+    }
+    busy.push_back(sum - idle);
+    total.push_back(sum);
+  }
+}
+
+std::uint64_t read_status_kb(const char* key) {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind(key, 0) == 0) return std::stoull(line.substr(std::string(key).size())) * 1024;
+  }
+  return 0;
+}
+
+std::uint64_t rss_bytes() {
+  std::ifstream in("/proc/self/statm");
+  std::uint64_t size = 0, resident = 0;
+  in >> size >> resident;
+  return resident * static_cast<std::uint64_t>(sysconf(_SC_PAGESIZE));
+}
+
+std::int64_t process_cpu_ns() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return std::int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
+}
+
+std::vector<double> shares(const std::vector<std::uint64_t>& b0, const std::vector<std::uint64_t>& t0,
+                           const std::vector<std::uint64_t>& b1, const std::vector<std::uint64_t>& t1) {
+  std::vector<double> out;
+  for (std::size_t i = 0; i < b1.size() && i < b0.size(); ++i) {
+    std::uint64_t dt = t1[i] - t0[i];
+    out.push_back(dt ? double(b1[i] - b0[i]) / double(dt) : 0.0);
+  }
+  return out;
+}
+
+}  // namespace
+
+Monitor::Monitor(RtGraph& g, double interval_s, std::vector<std::size_t> sources)
+    : g_(g), interval_s_(interval_s), sources_(std::move(sources)) {
+  node_cpu_ns.assign(g.nodes.size(), 0.0);
+  node_allocs_per_call.assign(g.nodes.size(), 0.0);
+}
+
+Monitor::~Monitor() {
+  if (thread_.joinable()) finish();
+}
+
+Monitor::Snapshot Monitor::take() {
+  Snapshot s;
+  s.t_ns = now_ns();
+  s.process_cpu_ns = process_cpu_ns();
+  read_cores(s.core_busy, s.core_total);
+  for (auto& t : g_.threads) s.thread_cpu.push_back(t.cpu_ns());
+  for (auto& n : g_.nodes) {
+    s.run_ns.push_back(n.stats.run_ns);
+    s.calls.push_back(n.stats.calls);
+    s.alloc_count.push_back(mem::read(n.mem_tag).alloc_count);
+    s.latency.push_back(n.stats.latency_ns);
+  }
+  return s;
+}
+
+void Monitor::start() {
+  first_ = last_ = take();
+  history_.push_back(first_);
+  if (interval_s_ <= 0) return;
+  thread_ = std::thread([this] {
+    std::unique_lock lock(mu_);
+    auto period = std::chrono::duration<double>(interval_s_);
+    while (!cv_.wait_for(lock, period, [&] { return stop_; })) {
+      lock.unlock();
+      sample();
+      lock.lock();
+    }
+  });
+}
+
+void Monitor::sample() {
+  Snapshot now = take();
+  const Snapshot& was = last_;
+  double dt_ns = double(now.t_ns - was.t_ns);
+  if (dt_ns <= 0) return;
+  Sample s;
+  s.t_s = double(now.t_ns - first_.t_ns) / 1e9;
+  s.cpu_share = double(now.process_cpu_ns - was.process_cpu_ns) / dt_ns;
+  s.core_busy = shares(was.core_busy, was.core_total, now.core_busy, now.core_total);
+  s.rss_bytes = rss_bytes();
+  s.nodes.resize(g_.nodes.size());
+  // A thread's CPU time goes to its nodes in proportion to their wall time in the interval.
+  for (std::size_t k = 0; k < g_.threads.size(); ++k) {
+    double dcpu = double(now.thread_cpu[k] - was.thread_cpu[k]);
+    const auto& nodes = g_.threads[k].nodes;
+    double run = 0;
+    for (std::size_t i : nodes) run += double(now.run_ns[i] - was.run_ns[i]);
+    for (std::size_t i : nodes) {
+      double part = nodes.size() == 1 ? dcpu
+                    : run > 0         ? dcpu * double(now.run_ns[i] - was.run_ns[i]) / run
+                                      : 0.0;
+      node_cpu_ns[i] += part;
+      s.nodes[i].cpu_share = part / dt_ns;
+    }
+  }
+  for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
+    auto& n = g_.nodes[i];
+    auto& ns = s.nodes[i];
+    ns.calls = now.calls[i] - was.calls[i];
+    ns.live_bytes = mem::read(n.mem_tag).live_bytes;
+    Histogram lat = now.latency[i].since(was.latency[i]);
+    ns.latency_p50_ns = lat.quantile(0.5);
+    ns.latency_p99_ns = lat.quantile(0.99);
+    for (auto& in : n.stats.inputs) ns.queue_depth.push_back(in.depth);
+  }
+  for (std::size_t src : sources_) {
+    s.fps = std::max(s.fps, double(now.calls[src] - was.calls[src]) * 1e9 / dt_ns);
+  }
+  double cores = 0;
+  for (double c : s.core_busy) cores += c;
+  spdlog::info("t={:.1f}s fps {:.1f}{} cpu {:.0f}% of a core (machine {:.0f}% of {} cores) rss {:.1f} MB",
+               s.t_s, s.fps, g_.executor.max_fps > 0 ? fmt::format("/{:g}", g_.executor.max_fps) : "",
+               s.cpu_share * 100, s.core_busy.empty() ? 0.0 : cores * 100 / double(s.core_busy.size()),
+               s.core_busy.size(), double(s.rss_bytes) / 1e6);
+  if (spdlog::should_log(spdlog::level::debug)) {
+    for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
+      spdlog::debug("  {:<16} calls {:>7} cpu {:5.1f}% live {:.1f} kB latency p50 {:.2f} ms p99 {:.2f} ms",
+                    g_.nodes[i].id, s.nodes[i].calls, s.nodes[i].cpu_share * 100,
+                    double(s.nodes[i].live_bytes) / 1e3, s.nodes[i].latency_p50_ns / 1e6,
+                    s.nodes[i].latency_p99_ns / 1e6);
+    }
+  }
+  {
+    std::lock_guard lock(mu_);
+    series.push_back(std::move(s));
+    Snapshot light = now;
+    light.latency.clear();
+    history_.push_back(std::move(light));
+    last_ = std::move(now);
+  }
+}
+
+void Monitor::finish() {
+  {
+    std::lock_guard lock(mu_);
+    stop_ = true;
+  }
+  cv_.notify_all();
+  if (thread_.joinable()) thread_.join();
+  sample();
+  const Snapshot& end = last_;
+  double wall_ns = double(end.t_ns - first_.t_ns);
+  process.wall_s = wall_ns / 1e9;
+  process.cpu_s = double(end.process_cpu_ns - first_.process_cpu_ns) / 1e9;
+  process.cpu_share = wall_ns > 0 ? process.cpu_s * 1e9 / wall_ns : 0;
+  process.core_busy = shares(first_.core_busy, first_.core_total, end.core_busy, end.core_total);
+  process.rss_bytes = rss_bytes();
+  process.peak_rss_bytes = read_status_kb("VmHWM:");
+  process.target_fps = g_.executor.max_fps;
+  for (std::size_t src : sources_) {
+    process.achieved_fps = std::max(process.achieved_fps, wall_ns > 0 ? double(end.calls[src]) * 1e9 / wall_ns : 0);
+    if (g_.nodes[src].max_fps > 0) process.target_fps = g_.nodes[src].max_fps;
+  }
+  // Steady state: from the sample nearest the middle of the run to its end.
+  const Snapshot& mid = history_[history_.size() / 2 < history_.size() - 1 ? history_.size() / 2 : 0];
+  for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
+    std::uint64_t calls = end.calls[i] - mid.calls[i];
+    node_allocs_per_call[i] = calls ? double(end.alloc_count[i] - mid.alloc_count[i]) / double(calls) : 0.0;
+  }
+}
+
+}  // namespace kestrel::detail
