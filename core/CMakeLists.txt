@@ -4,6 +4,7 @@ add_library(kestrel_core SHARED
   src/error.cpp
   src/graph.cpp
   src/memory.cpp
+  src/metrics_server.cpp
   src/monitor.cpp
   src/node.cpp
   src/params.cpp
@@ -38,7 +39,7 @@ if(KESTREL_SANITIZE)
 endif()
 target_link_libraries(kestrel_core
   PUBLIC opencv_core Eigen3::Eigen nlohmann_json::nlohmann_json Boost::headers Threads::Threads
-  PRIVATE spdlog::spdlog ${CMAKE_DL_LIBS})
+  PRIVATE spdlog::spdlog PkgConfig::HTTPLIB ${CMAKE_DL_LIBS})
 
 add_executable(kestrel cli/main.cpp)
 target_link_libraries(kestrel PRIVATE kestrel_core spdlog::spdlog)

@@ -6,11 +6,13 @@ kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
   plugins/testnodes/test_alloc.cpp
   plugins/testnodes/test_hold.cpp
   plugins/testnodes/test_counter.cpp
+  plugins/testnodes/test_cv.cpp
   plugins/testnodes/test_pass.cpp
   plugins/testnodes/test_scale.cpp
   plugins/testnodes/test_sink.cpp
   plugins/testnodes/test_slow.cpp
-  plugins/testnodes/test_throw.cpp)
+  plugins/testnodes/test_throw.cpp
+  LINK opencv_imgproc)
 
 # Broken plugins, each alone in its folder, for the registry's error paths.
 set(KESTREL_BAD_PLUGIN_DIR ${CMAKE_CURRENT_BINARY_DIR}/bad_plugins)
@@ -42,6 +44,7 @@ kestrel_unit_test(registry_test unit)
 kestrel_unit_test(executor_test executor)
 kestrel_unit_test(cli_test cli)
 kestrel_unit_test(accounting_test accounting)
+target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)
 
 add_subdirectory(bench)
 

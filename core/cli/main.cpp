@@ -8,6 +8,7 @@
 #include <kestrel/graph.hpp>
 #include <kestrel/pipeline.hpp>
 #include <kestrel/registry.hpp>
+#include <kestrel/metrics_server.hpp>
 #include <kestrel/report.hpp>
 #include <fstream>
 #include <map>
@@ -54,6 +55,7 @@ const std::map<std::string, std::string> kCommandHelp = {
   --report FILE            write the run report (schemas/report.schema.json)
   --trace FILE             write every node call as a Chrome trace (opens in Perfetto)
   --html FILE              write a self-contained HTML page with plots over time
+  --metrics [HOST:]PORT    serve Prometheus metrics at /metrics (loopback unless HOST given)
   --no-accounting          skip per-node CPU, memory and latency (for overhead benchmarks)
   --plugin-path DIR, --log-level LEVEL, --log-file PATH
 Prints a per-node summary at the end. SIGINT or SIGTERM stops the sources; queued packets
@@ -90,7 +92,7 @@ struct Args {
   std::vector<std::string> positional, sets, plugin_paths;
   std::optional<std::uint64_t> frames;
   std::optional<double> duration;
-  std::optional<std::string> executor, log_file, report, trace, html;
+  std::optional<std::string> executor, log_file, report, trace, html, metrics;
   double stats_interval = 5;
   bool accounting = true;
   std::string log_level = "info";
@@ -139,6 +141,7 @@ Args parse_args(int argc, char** argv) {
     else if (s == "--report") a.report = value();
     else if (s == "--trace") a.trace = value();
     else if (s == "--html") a.html = value();
+    else if (s == "--metrics") a.metrics = value();
     else if (s == "--no-accounting") a.accounting = false;
     else if (s == "--stats-interval") {
       std::string v = value();
@@ -205,6 +208,12 @@ int cmd_run(const Args& a) {
   opts.stats_interval_s = a.stats_interval;
   opts.accounting = a.accounting;
   opts.trace = a.trace.has_value();
+
+  std::unique_ptr<kestrel::MetricsServer> metrics;
+  if (a.metrics) {
+    metrics = std::make_unique<kestrel::MetricsServer>(*pipeline, *a.metrics);
+    spdlog::info("metrics at http://{}:{}/metrics", metrics->host(), metrics->port());
+  }
 
   // Signals are taken by one watcher thread (blocked everywhere else), which asks the
   // pipeline to stop: the run drains and the summary is still printed.

@@ -41,7 +41,9 @@ std::uint64_t read_status_kb(const char* key) {
   return 0;
 }
 
-std::uint64_t rss_bytes() {
+}  // namespace
+
+std::uint64_t process_rss_bytes() {
   std::ifstream in("/proc/self/statm");
   std::uint64_t size = 0, resident = 0;
   in >> size >> resident;
@@ -53,6 +55,8 @@ std::int64_t process_cpu_ns() {
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
   return std::int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
 }
+
+namespace {
 
 std::vector<double> shares(const std::vector<std::uint64_t>& b0, const std::vector<std::uint64_t>& t0,
                            const std::vector<std::uint64_t>& b1, const std::vector<std::uint64_t>& t1) {
@@ -106,7 +110,7 @@ void Monitor::start() {
   });
 }
 
-void Monitor::sample() {
+void Monitor::sample(bool log) {
   Snapshot now = take();
   const Snapshot& was = last_;
   double dt_ns = double(now.t_ns - was.t_ns);
@@ -115,7 +119,7 @@ void Monitor::sample() {
   s.t_s = double(now.t_ns - first_.t_ns) / 1e9;
   s.cpu_share = double(now.process_cpu_ns - was.process_cpu_ns) / dt_ns;
   s.core_busy = shares(was.core_busy, was.core_total, now.core_busy, now.core_total);
-  s.rss_bytes = rss_bytes();
+  s.rss_bytes = process_rss_bytes();
   s.nodes.resize(g_.nodes.size());
   // A thread's CPU time goes to its nodes in proportion to their wall time in the interval.
   for (std::size_t k = 0; k < g_.threads.size(); ++k) {
@@ -146,11 +150,11 @@ void Monitor::sample() {
   }
   double cores = 0;
   for (double c : s.core_busy) cores += c;
-  spdlog::info("t={:.1f}s fps {:.1f}{} cpu {:.0f}% of a core (machine {:.0f}% of {} cores) rss {:.1f} MB",
+  if (log) spdlog::info("t={:.1f}s fps {:.1f}{} cpu {:.0f}% of a core (machine {:.0f}% of {} cores) rss {:.1f} MB",
                s.t_s, s.fps, g_.executor.max_fps > 0 ? fmt::format("/{:g}", g_.executor.max_fps) : "",
                s.cpu_share * 100, s.core_busy.empty() ? 0.0 : cores * 100 / double(s.core_busy.size()),
                s.core_busy.size(), double(s.rss_bytes) / 1e6);
-  if (spdlog::should_log(spdlog::level::debug)) {
+  if (log && spdlog::should_log(spdlog::level::debug)) {
     for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
       spdlog::debug("  {:<16} calls {:>7} cpu {:5.1f}% live {:.1f} kB latency p50 {:.2f} ms p99 {:.2f} ms",
                     g_.nodes[i].id, s.nodes[i].calls, s.nodes[i].cpu_share * 100,
@@ -175,14 +179,14 @@ void Monitor::finish() {
   }
   cv_.notify_all();
   if (thread_.joinable()) thread_.join();
-  sample();
+  sample(false);  // the summary follows; no log line for the last partial interval
   const Snapshot& end = last_;
   double wall_ns = double(end.t_ns - first_.t_ns);
   process.wall_s = wall_ns / 1e9;
   process.cpu_s = double(end.process_cpu_ns - first_.process_cpu_ns) / 1e9;
   process.cpu_share = wall_ns > 0 ? process.cpu_s * 1e9 / wall_ns : 0;
   process.core_busy = shares(first_.core_busy, first_.core_total, end.core_busy, end.core_total);
-  process.rss_bytes = rss_bytes();
+  process.rss_bytes = process_rss_bytes();
   process.peak_rss_bytes = read_status_kb("VmHWM:");
   process.target_fps = g_.executor.max_fps;
   for (std::size_t src : sources_) {

@@ -13,6 +13,9 @@
 
 namespace kestrel::detail {
 
+std::uint64_t process_rss_bytes();
+std::int64_t process_cpu_ns();
+
 class Monitor {
  public:
   /// `interval_s` <= 0: no periodic samples, totals only.
@@ -36,7 +39,7 @@ class Monitor {
     std::vector<Histogram> latency;
   };
   Snapshot take();
-  void sample();
+  void sample(bool log = true);
 
   RtGraph& g_;
   double interval_s_;

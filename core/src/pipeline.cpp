@@ -23,6 +23,12 @@ const NodeStats* RunResult::find(const std::string& id) const {
 
 namespace {
 
+std::string fmt_num(double v) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
 // Chrome Trace Event Format: times in microseconds from the start of the run.
 nlohmann::json trace_json(const detail::RtGraph& g, const RunResult& r, std::int64_t t0) {
   using nlohmann::json;
@@ -61,6 +67,7 @@ struct Pipeline::Impl {
   detail::RtGraph graph;
   detail::RunControl control;
   bool ran = false;
+  std::atomic<bool> threads_ready{false};  // g.threads may be read (prometheus)
 };
 
 Pipeline::Pipeline() : impl_(std::make_unique<Impl>()) {}
@@ -180,6 +187,90 @@ void Pipeline::tap(const std::string& endpoint, TapFn fn) {
   throw Error(ErrorCode::kUsage, "tap '" + endpoint + "': no node '" + id + "' in the graph");
 }
 
+std::string Pipeline::prometheus() const {
+  const Impl& im = *impl_;
+  auto& g = const_cast<detail::RtGraph&>(im.graph);  // only atomics and locked slots are read
+  std::vector<double> cpu(g.nodes.size(), 0.0);
+  if (im.threads_ready.load(std::memory_order_acquire)) {
+    for (auto& t : g.threads) {
+      double run = 0;
+      for (std::size_t i : t.nodes) run += double(g.nodes[i].stats.run_ns);
+      double c = double(t.cpu_ns());
+      for (std::size_t i : t.nodes) {
+        cpu[i] = t.nodes.size() == 1 ? c : run > 0 ? c * double(g.nodes[i].stats.run_ns) / run : 0.0;
+      }
+    }
+  }
+  std::string out;
+  auto family = [&](const char* name, const char* type, const char* help) {
+    out += std::string("# HELP ") + name + " " + help + "\n# TYPE " + name + " " + type + "\n";
+  };
+  auto label = [](const std::string& v) {
+    std::string s;
+    for (char c : v) {
+      if (c == '"' || c == '\\') s += '\\';
+      s += c == '\n' ? 'n' : c;
+    }
+    return s;
+  };
+  auto node_labels = [&](const detail::RtNode& n) {
+    return "node=\"" + label(n.id) + "\",type=\"" + label(n.type) + "\"";
+  };
+  auto each = [&](const char* name, const char* type, const char* help, auto value) {
+    family(name, type, help);
+    for (const auto& n : g.nodes) out += std::string(name) + "{" + node_labels(n) + "} " + fmt_num(value(n)) + "\n";
+  };
+  std::size_t idx = 0;
+  each("kestrel_node_calls_total", "counter", "process calls", [](auto& n) { return double(n.stats.calls); });
+  each("kestrel_node_packets_out_total", "counter", "packets emitted", [](auto& n) { return double(n.stats.packets_out); });
+  each("kestrel_node_errors_total", "counter", "process calls that threw", [](auto& n) { return double(n.stats.errors); });
+  family("kestrel_node_cpu_seconds_total", "counter", "sampled thread CPU time attributed to the node");
+  for (const auto& n : g.nodes) out += "kestrel_node_cpu_seconds_total{" + node_labels(n) + "} " + fmt_num(cpu[idx++] / 1e9) + "\n";
+  each("kestrel_node_run_seconds_total", "counter", "wall time inside process", [](auto& n) { return double(n.stats.run_ns) / 1e9; });
+  each("kestrel_node_live_bytes", "gauge", "bytes allocated by the node and not yet freed",
+       [](auto& n) { return double(detail::mem::read(n.mem_tag).live_bytes); });
+  each("kestrel_node_peak_live_bytes", "gauge", "most live bytes at once",
+       [](auto& n) { return double(detail::mem::read(n.mem_tag).peak_live_bytes); });
+  each("kestrel_node_alloc_bytes_total", "counter", "bytes allocated by the node",
+       [](auto& n) { return double(detail::mem::read(n.mem_tag).alloc_bytes); });
+  family("kestrel_node_wall_seconds", "summary", "wall time per process call");
+  family("kestrel_node_latency_seconds", "summary", "capture time to the end of the node's call");
+  for (const auto& n : g.nodes) {
+    for (double q : {0.5, 0.99}) {
+      out += "kestrel_node_wall_seconds{" + node_labels(n) + ",quantile=\"" + fmt_num(q) + "\"} " +
+             fmt_num(n.stats.wall_ns.quantile(q) / 1e9) + "\n";
+      out += "kestrel_node_latency_seconds{" + node_labels(n) + ",quantile=\"" + fmt_num(q) + "\"} " +
+             fmt_num(n.stats.latency_ns.quantile(q) / 1e9) + "\n";
+    }
+  }
+  family("kestrel_input_received_total", "counter", "packets taken from an input");
+  family("kestrel_input_dropped_total", "counter", "packets dropped at an input (latest policy, unmatched)");
+  family("kestrel_input_queue_depth", "gauge", "packets queued at an input now");
+  for (const auto& n : g.nodes) {
+    const Spec& spec = im.registry->find(n.type)->spec;
+    for (std::size_t k = 0; k < spec.inputs().size(); ++k) {
+      if (n.input_edge[k] < 0) continue;
+      std::string l = "{" + node_labels(n) + ",port=\"" + label(spec.inputs()[k].name) + "\"} ";
+      const auto& in = n.stats.inputs[k];
+      out += "kestrel_input_received_total" + l + fmt_num(double(in.received)) + "\n";
+      out += "kestrel_input_dropped_total" + l + fmt_num(double(in.dropped)) + "\n";
+      out += "kestrel_input_queue_depth" + l + fmt_num(double(in.depth)) + "\n";
+    }
+  }
+  family("kestrel_node_metric", "gauge", "numeric metrics published by nodes (Context::metric)");
+  for (const auto& n : g.nodes) {
+    for (const auto& [k, v] : detail::ContextAccess::metrics(*n.ctx)) {
+      if (!v.is_number()) continue;
+      out += "kestrel_node_metric{" + node_labels(n) + ",name=\"" + label(k) + "\"} " + fmt_num(v.get<double>()) + "\n";
+    }
+  }
+  family("kestrel_process_resident_bytes", "gauge", "resident set size");
+  out += "kestrel_process_resident_bytes " + fmt_num(double(detail::process_rss_bytes())) + "\n";
+  family("kestrel_process_cpu_seconds_total", "counter", "process CPU time, user + system");
+  out += "kestrel_process_cpu_seconds_total " + fmt_num(double(detail::process_cpu_ns()) / 1e9) + "\n";
+  return out;
+}
+
 void Pipeline::request_stop() {
   impl_->control.mark_requested();
   impl_->control.request_stop();
@@ -210,6 +301,7 @@ RunResult Pipeline::run(const RunOptions& options) {
     auto& t = g.threads.emplace_back();
     for (std::size_t i = 0; i < g.nodes.size(); ++i) t.nodes.push_back(i);
   }
+  im.threads_ready.store(true, std::memory_order_release);
   std::vector<std::size_t> sources;
   for (std::size_t i = 0; i < g.nodes.size(); ++i) {
     if (g.nodes[i].source) sources.push_back(i);

@@ -2,7 +2,7 @@
 // shared 640x480x3 frame. Prints one line of figures for tests/bench/passthrough.sh.
 //
 //   chain_bench --executor sequential|pipelined --k K --frames N [--latency]
-//               [--spin-us US] [--queue CAPACITY]
+//               [--spin-us US] [--queue CAPACITY] [--no-accounting] [--image]
 //
 // Throughput: unpaced, ns per hop = run wall time / (N * (K + 1)), K + 1 edges a frame.
 // Latency (--latency): source paced at 1 kHz, one frame in flight; capture-to-last-stage
@@ -20,6 +20,7 @@ int main(int argc, char** argv) {
   long frames = 100000;
   bool latency = false;
   std::string spin = "20", queue = "16";
+  bool accounting = true, image = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     if (a == "--executor" && i + 1 < argc) executor = argv[++i];
@@ -28,6 +29,8 @@ int main(int argc, char** argv) {
     else if (a == "--latency") latency = true;
     else if (a == "--spin-us" && i + 1 < argc) spin = argv[++i];
     else if (a == "--queue" && i + 1 < argc) queue = argv[++i];
+    else if (a == "--no-accounting") accounting = false;
+    else if (a == "--image") image = true;
     else {
       std::fprintf(stderr, "usage: chain_bench --executor E --k K --frames N [--latency]\n");
       return 2;
@@ -38,10 +41,14 @@ int main(int argc, char** argv) {
     {"id": "src", "type": "test_counter", "params": {"count": )" + std::to_string(frames) + "}}";
   std::string prev = "src";
   // The last pass-through stands for the sink, so that the tap sees every hop.
-  for (int i = 1; i <= k + 1; ++i) {
+  // --image: a real pipeline instead, gray -> blur -> otsu on every 640x480 frame.
+  const char* ops[] = {"gray", "blur", "otsu"};
+  int stages = image ? 3 : k + 1;
+  for (int i = 1; i <= stages; ++i) {
     std::string id = "p" + std::to_string(i);
-    g += R"(, {"id": ")" + id + R"(", "type": "test_pass", "inputs": {"image": {"from": ")" + prev +
-         R"(.image", "queue": )" + queue + "}}}";
+    g += R"(, {"id": ")" + id + R"(", "type": ")" + (image ? "test_cv" : "test_pass") +
+         R"(", "inputs": {"image": {"from": ")" + prev + R"(.image", "queue": )" + queue + "}}" +
+         (image ? std::string(R"(, "params": {"op": ")") + ops[i - 1] + "\"}" : std::string()) + "}";
     prev = id;
   }
   g += "]}";
@@ -55,18 +62,22 @@ int main(int argc, char** argv) {
         lat.record(static_cast<std::uint64_t>(kestrel::now_ns() - pk.header.capture_ns));
       });
     }
-    kestrel::RunResult r = p->run();
+    kestrel::RunOptions options;
+    options.accounting = accounting;
+    options.stats_interval_s = 0;
+    kestrel::RunResult r = p->run(options);
     if (!r.ok) {
       std::fprintf(stderr, "%s\n", r.error.c_str());
       return 1;
     }
-    const double hops = k + 1;
+    const double hops = stages;
     if (latency) {
       std::printf("latency executor=%s k=%d frames=%ld p50_ns_per_hop=%.0f p99_ns_per_hop=%.0f\n",
                   executor.c_str(), k, frames, lat.quantile(0.5) / hops, lat.quantile(0.99) / hops);
     } else {
-      std::printf("throughput executor=%s k=%d frames=%ld ns_per_hop=%.1f\n", executor.c_str(), k,
-                  frames, double(r.wall_ns) / (double(frames) * hops));
+      std::printf("throughput executor=%s k=%d frames=%ld accounting=%d ns_per_hop=%.1f ns_per_frame=%.0f\n",
+                  executor.c_str(), image ? 3 : k, frames, accounting ? 1 : 0,
+                  double(r.wall_ns) / (double(frames) * hops), double(r.wall_ns) / double(frames));
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "chain_bench: %s\n", e.what());

@@ -6,6 +6,7 @@
 #include <kestrel/clock.hpp>
 #include <kestrel/packet.hpp>
 #include <kestrel/stats.hpp>
+#include <cstdlib>
 #include <memory>
 #include <thread>
 
@@ -41,10 +42,31 @@ void HistogramRecord(benchmark::State& s) {
     h.record(v);
     v = v * 1103515245 + 12345;
     v &= 0xfffff;
+    benchmark::ClobberMemory();
   }
   benchmark::DoNotOptimize(h.count());
 }
 BENCHMARK(HistogramRecord);
+
+// operator new/delete go through Kestrel's attribution hook (a header and four atomics);
+// malloc/free do not: the difference is the hook's cost per allocation.
+void NewDeleteWithHook(benchmark::State& s) {
+  for (auto _ : s) {
+    void* p = ::operator new(64);
+    benchmark::DoNotOptimize(p);
+    ::operator delete(p);
+  }
+}
+BENCHMARK(NewDeleteWithHook);
+
+void MallocFree(benchmark::State& s) {
+  for (auto _ : s) {
+    void* p = std::malloc(64);
+    benchmark::DoNotOptimize(p);
+    std::free(p);
+  }
+}
+BENCHMARK(MallocFree);
 
 // A spinning handoff between two threads: one round trip per iteration.
 void SpinPingPong(benchmark::State& s) {

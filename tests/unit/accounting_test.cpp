@@ -2,7 +2,12 @@
 // sampled per thread, drops, FPS capping, node metrics, the trace's events.
 #include <gtest/gtest.h>
 
+#include <httplib.h>
+
+#include <kestrel/metrics_server.hpp>
 #include <map>
+#include <regex>
+#include <thread>
 
 #include "test_util.hpp"
 
@@ -154,6 +159,37 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
     for (std::size_t i = 1; i < spans.size(); ++i) EXPECT_LE(spans[i - 1].second, spans[i].first + 0.01);
   }
   EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 3u : 1u);
+}
+
+TEST(Metrics, PrometheusScrapeDuringARun) {
+  auto p = load(R"({"executor": {"kind": "pipelined", "max_fps": 500}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 0, "width": 4, "height": 4}},
+    {"id": "alloc", "type": "test_alloc", "inputs": {"image": "src.image"}, "params": {"bytes": 1000}},
+    {"id": "hold", "type": "test_hold", "inputs": {"blob": "alloc.blob"}}]})");
+  kestrel::MetricsServer server(*p, "127.0.0.1:0");
+  ASSERT_GT(server.port(), 0);
+  kestrel::RunResult r;
+  std::thread runner([&] { r = p->run(); });
+  httplib::Client client("127.0.0.1", server.port());
+  std::string body;
+  for (int i = 0; i < 50; ++i) {  // until the run has counted something, 5 s at most
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    auto res = client.Get("/metrics");
+    ASSERT_TRUE(res) << "no answer from the metrics server";
+    EXPECT_EQ(res->status, 200);
+    body = res->body;
+    if (body.find("kestrel_node_calls_total{node=\"hold\",type=\"test_hold\"} 0\n") == std::string::npos) break;
+  }
+  p->request_stop();
+  runner.join();
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_NE(body.find("# TYPE kestrel_node_calls_total counter"), std::string::npos) << body;
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(body, m, std::regex(R"(kestrel_node_calls_total\{node="hold",type="test_hold"\} (\d+))")));
+  EXPECT_GT(std::stoul(m[1]), 0u);
+  EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_node_metric\{node="hold",type="test_hold",name="held"\} [1-9])")));
+  EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_input_queue_depth\{node="alloc",type="test_alloc",port="image"\} \d)")));
+  EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_process_resident_bytes [1-9])")));
 }
 
 INSTANTIATE_TEST_SUITE_P(Both, Accounting, testing::Values("sequential", "pipelined"),

@@ -82,6 +82,10 @@ class KESTREL_API Pipeline {
 
   const GraphDecl& decl() const;
 
+  /// The live counters of every node and of the process in Prometheus text format: safe from
+  /// any thread while the pipeline runs (see MetricsServer).
+  std::string prometheus() const;
+
  private:
   Pipeline();
   struct Impl;
