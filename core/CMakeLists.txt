@@ -15,13 +15,16 @@ add_library(kestrel_core SHARED
   src/report_html.cpp
   src/runtime.cpp
   src/schema.cpp
+  src/skeleton.cpp
   src/sequential.cpp
   src/source_map.cpp
   src/spec.cpp
-  src/stats.cpp)
+  src/stats.cpp
+  src/testing.cpp)
 add_library(Kestrel::core ALIAS kestrel_core)
 set_target_properties(kestrel_core PROPERTIES
   OUTPUT_NAME kestrel
+  EXPORT_NAME core
   VERSION ${PROJECT_VERSION}
   SOVERSION ${PROJECT_VERSION_MAJOR}
   CXX_VISIBILITY_PRESET hidden

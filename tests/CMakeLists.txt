@@ -33,7 +33,7 @@ function(kestrel_unit_test name)
   add_executable(${name} unit/${name}.cpp unit/test_util.cpp)
   target_link_libraries(${name} PRIVATE kestrel_core GTest::gmock GTest::gtest GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE ${KESTREL_TEST_DEFINES})
-  add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node not_a_plugin kestrel)
+  add_dependencies(${name} kestrel_testnodes kestrel_sources wrong_abi duplicate_node not_a_plugin kestrel)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS ${ARGV1})
 endfunction()
 include(GoogleTest)
@@ -44,6 +44,7 @@ kestrel_unit_test(registry_test unit)
 kestrel_unit_test(executor_test executor)
 kestrel_unit_test(cli_test cli)
 kestrel_unit_test(accounting_test accounting)
+kestrel_unit_test(harness_test unit)
 target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)
 
 add_subdirectory(bench)
@@ -71,3 +72,17 @@ set_tests_properties(Install.RunnerWorksFromPrefix PROPERTIES LABELS install)
 add_test(NAME Report.SchemaAndBrowser
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/graphs/check_report.sh ${PROJECT_SOURCE_DIR} $<TARGET_FILE:kestrel> ${KESTREL_AJV})
 set_tests_properties(Report.SchemaAndBrowser PROPERTIES LABELS report SKIP_REGULAR_EXPRESSION "SKIP browser check")
+
+# The installed SDK: examples and a generated skeleton built against a clean prefix. Not under
+# sanitizers: the examples are built without them and cannot link a sanitized libkestrel.
+if(NOT KESTREL_SANITIZE)
+  add_test(NAME Install.SdkBuildsExamplesAndSkeleton
+    COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/check_sdk.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+  set_tests_properties(Install.SdkBuildsExamplesAndSkeleton PROPERTIES LABELS install TIMEOUT 600)
+endif()
+
+# Embedding the runtime, built in this tree.
+add_subdirectory(${PROJECT_SOURCE_DIR}/examples/embed ${PROJECT_BINARY_DIR}/examples/embed)
+add_test(NAME Examples.Embed COMMAND embed ${PROJECT_SOURCE_DIR}/examples/embed/embed.json camera.image)
+set_tests_properties(Examples.Embed PROPERTIES LABELS examples
+  PASS_REGULAR_EXPRESSION "tapped camera.image: 25 frames, mean gray 127.50")

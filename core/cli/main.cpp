@@ -10,6 +10,7 @@
 #include <kestrel/registry.hpp>
 #include <kestrel/metrics_server.hpp>
 #include <kestrel/report.hpp>
+#include <kestrel/skeleton.hpp>
 #include <fstream>
 #include <map>
 #include <optional>
@@ -33,6 +34,7 @@ Commands:
   schema          print the JSON Schema for graph files
   dot GRAPH       print the wired graph as Graphviz DOT
   report RUN.json --html OUT.html   make the HTML page from a saved run report
+  new-plugin NAME --dir PATH        write the skeleton of an out-of-tree plugin
   help            this text
 
 Common options:
@@ -74,6 +76,11 @@ range and doc. --json prints the same as JSON.
 Prints the JSON Schema (draft-07) for graph files, with a branch per node type so that an
 editor completes and checks params. schemas/graph.schema.json is this output.
 )"},
+    {"new-plugin", R"(usage: kestrel new-plugin NAME --dir PATH
+Writes an out-of-tree plugin under PATH: CMakeLists.txt (find_package(Kestrel)), one node in
+src/NAME.cpp, a harness test in tests/NAME_test.cpp, a graph in graphs/NAME.json and a
+README. It builds and passes its test as generated. Nothing is written if a file exists.
+)"},
     {"report", R"(usage: kestrel report RUN.json --html OUT.html
 Makes the HTML page of `kestrel run --html` from a report saved with --report.
 )"},
@@ -92,7 +99,7 @@ struct Args {
   std::vector<std::string> positional, sets, plugin_paths;
   std::optional<std::uint64_t> frames;
   std::optional<double> duration;
-  std::optional<std::string> executor, log_file, report, trace, html, metrics;
+  std::optional<std::string> executor, log_file, report, trace, html, metrics, dir;
   double stats_interval = 5;
   bool accounting = true;
   std::string log_level = "info";
@@ -142,6 +149,7 @@ Args parse_args(int argc, char** argv) {
     else if (s == "--trace") a.trace = value();
     else if (s == "--html") a.html = value();
     else if (s == "--metrics") a.metrics = value();
+    else if (s == "--dir") a.dir = value();
     else if (s == "--no-accounting") a.accounting = false;
     else if (s == "--stats-interval") {
       std::string v = value();
@@ -270,6 +278,14 @@ int cmd_report(const Args& a) {
   return kOk;
 }
 
+int cmd_new_plugin(const Args& a) {
+  if (a.positional.size() != 1 || !a.dir) throw UsageError("new-plugin takes NAME and --dir PATH");
+  for (const auto& f : kestrel::write_plugin_skeleton(a.positional[0], *a.dir)) {
+    std::printf("wrote %s\n", f.string().c_str());
+  }
+  return kOk;
+}
+
 int cmd_validate(const Args& a) {
   if (a.positional.empty()) throw UsageError("validate takes one or more GRAPH files");
   auto registry = load_registry(a);
@@ -368,6 +384,7 @@ int main(int argc, char** argv) {
     if (args.command == "schema") return cmd_schema(args);
     if (args.command == "dot") return cmd_dot(args);
     if (args.command == "report") return cmd_report(args);
+    if (args.command == "new-plugin") return cmd_new_plugin(args);
   } catch (const UsageError& e) {
     std::fprintf(stderr, "kestrel: %s\n\n%s", e.what(), kUsage);
     return kBadInput;

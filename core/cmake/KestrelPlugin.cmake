@@ -1,5 +1,5 @@
 # kestrel_add_plugin(NAME SOURCES src... [VERSION v] [LINK libs...] [NO_INSTALL]
-#                    [OUTPUT_DIRECTORY dir])
+#                    [OUTPUT_DIRECTORY dir] [INSTALL_DESTINATION dir])
 #
 # Builds one plugin shared object from node sources (each with its KESTREL_NODE line): hidden
 # visibility so only the plugin's entry is exported, the generated KESTREL_PLUGIN entry, the
@@ -7,7 +7,7 @@
 set(_KESTREL_PLUGIN_DIR ${CMAKE_CURRENT_LIST_DIR})
 
 function(kestrel_add_plugin name)
-  cmake_parse_arguments(ARG "NO_INSTALL" "VERSION;OUTPUT_DIRECTORY" "SOURCES;LINK" ${ARGN})
+  cmake_parse_arguments(ARG "NO_INSTALL" "VERSION;OUTPUT_DIRECTORY;INSTALL_DESTINATION" "SOURCES;LINK" ${ARGN})
   if(NOT ARG_SOURCES)
     message(FATAL_ERROR "kestrel_add_plugin(${name}): SOURCES is required")
   endif()
@@ -39,11 +39,18 @@ function(kestrel_add_plugin name)
   if(NOT KESTREL_SANITIZE AND NOT CMAKE_CXX_FLAGS MATCHES "sanitize")
     target_link_options(${name} PRIVATE -Wl,--no-undefined)
   endif()
+  # Out of tree (find_package(Kestrel)) the plugin installs into the Kestrel install's own
+  # plugin folder, which its runner searches; in tree, under the install prefix.
   if(NOT ARG_NO_INSTALL)
-    if(DEFINED KESTREL_PLUGIN_SUBDIR)
-      install(TARGETS ${name} LIBRARY DESTINATION ${KESTREL_PLUGIN_SUBDIR})
+    if(ARG_INSTALL_DESTINATION)
+      set(dest ${ARG_INSTALL_DESTINATION})
+    elseif(DEFINED KESTREL_PREFIX)
+      set(dest ${KESTREL_PREFIX}/${KESTREL_PLUGIN_SUBDIR})
+    elseif(DEFINED KESTREL_PLUGIN_SUBDIR)
+      set(dest ${KESTREL_PLUGIN_SUBDIR})
     else()
-      install(TARGETS ${name} LIBRARY DESTINATION lib/kestrel/plugins)
+      set(dest lib/kestrel/plugins)
     endif()
+    install(TARGETS ${name} LIBRARY DESTINATION ${dest})
   endif()
 endfunction()

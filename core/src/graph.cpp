@@ -371,33 +371,44 @@ std::vector<std::size_t> topological_order(const GraphDecl& g) {
 
 namespace {
 
-void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problems& p) {
+// The shared param check of graphs and the single-node harness: per bad key, what is wrong.
+nlohmann::json check_params(const Spec& spec, const json& given, const fs::path& base_dir,
+                            std::vector<std::pair<std::string, std::string>>& problems) {
   std::vector<std::string> names;
-  for (const auto& ps : t.spec.params()) names.push_back(ps.name);
+  for (const auto& ps : spec.params()) names.push_back(ps.name);
   json filled = json::object();
-  for (const auto& [k, v] : n.params.items()) {
-    std::string ptr = n.json_path + "/params/" + k;
-    std::string from_cli = n.overridden.count(k) ? " (from --set " + n.id + "." + k + ")" : "";
-    const ParamSpec* ps = t.spec.find_param(k);
+  for (const auto& [k, v] : given.items()) {
+    const ParamSpec* ps = spec.find_param(k);
     if (!ps) {
-      p.add(ptr, "node '" + n.id + "' (type '" + n.type + "') has no param '" + k + "'" +
-                     did_you_mean(k, names) + from_cli + "; params: " + list_names(names));
+      problems.push_back({k, "no param '" + k + "'" + did_you_mean(k, names) + "; params: " + list_names(names)});
       continue;
     }
     std::string expected = ps->check(v);
     if (!expected.empty()) {
-      p.add(ptr, "expected " + expected + ", got " + v.dump() + from_cli + " (node '" + n.id +
-                     "', type '" + n.type + "')");
+      problems.push_back({k, "expected " + expected + ", got " + v.dump()});
       continue;
     }
     filled[k] = v;
   }
-  for (const auto& ps : t.spec.params()) {
+  for (const auto& ps : spec.params()) {
     if (!filled.contains(ps.name)) filled[ps.name] = ps.default_value;
     if (ps.type == ParamType::kPath) {
       fs::path v = filled[ps.name].get<std::string>();
-      if (!v.empty() && v.is_relative()) filled[ps.name] = (g.base_dir / v).lexically_normal().string();
+      if (!v.empty() && v.is_relative()) filled[ps.name] = (base_dir / v).lexically_normal().string();
     }
+  }
+  return filled;
+}
+
+void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problems& p) {
+  std::vector<std::pair<std::string, std::string>> bad;
+  json filled = check_params(t.spec, n.params, g.base_dir, bad);
+  for (const auto& [k, why] : bad) {
+    std::string from_cli = n.overridden.count(k) ? " (from --set " + n.id + "." + k + ")" : "";
+    p.add(n.json_path + "/params/" + k, (why.rfind("no param", 0) == 0
+                                             ? "node '" + n.id + "' (type '" + n.type + "') has " + why
+                                             : why + " (node '" + n.id + "', type '" + n.type + "')") +
+                                            from_cli);
   }
   n.params = std::move(filled);
 }
@@ -433,6 +444,17 @@ std::string describe_cycle(const GraphDecl& g, const std::vector<bool>& in_cycle
 }
 
 }  // namespace
+
+json resolve_params(const Spec& spec, const json& given, const std::string& node_id,
+                    const fs::path& base_dir) {
+  if (!given.is_object()) throw GraphError({"node '" + node_id + "': params must be an object"});
+  std::vector<std::pair<std::string, std::string>> bad;
+  json filled = check_params(spec, given, base_dir, bad);
+  std::vector<std::string> problems;
+  for (const auto& [k, why] : bad) problems.push_back("node '" + node_id + "': param '" + k + "': " + why);
+  if (!problems.empty()) throw GraphError(std::move(problems));
+  return filled;
+}
 
 void validate(GraphDecl& g, const Registry& registry) {
   Problems p{g, {}};

@@ -27,7 +27,6 @@ std::atomic<std::uint32_t> g_next_tag{1};
 std::atomic<bool> g_active{false};
 __attribute__((tls_model("initial-exec"))) thread_local std::uint32_t t_tag = 0;
 
-#ifndef KESTREL_NO_ALLOC_HOOKS
 struct Header {
   std::uint32_t tag;
   std::uint32_t offset;  // from the start of the malloc'd block to the user pointer
@@ -50,6 +49,7 @@ inline void credit(std::uint32_t tag, std::uint64_t size) {
   g_counters[tag].live.fetch_sub(static_cast<std::int64_t>(size), std::memory_order_relaxed);
 }
 
+#ifndef KESTREL_NO_ALLOC_HOOKS
 void* allocate(std::size_t size, std::size_t align) {
   if (!g_active.load(std::memory_order_relaxed)) g_active.store(true, std::memory_order_relaxed);
   std::size_t offset = align > sizeof(Header) ? align : sizeof(Header);

@@ -12,6 +12,7 @@
 
 #include "kestrel/api.hpp"
 #include "kestrel/error.hpp"
+#include "kestrel/spec.hpp"
 
 namespace kestrel {
 
@@ -110,6 +111,12 @@ KESTREL_API void apply_sets(GraphDecl& graph, const std::vector<std::string>& se
 /// range, choices), wiring, required inputs, cycles without a back edge. Fills in param
 /// defaults and resolves path params. Throws GraphError listing every problem.
 KESTREL_API void validate(GraphDecl& graph, const Registry& registry);
+
+/// Checks `given` params against `spec` (names, types, ranges, choices), fills in defaults
+/// and resolves relative path params against `base_dir`. Throws GraphError naming the node.
+KESTREL_API nlohmann::json resolve_params(const Spec& spec, const nlohmann::json& given,
+                                          const std::string& node_id,
+                                          const std::filesystem::path& base_dir);
 
 /// The ids of `graph`'s nodes in an order where each comes after its forward inputs.
 KESTREL_API std::vector<std::size_t> topological_order(const GraphDecl& graph);

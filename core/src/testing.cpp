@@ -1,0 +1,119 @@
+#include "kestrel/testing.hpp"
+
+#include <map>
+
+#include "context_access.hpp"
+#include "kestrel/clock.hpp"
+#include "kestrel/error.hpp"
+#include "kestrel/graph.hpp"
+#include "kestrel/params.hpp"
+
+namespace kestrel::testing {
+
+struct Harness::Impl {
+  std::unique_ptr<Registry> registry;
+  const NodeType* type = nullptr;
+  std::shared_ptr<Node> node;
+  std::unique_ptr<Context> ctx;
+  std::map<std::string, std::vector<Packet>> emitted;
+  PacketHeader next{};
+  bool started = false;
+};
+
+Harness::Harness(const std::string& type, const nlohmann::json& params,
+                 const std::vector<std::string>& plugin_dirs)
+    : impl_(std::make_unique<Impl>()) {
+  impl_->registry = std::make_unique<Registry>();
+  impl_->registry->load(Registry::search_dirs(plugin_dirs));
+  impl_->type = impl_->registry->find(type);
+  if (!impl_->type) {
+    std::vector<std::string> names;
+    for (const auto* t : impl_->registry->types()) names.push_back(t->name);
+    std::string near = nearest(type, names);
+    throw Error(ErrorCode::kGraph, "harness: unknown node type '" + type + "'" +
+                                       (near.empty() ? "" : " (did you mean '" + near + "'?)"));
+  }
+  nlohmann::json resolved = resolve_params(impl_->type->spec, params, type, std::filesystem::current_path());
+  impl_->node = impl_->registry->create(*impl_->type);
+  impl_->ctx = std::make_unique<Context>(type, impl_->type->spec);
+  for (std::size_t o = 0; o < impl_->type->spec.outputs().size(); ++o) {
+    detail::ContextAccess::set_connected(*impl_->ctx, o, true);
+  }
+  impl_->node->configure(Params(type, resolved));
+}
+
+Harness::~Harness() {
+  try {
+    stop();
+  } catch (...) {  // a destructor does not throw; call stop() to see its errors
+  }
+}
+
+void Harness::stage(const std::string& port, std::shared_ptr<const void> payload, std::string_view type) {
+  const auto& inputs = impl_->type->spec.inputs();
+  for (std::size_t i = 0; i < inputs.size(); ++i) {
+    if (inputs[i].name != port) continue;
+    if (inputs[i].type != type) {
+      throw Error(ErrorCode::kUsage, "harness: input '" + port + "' takes '" + inputs[i].type +
+                                         "', not '" + std::string(type) + "'");
+    }
+    detail::ContextAccess::input(*impl_->ctx, i) =
+        Packet{impl_->next, std::move(payload), intern_type_name(inputs[i].type)};
+    return;
+  }
+  throw Error(ErrorCode::kUsage, "harness: node type '" + impl_->type->name + "' has no input '" + port + "'");
+}
+
+void Harness::set_header(PacketHeader h) { impl_->next = h; }
+
+void Harness::process() {
+  Impl& im = *impl_;
+  if (!im.started) {
+    im.node->start();
+    im.started = true;
+  }
+  if (im.next.capture_ns == 0) im.next.capture_ns = now_ns();
+  detail::ContextAccess::begin(*im.ctx, im.next);
+  try {
+    im.node->process(*im.ctx);
+  } catch (...) {
+    detail::ContextAccess::emitted(*im.ctx).clear();
+    detail::ContextAccess::clear_inputs(*im.ctx);
+    ++im.next.seq;
+    im.next.capture_ns = 0;
+    throw;
+  }
+  for (auto& [port, packet] : detail::ContextAccess::emitted(*im.ctx)) {
+    im.emitted[im.type->spec.outputs()[port].name].push_back(std::move(packet));
+  }
+  detail::ContextAccess::emitted(*im.ctx).clear();
+  detail::ContextAccess::clear_inputs(*im.ctx);
+  ++im.next.seq;
+  im.next.capture_ns = 0;
+}
+
+void Harness::stop() {
+  if (!impl_->started) return;
+  impl_->started = false;
+  impl_->node->stop();
+}
+
+std::vector<Packet> Harness::packets(const std::string& port) const {
+  if (!impl_->type->spec.find_output(port)) {
+    throw Error(ErrorCode::kUsage, "harness: node type '" + impl_->type->name + "' has no output '" + port + "'");
+  }
+  auto it = impl_->emitted.find(port);
+  return it == impl_->emitted.end() ? std::vector<Packet>{} : it->second;
+}
+
+bool Harness::ended() const { return impl_->ctx->end_of_stream_requested(); }
+
+nlohmann::json Harness::metrics() const {
+  nlohmann::json m = nlohmann::json::object();
+  for (const auto& [k, v] : detail::ContextAccess::metrics(*impl_->ctx)) m[k] = v;
+  return m;
+}
+
+Node& Harness::node() { return *impl_->node; }
+
+}  // namespace kestrel::testing

@@ -1,0 +1,70 @@
+#include <opencv2/imgproc.hpp>
+
+#include <kestrel/plugin.hpp>
+
+namespace {
+
+// A synthetic camera for graphs that need frames without a device: a diagonal gradient that
+// shifts by `speed` pixels per frame, or a checkerboard, deterministic frame by frame.
+class TestPattern final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc("Synthetic frames: pixel (x, y) of frame n is (x + y + speed * n) mod 256 (gradient),\n"
+          "or 8x8 squares that swap every frame (checker). Ends after `count` frames (0: never).\n"
+          "  {\"id\": \"camera\", \"type\": \"test_pattern\",\n"
+          "   \"params\": {\"width\": 176, \"height\": 144, \"count\": 100}}");
+    s.output<kestrel::Image>("image").doc("mono8 or bgr8 frame");
+    s.param<int>("width", 640, "frame width in pixels").range(1, 8192);
+    s.param<int>("height", 480, "frame height in pixels").range(1, 8192);
+    s.param<std::int64_t>("count", 0, "frames before end of stream; 0: endless").range(0, 1e12);
+    s.param("pattern", "gradient", "what to draw").choices({"gradient", "checker"});
+    s.param("encoding", "mono8", "pixel format").choices({"mono8", "bgr8"});
+    s.param<int>("speed", 1, "gradient shift per frame in pixels").range(0, 255);
+  }
+  void configure(const kestrel::Params& p) override {
+    size_ = cv::Size(p.get<int>("width"), p.get<int>("height"));
+    count_ = p.get<std::int64_t>("count");
+    checker_ = p.get<std::string>("pattern") == "checker";
+    encoding_ = p.get<std::string>("encoding");
+    speed_ = p.get<int>("speed");
+  }
+  void start() override {
+    // One base gradient, shifted per frame by adding a constant: no per-pixel loop in process.
+    base_.create(size_, CV_8UC1);
+    for (int y = 0; y < size_.height; ++y) {
+      auto* row = base_.ptr<std::uint8_t>(y);
+      for (int x = 0; x < size_.width; ++x) {
+        row[x] = checker_ ? std::uint8_t(((x / 8 + y / 8) % 2) * 255) : std::uint8_t((x + y) % 256);
+      }
+    }
+  }
+  void process(kestrel::Context& ctx) override {
+    auto n = static_cast<std::int64_t>(ctx.header().seq);
+    if (count_ > 0 && n >= count_) return ctx.end_of_stream();
+    cv::Mat frame;
+    if (checker_) {
+      frame = (n % 2) ? cv::Mat(255 - base_) : base_.clone();
+    } else {
+      // uint8 wraps modulo 256 only through a wider type: shift in 16 bits, then mask.
+      cv::Mat wide;
+      base_.convertTo(wide, CV_16U);
+      wide += cv::Scalar(double((speed_ * n) % 256));
+      cv::Mat low = wide & cv::Scalar(255);
+      low.convertTo(frame, CV_8U);
+    }
+    if (encoding_ == "bgr8") cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
+    ctx.emit("image", kestrel::Image{frame, encoding_});
+  }
+
+ private:
+  cv::Size size_;
+  std::int64_t count_ = 0;
+  bool checker_ = false;
+  std::string encoding_;
+  int speed_ = 1;
+  cv::Mat base_;
+};
+
+}  // namespace
+
+KESTREL_NODE(TestPattern, "test_pattern");
