@@ -19,7 +19,7 @@ demo: build
 	$(BUILD)/bin/kestrel run graphs/demo.json
 
 # Every test: the normal build, then the whole suite under ASan+UBSan, then the executor
-# tests under TSan.
+# and accounting tests (worker threads, the monitor, the metrics server) under TSan.
 test: test-unit test-asan test-tsan
 
 test-unit: build
@@ -33,9 +33,9 @@ test-asan: deps
 
 test-tsan: deps
 	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread
-	cmake --build build-tsan -j$(JOBS) --target executor_test
+	cmake --build build-tsan -j$(JOBS) --target executor_test accounting_test
 	cd build-tsan && TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1 \
-	  ctest --output-on-failure -L executor
+	  ctest --output-on-failure -L 'executor|accounting'
 
 bench: build
 	bash .ci/install-deps --bench

@@ -34,7 +34,12 @@ function(kestrel_unit_test name)
   target_link_libraries(${name} PRIVATE kestrel_core GTest::gmock GTest::gtest GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE ${KESTREL_TEST_DEFINES})
   add_dependencies(${name} kestrel_testnodes kestrel_sources wrong_abi duplicate_node not_a_plugin kestrel)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS ${ARGV1})
+  # CPU-share checks need the machine to themselves: a test beside them would take its cores.
+  set(serial FALSE)
+  if(ARGV1 STREQUAL "accounting")
+    set(serial TRUE)
+  endif()
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS ${ARGV1} RUN_SERIAL ${serial})
 endfunction()
 include(GoogleTest)
 

@@ -235,7 +235,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     if (accounting) {
       std::int64_t end = steady.at(t1);
       n.stats.run_ns += dt;
-      n.stats.latency_ns.record(static_cast<std::uint64_t>(end - n.ctx->header().capture_ns));
+      n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
       g.threads[idx].trace(tracing, static_cast<std::uint32_t>(idx), end - std::int64_t(dt), dt);
     }
   };

@@ -87,6 +87,12 @@ struct TraceEvent {
 };
 inline constexpr std::size_t kMaxTraceEvents = 2'000'000;  // per thread, ~48 MB at most
 
+/// Latency from `capture_ns` to `end_ns`; 0 where clock re-anchoring put the end a few ns
+/// before the capture.
+inline std::uint64_t latency_ns(std::int64_t end_ns, std::int64_t capture_ns) {
+  return end_ns > capture_ns ? static_cast<std::uint64_t>(end_ns - capture_ns) : 0;
+}
+
 /// A thread that runs nodes, so the monitor can sample its CPU clock while it lives.
 struct ThreadSlot {
   std::vector<TraceEvent> events;  // written by the thread, read after it ended

@@ -132,7 +132,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
         if (accounting) {
           std::int64_t end = steady.at(t);
           n.stats.run_ns += dt;
-          n.stats.latency_ns.record(static_cast<std::uint64_t>(end - n.ctx->header().capture_ns));
+          n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
           thread.trace(tracing, static_cast<std::uint32_t>(i), end - std::int64_t(dt), dt);
         }
         t_prev = t;
@@ -175,7 +175,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     if (accounting) {
       std::int64_t end = steady.at(t1);
       src.stats.run_ns += dt;
-      src.stats.latency_ns.record(static_cast<std::uint64_t>(end - now));
+      src.stats.latency_ns.record(latency_ns(end, now));
       thread.trace(tracing, static_cast<std::uint32_t>(sources[k]), end - std::int64_t(dt), dt);
     }
     ContextAccess::clear_inputs(*src.ctx);

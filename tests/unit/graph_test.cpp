@@ -134,7 +134,7 @@ TEST(GraphLoad, SetOverridesAndChecksParams) {
   EXPECT_EQ(g.nodes[2].params["mode"], "floor");  // a bare word is a string
   EXPECT_THAT(graph_error(kChain, {"src.count=-3"}),
               HasSubstr("/nodes/0/params/count: expected an integer in [0, 1000000000000], got -3 "
-                        "(from --set src.count)"));
+                        "(node 'src', type 'test_counter') (from --set src.count)"));
   EXPECT_THAT(graph_error(kChain, {"scr.count=3"}),
               HasSubstr("--set 'scr.count=3': no node 'scr' in g.json (did you mean 'src'?)"));
   EXPECT_THAT(graph_error(kChain, {"count=3"}), HasSubstr("expected node.param=value"));

@@ -20,7 +20,7 @@ namespace kestrel {
 class KESTREL_API Histogram {
  public:
   static constexpr int kSub = 8;
-  static constexpr int kBuckets = 64 * kSub;
+  static constexpr int kBuckets = (64 - 2) * kSub;  // index() of 2^64 - 1 is the last
 
   Histogram() = default;
   Histogram(const Histogram& o) { *this = o; }
