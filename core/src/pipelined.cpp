@@ -209,8 +209,6 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   }
   const std::int64_t spin_ns = static_cast<std::int64_t>(g.executor.spin_us * 1000);
   const std::int64_t t_start = now_ns();
-  const bool accounting = g.accounting;
-  const bool tracing = g.trace;
   std::vector<LiveInput*> edge_stats;
   for (const auto& e : g.edges) edge_stats.push_back(&g.nodes[e.to].stats.inputs[e.to_port]);
 
@@ -225,19 +223,6 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     }
     edge_stats[e]->depth = q.size();
     q.consumer->ring();
-  };
-  // After process: wall time, and latency from capture without another clock read.
-  auto account = [&](std::size_t idx, SteadyFromCycles& steady, std::uint64_t t0) {
-    RtNode& n = g.nodes[idx];
-    std::uint64_t t1 = CycleClock::now();
-    std::uint64_t dt = CycleClock::to_ns(t1 - t0);
-    n.stats.wall_ns.record(dt);
-    if (accounting) {
-      std::int64_t end = steady.at(t1);
-      n.stats.run_ns += dt;
-      n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
-      g.threads[idx].trace(tracing, static_cast<std::uint32_t>(idx), end - std::int64_t(dt), dt);
-    }
   };
 
   auto close_outputs = [&](RtNode& n) {
@@ -283,7 +268,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       ++n.stats.calls;
       std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      account(idx, steady, t0);
+      account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, emit);
       if (n.ctx->end_of_stream_requested()) break;
@@ -325,7 +310,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       ++n.stats.calls;
       std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      account(idx, steady, t0);
+      account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, emit);
       else failed = n.on_error == OnError::kStop;

@@ -203,6 +203,21 @@ void deliver(RtNode& n, Push&& push) {
   emitted.clear();
 }
 
+/// What both executors record after a process call of node `index` that started at cycle
+/// `t0` and ended at `t1`: wall time always; with accounting the run time, latency from the
+/// capture time of the header it processed, and the trace event. No clock is read here.
+inline void account_call(RtGraph& g, std::size_t index, ThreadSlot& thread, SteadyFromCycles& steady,
+                         std::uint64_t t0, std::uint64_t t1) {
+  RtNode& n = g.nodes[index];
+  std::uint64_t dt = CycleClock::to_ns(t1 - t0);
+  n.stats.wall_ns.record(dt);
+  if (!g.accounting) return;
+  std::int64_t end = steady.at(t1);
+  n.stats.run_ns += dt;
+  n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
+  thread.trace(g.trace, static_cast<std::uint32_t>(index), end - std::int64_t(dt), dt);
+}
+
 enum class SetState { kReady, kWaiting, kExhausted };
 
 /// Forms the next input set of `n` from its queues: inputs of `sync: match` must agree on

@@ -87,8 +87,6 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
   ThreadSlot& thread = g.threads.front();
   thread.enter();
   SteadyFromCycles steady;
-  const bool accounting = g.accounting;
-  const bool tracing = g.trace;
 
   std::vector<std::size_t> sources, downstream;
   for (std::size_t i : g.order) (g.nodes[i].source ? sources : downstream).push_back(i);
@@ -127,14 +125,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
         ++n.stats.calls;
         bool ok = call_process(n, control);
         std::uint64_t t = CycleClock::now();
-        std::uint64_t dt = CycleClock::to_ns(t - t_prev);
-        n.stats.wall_ns.record(dt);
-        if (accounting) {
-          std::int64_t end = steady.at(t);
-          n.stats.run_ns += dt;
-          n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
-          thread.trace(tracing, static_cast<std::uint32_t>(i), end - std::int64_t(dt), dt);
-        }
+        account_call(g, i, thread, steady, t_prev, t);
         t_prev = t;
         ContextAccess::clear_inputs(*n.ctx);
         if (ok) deliver(n, push);
@@ -170,14 +161,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     std::uint64_t t0 = CycleClock::now();
     bool ok = call_process(src, control);
     std::uint64_t t1 = CycleClock::now();
-    std::uint64_t dt = CycleClock::to_ns(t1 - t0);
-    src.stats.wall_ns.record(dt);
-    if (accounting) {
-      std::int64_t end = steady.at(t1);
-      src.stats.run_ns += dt;
-      src.stats.latency_ns.record(latency_ns(end, now));
-      thread.trace(tracing, static_cast<std::uint32_t>(sources[k]), end - std::int64_t(dt), dt);
-    }
+    account_call(g, sources[k], thread, steady, t0, t1);
     ContextAccess::clear_inputs(*src.ctx);
     if (ok) deliver(src, push);
     if (src.ctx->end_of_stream_requested()) close_source(k);
