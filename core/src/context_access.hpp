@@ -9,7 +9,6 @@ namespace kestrel::detail {
 
 struct ContextAccess {
   static Packet& input(Context& c, std::size_t i) { return c.inputs_[i].packet; }
-  static std::size_t input_count(const Context& c) { return c.inputs_.size(); }
   static std::vector<std::pair<std::uint32_t, Packet>>& emitted(Context& c) { return c.emitted_; }
   static void begin(Context& c, const PacketHeader& h) { c.header_ = h; }
   static void set_connected(Context& c, std::size_t output, bool on) {

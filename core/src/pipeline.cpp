@@ -117,7 +117,6 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.type = d.type;
     n.ctx = std::make_unique<Context>(d.id, t->spec);
     n.input_edge.assign(t->spec.inputs().size(), -1);
-    n.input_sync.assign(t->spec.inputs().size(), Sync::kMatch);
     n.out_edges.resize(t->spec.outputs().size());
     n.taps.resize(t->spec.outputs().size());
     n.max_fps = d.max_fps.value_or(0);
@@ -149,7 +148,6 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
                        in.queue, in.policy,
                        *in.sync, in.back_edge};
       g.nodes[i].input_edge[e.to_port] = static_cast<int>(g.edges.size());
-      g.nodes[i].input_sync[e.to_port] = e.sync;
       (e.sync == Sync::kMatch ? g.nodes[i].match_inputs : g.nodes[i].latest_inputs).push_back(e.to_port);
       g.nodes[from].out_edges[e.from_port].push_back(g.edges.size());
       g.edges.push_back(e);

@@ -37,13 +37,6 @@ std::string RunControl::error() const {
   return error_;
 }
 
-void RunControl::reset() {
-  std::lock_guard lock(mu_);
-  stop_.store(false);
-  requested_.store(false);
-  error_.clear();
-}
-
 SourceClock::SourceClock(double max_fps, const RunOptions& options, std::int64_t start_ns)
     : period_ns(max_fps > 0 ? static_cast<std::int64_t>(1e9 / max_fps) : 0),
       next_due_ns(start_ns),

@@ -125,7 +125,6 @@ struct RtNode {
   std::shared_ptr<Node> node;
   std::unique_ptr<Context> ctx;
   std::vector<int> input_edge;                    // per input port; -1 when unwired
-  std::vector<Sync> input_sync;                   // per input port
   std::vector<std::size_t> match_inputs;          // wired ports that gate a set
   std::vector<std::size_t> latest_inputs;         // wired ports read as their newest value
   std::vector<std::vector<std::size_t>> out_edges;  // per output port
@@ -158,7 +157,6 @@ class RunControl {
   /// Records a failure (the first one wins) and stops the run.
   void fail(const std::string& message);
   std::string error() const;
-  void reset();
   bool requested() const { return requested_.load(std::memory_order_acquire); }
   void mark_requested() { requested_.store(true, std::memory_order_release); }
 

@@ -13,13 +13,6 @@ Histogram& Histogram::operator=(const Histogram& o) {
   return *this;
 }
 
-void Histogram::merge(const Histogram& o) {
-  for (int i = 0; i < kBuckets; ++i) bump(counts_[i], o.counts_[i].load(std::memory_order_relaxed));
-  bump(count_, o.count());
-  bump(sum_, o.sum_.load(std::memory_order_relaxed));
-  if (o.max() > max()) max_.store(o.max(), std::memory_order_relaxed);
-}
-
 Histogram Histogram::since(const Histogram& earlier) const {
   Histogram d;
   std::uint64_t top = 0;

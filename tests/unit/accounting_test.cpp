@@ -15,6 +15,15 @@ using kestrel::test::load;
 
 namespace {
 
+// Sanitizers slow the framework's own code by 2-20x, which is real CPU and wall time that
+// the accounting rightly reports; the exact-figure checks hold for the optimised build, and
+// sanitizer builds run the same graphs for what they check (races, memory errors).
+#if defined(KESTREL_SANITIZED)
+constexpr bool kFiguresExact = false;
+#else
+constexpr bool kFiguresExact = true;
+#endif
+
 class Accounting : public testing::TestWithParam<std::string> {
  protected:
   kestrel::RunResult run(const std::string& graph, double duration_s = 0, bool trace = false) {
@@ -79,6 +88,7 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
        "params": {"micros": 2000, "mode": ")") + mode + "\"}}]}";
   };
   auto busy = run(graph("busy"), 1.0);
+  if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
   EXPECT_NEAR(busy.find("n")->cpu_share, 0.4, 0.04);
   EXPECT_NEAR(busy.find("n")->run_s / busy.process.wall_s, 0.4, 0.04);
   auto nap = run(graph("sleep"), 1.0);
@@ -115,6 +125,7 @@ TEST_P(Accounting, FpsCapLowersCpuInProportionAtTheSameCpuPerFrame) {
   };
   auto free = run(graph("0"), 1.2);
   auto capped = run(graph("40"), 1.2);
+  if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
   double fps_free = free.process.achieved_fps, fps_capped = capped.process.achieved_fps;
   EXPECT_NEAR(fps_capped, 40, 2);
   double per_frame_free = free.process.cpu_s / double(free.find("work")->calls);

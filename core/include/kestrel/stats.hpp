@@ -32,7 +32,6 @@ class KESTREL_API Histogram {
     bump(sum_, v);
     if (v > max_.load(std::memory_order_relaxed)) max_.store(v, std::memory_order_relaxed);
   }
-  void merge(const Histogram& o);
   /// The samples recorded since `earlier` (a copy of this histogram taken before).
   Histogram since(const Histogram& earlier) const;
   std::uint64_t count() const { return count_.load(std::memory_order_relaxed); }
