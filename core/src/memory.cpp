@@ -15,6 +15,8 @@
 
 namespace kestrel::detail::mem {
 
+__attribute__((tls_model("initial-exec"))) thread_local std::uint32_t t_tag = 0;
+
 namespace {
 
 struct alignas(64) Counters {
@@ -25,7 +27,6 @@ struct alignas(64) Counters {
 Counters g_counters[kMaxTags];
 std::atomic<std::uint32_t> g_next_tag{1};
 std::atomic<bool> g_active{false};
-__attribute__((tls_model("initial-exec"))) thread_local std::uint32_t t_tag = 0;
 
 struct Header {
   std::uint32_t tag;
@@ -126,12 +127,6 @@ class CountingMatAllocator final : public cv::MatAllocator {
 std::uint32_t new_tag() {
   std::uint32_t t = g_next_tag.fetch_add(1, std::memory_order_relaxed);
   return t < kMaxTags ? t : 0;
-}
-
-std::uint32_t set_current(std::uint32_t tag) {
-  std::uint32_t prev = t_tag;
-  t_tag = tag;
-  return prev;
 }
 
 TagTotals read(std::uint32_t tag) {

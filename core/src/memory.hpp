@@ -14,10 +14,17 @@ struct TagTotals {
   std::int64_t live_bytes = 0, peak_live_bytes = 0;
 };
 
+/// The tag of the node running on this thread (0: none).
+extern __attribute__((tls_model("initial-exec"))) thread_local std::uint32_t t_tag;
+
 /// A fresh tag for a node (tags are never reused, so a late free cannot hit another node).
 std::uint32_t new_tag();
 /// The tag debited for allocations made on this thread from now on; returns the previous.
-std::uint32_t set_current(std::uint32_t tag);
+inline std::uint32_t set_current(std::uint32_t tag) {
+  std::uint32_t prev = t_tag;
+  t_tag = tag;
+  return prev;
+}
 TagTotals read(std::uint32_t tag);
 /// Whether Kestrel's operator new is the process's (a sanitizer's replaces it).
 bool active();

@@ -204,7 +204,7 @@ void deliver(RtNode& n, Push&& push) {
 /// What both executors record after a process call of node `index` that started at cycle
 /// `t0` and ended at `t1`: wall time always; with accounting the run time, latency from the
 /// capture time of the header it processed, and the trace event. No clock is read here.
-inline void account_call(RtGraph& g, std::size_t index, ThreadSlot& thread, SteadyFromCycles& steady,
+[[gnu::always_inline]] inline void account_call(RtGraph& g, std::size_t index, ThreadSlot& thread, SteadyFromCycles& steady,
                          std::uint64_t t0, std::uint64_t t1) {
   RtNode& n = g.nodes[index];
   std::uint64_t dt = CycleClock::to_ns(t1 - t0);
