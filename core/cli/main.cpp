@@ -195,7 +195,7 @@ void print_summary(const kestrel::RunResult& r) {
                 (unsigned long long)n.errors, n.wall_ns.quantile(0.5) / 1e3,
                 n.wall_ns.quantile(0.99) / 1e3, double(n.wall_ns.max()) / 1e3, n.cpu_share * 100,
                 double(n.peak_live_bytes) / 1e3, n.latency_ns.quantile(0.5) / 1e6);
-    for (const auto& [k, v] : n.metrics) std::printf("  %s.%s = %s\n", n.id.c_str(), k.c_str(), v.dump().c_str());
+    for (const auto& [k, v] : n.metrics) std::printf("  %s.%s = %s\n", n.id.c_str(), k.c_str(), v.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   }
   const auto& p = r.process;
   std::printf("process: cpu %.1f%% of a core, fps %.1f", p.cpu_share * 100, p.achieved_fps);
@@ -254,10 +254,10 @@ int cmd_run(const Args& a) {
   print_summary(r);
   if (a.report || a.html) {
     nlohmann::json report = kestrel::report_json(r, pipeline->decl());
-    if (a.report) kestrel::write_file(*a.report, report.dump(1) + "\n");
+    if (a.report) kestrel::write_file(*a.report, report.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
     if (a.html) kestrel::write_file(*a.html, kestrel::report_html(report));
   }
-  if (a.trace) kestrel::write_file(*a.trace, r.trace.dump() + "\n");
+  if (a.trace) kestrel::write_file(*a.trace, r.trace.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
   if (!r.ok) {
     std::fprintf(stderr, "kestrel: run failed: %s\n", r.error.c_str());
     return kRunFailed;

@@ -64,6 +64,10 @@ std::string list_names(const std::vector<std::string>& names) {
   return s;
 }
 
+// A value as it would appear in the file, for messages; bytes that are not UTF-8 (a
+// corrupt file) are shown as U+FFFD rather than thrown over.
+std::string show(const json& v) { return v.dump(-1, ' ', false, json::error_handler_t::replace); }
+
 const char* json_kind(const json& v) {
   switch (v.type()) {
     case json::value_t::null: return "null";
@@ -97,13 +101,13 @@ struct Problems {
 std::optional<OnError> parse_on_error(const json& v, const std::string& ptr, Problems& p) {
   if (v == "stop") return OnError::kStop;
   if (v == "skip") return OnError::kSkip;
-  p.add(ptr, std::string("expected \"stop\" or \"skip\", got ") + v.dump());
+  p.add(ptr, std::string("expected \"stop\" or \"skip\", got ") + show(v));
   return std::nullopt;
 }
 
 bool positive_number(const json& v, const std::string& ptr, Problems& p, bool allow_zero) {
   if (v.is_number() && (v.get<double>() > 0 || (allow_zero && v.get<double>() == 0))) return true;
-  p.add(ptr, std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + v.dump());
+  p.add(ptr, std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v));
   return false;
 }
 
@@ -127,22 +131,22 @@ void parse_input(const std::string& port, const json& v, const std::string& ptr,
       if (q.is_number_integer() && q.get<long long>() >= 1 && q.get<long long>() <= 1 << 20) {
         in.queue = q.get<std::size_t>();
       } else {
-        p.add(ptr + "/queue", "expected an integer in [1, 1048576], got " + q.dump());
+        p.add(ptr + "/queue", "expected an integer in [1, 1048576], got " + show(q));
       }
     }
     if (v.contains("policy")) {
       if (v["policy"] == "block") in.policy = Policy::kBlock;
       else if (v["policy"] == "latest") in.policy = Policy::kLatest;
-      else p.add(ptr + "/policy", "expected \"block\" or \"latest\", got " + v["policy"].dump());
+      else p.add(ptr + "/policy", "expected \"block\" or \"latest\", got " + show(v["policy"]));
     }
     if (v.contains("sync")) {
       if (v["sync"] == "match") in.sync = Sync::kMatch;
       else if (v["sync"] == "latest") in.sync = Sync::kLatest;
-      else p.add(ptr + "/sync", "expected \"match\" or \"latest\", got " + v["sync"].dump());
+      else p.add(ptr + "/sync", "expected \"match\" or \"latest\", got " + show(v["sync"]));
     }
     if (v.contains("back_edge")) {
       if (v["back_edge"].is_boolean()) in.back_edge = v["back_edge"].get<bool>();
-      else p.add(ptr + "/back_edge", "expected a boolean, got " + v["back_edge"].dump());
+      else p.add(ptr + "/back_edge", "expected a boolean, got " + show(v["back_edge"]));
       if (in.back_edge && v.contains("policy") && v["policy"] == "block") {
         p.add(ptr + "/policy", "a back edge never blocks (it would deadlock the loop); use \"latest\"");
       }
@@ -187,7 +191,7 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
         if (e["kind"] == "sequential" || e["kind"] == "pipelined") {
           g.executor.kind = e["kind"];
         } else {
-          p.add("/executor/kind", "expected \"sequential\" or \"pipelined\", got " + e["kind"].dump());
+          p.add("/executor/kind", "expected \"sequential\" or \"pipelined\", got " + show(e["kind"]));
         }
       }
       if (e.contains("max_fps") && positive_number(e["max_fps"], "/executor/max_fps", p, true)) {
@@ -275,7 +279,6 @@ GraphDecl parse_graph_text(const std::string& text, const std::string& file,
   try {
     root = json::parse(text);
   } catch (const json::parse_error& e) {
-    SourceMap lines(std::string{});
     std::string msg = e.what();
     // nlohmann says "[json.exception.parse_error.101] parse error at line L, column C: why".
     auto colon = msg.find(": ", msg.find("column"));
@@ -292,6 +295,20 @@ GraphDecl parse_graph_text(const std::string& text, const std::string& file,
     }
     throw GraphError({file + ":" + std::to_string(line) + ":" + std::to_string(col) +
                       ": malformed JSON: " + why});
+  } catch (const json::exception& e) {
+    // A number too large for a double ("1e309"): nlohmann names the literal, not where it is.
+    std::string msg = e.what();
+    std::string where = file;
+    auto q = msg.find('\'');
+    if (q != std::string::npos) {
+      std::string literal = msg.substr(q + 1, msg.rfind('\'') - q - 1);
+      if (auto at = text.find(literal); !literal.empty() && at != std::string::npos) {
+        SourceMap lines(text.substr(0, at));
+        auto [line, col] = lines.line_col(at);
+        where += ":" + std::to_string(line) + ":" + std::to_string(col);
+      }
+    }
+    throw GraphError({where + ": malformed JSON: " + msg.substr(msg.find(']') + 2)});
   }
   g.source = SourceMap(text);
   Problems p{g, {}};
@@ -385,7 +402,7 @@ nlohmann::json check_params(const Spec& spec, const json& given, const fs::path&
     }
     std::string expected = ps->check(v);
     if (!expected.empty()) {
-      problems.push_back({k, "expected " + expected + ", got " + v.dump()});
+      problems.push_back({k, "expected " + expected + ", got " + show(v)});
       continue;
     }
     filled[k] = v;

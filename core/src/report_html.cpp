@@ -131,7 +131,7 @@ main();
 std::string report_html(const nlohmann::json& report) {
   std::string page = kPage;
   // Inside <script>, "</" would end the element: escape it in the embedded JSON.
-  std::string data = report.dump();
+  std::string data = report.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
   std::string safe;
   safe.reserve(data.size());
   for (std::size_t i = 0; i < data.size(); ++i) {
