@@ -6,7 +6,8 @@
 //
 // Throughput: unpaced, ns per hop = run wall time / (N * (K + 1)), K + 1 edges a frame.
 // Latency (--latency): source paced at 1 kHz, one frame in flight; capture-to-last-stage
-// latency p50/p99 divided by the K + 1 thread handoffs of the pipelined executor.
+// latency p50/p99, after the first 10% of frames, divided by the K + 1 thread handoffs of the
+// pipelined executor.
 #include <cstdio>
 #include <cstring>
 #include <kestrel/clock.hpp>
@@ -58,7 +59,11 @@ int main(int argc, char** argv) {
     auto p = kestrel::Pipeline::from_decl(kestrel::parse_graph_text(g, "chain", "."), registry);
     kestrel::Histogram lat;
     if (latency) {
-      p->tap(prev + ".image", [&](const kestrel::Packet& pk) {
+      // The first 10% of frames warm caches and threads up; GStreamer's figures in
+      // passthrough.sh skip their first 200 of 2000 buffers the same way.
+      const std::uint64_t warmup = static_cast<std::uint64_t>(frames / 10);
+      p->tap(prev + ".image", [&, warmup](const kestrel::Packet& pk) {
+        if (pk.header.seq < warmup) return;
         lat.record(static_cast<std::uint64_t>(kestrel::now_ns() - pk.header.capture_ns));
       });
     }

@@ -1,0 +1,44 @@
+#include <opencv2/core.hpp>
+
+#include <kestrel/plugin.hpp>
+
+namespace {
+
+// AR.Drone paper, preprocessing step 2 (gray-level slicing): the dark cap on a light floor
+// becomes a white blob on black, ready for the contour of the centroid-contour distance.
+class GraySlice final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc("Gray-level slicing: pixels in [low, high] become 255, the rest 0.\n"
+          "  {\"id\": \"slice\", \"type\": \"gray_slice\", \"inputs\": {\"image\": \"gray.image\"},\n"
+          "   \"params\": {\"low\": 0, \"high\": 90}}");
+    s.input<kestrel::Image>("image").doc("mono8");
+    s.output<kestrel::Image>("mask").doc("mono8, 255 inside [low, high]");
+    s.param<int>("low", 0, "lowest gray level kept").range(0, 255);
+    s.param<int>("high", 90, "highest gray level kept").range(0, 255);
+  }
+  void configure(const kestrel::Params& p) override {
+    low_ = p.get<int>("low");
+    high_ = p.get<int>("high");
+    if (low_ > high_) {
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "low (" + std::to_string(low_) +
+                                                           ") is above high (" + std::to_string(high_) + ")");
+    }
+  }
+  void process(kestrel::Context& ctx) override {
+    auto in = ctx.input<kestrel::Image>("image");
+    if (in->mat.type() != CV_8UC1) {
+      throw kestrel::Error(kestrel::ErrorCode::kNode, "gray_slice takes mono8, not " + in->encoding);
+    }
+    kestrel::Image out{cv::Mat(), "mono8"};
+    cv::inRange(in->mat, cv::Scalar(low_), cv::Scalar(high_), out.mat);
+    ctx.emit("mask", std::move(out));
+  }
+
+ private:
+  int low_ = 0, high_ = 90;
+};
+
+}  // namespace
+
+KESTREL_NODE(GraySlice, "gray_slice");

@@ -1,0 +1,69 @@
+// plugins/preprocessors on the single-node harness.
+#include <gtest/gtest.h>
+
+#include <kestrel/testing.hpp>
+#include <kestrel/types.hpp>
+
+#include "test_util.hpp"
+
+using kestrel::testing::Harness;
+using testing::HasSubstr;
+
+namespace {
+
+TEST(Grayscale, BgrAndRgbUseTheirOwnChannelOrder) {
+  Harness h("grayscale");
+  cv::Mat blue(2, 2, CV_8UC3, cv::Scalar(255, 0, 0));  // B, G, R
+  h.input("image", kestrel::Image{blue, "bgr8"});
+  h.process();
+  h.input("image", kestrel::Image{blue, "rgb8"});  // the same bytes read as red first
+  h.process();
+  auto out = h.outputs<kestrel::Image>("image");
+  ASSERT_EQ(out.size(), 2u);
+  EXPECT_EQ(out[0]->encoding, "mono8");
+  EXPECT_EQ(out[0]->mat.at<std::uint8_t>(1, 1), 29);  // 0.114 * 255
+  EXPECT_EQ(out[1]->mat.at<std::uint8_t>(1, 1), 76);  // 0.299 * 255
+}
+
+TEST(Grayscale, MonoPassesThroughWithoutACopy) {
+  Harness h("grayscale");
+  auto frame = kestrel::Image{cv::Mat(3, 3, CV_8UC1, cv::Scalar(7)), "mono8"};
+  h.input("image", frame);
+  h.process();
+  EXPECT_EQ(h.outputs<kestrel::Image>("image")[0]->mat.data, frame.mat.data);
+  h.input("image", kestrel::Image{cv::Mat(3, 3, CV_32F), "f32"});
+  try {
+    h.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("grayscale takes bgr8, rgb8 or mono8, not f32"));
+  }
+}
+
+TEST(GraySlice, KeepsTheBandInclusive) {
+  Harness h("gray_slice", {{"low", 10}, {"high", 20}});
+  cv::Mat ramp(1, 5, CV_8UC1);
+  const std::uint8_t levels[] = {9, 10, 15, 20, 21};
+  for (int i = 0; i < 5; ++i) ramp.at<std::uint8_t>(0, i) = levels[i];
+  h.input("image", kestrel::Image{ramp, "mono8"});
+  h.process();
+  auto mask = h.outputs<kestrel::Image>("mask");
+  ASSERT_EQ(mask.size(), 1u);
+  const std::uint8_t expected[] = {0, 255, 255, 255, 0};
+  for (int i = 0; i < 5; ++i) EXPECT_EQ(mask[0]->mat.at<std::uint8_t>(0, i), expected[i]) << i;
+}
+
+TEST(GraySlice, BadParamsAndInputsAreNamed) {
+  EXPECT_THROW(Harness("gray_slice", {{"low", 300}}), kestrel::Error);  // range, as in a graph
+  try {
+    Harness h("gray_slice", {{"low", 100}, {"high", 50}});
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("low (100) is above high (50)"));
+  }
+  Harness h("gray_slice");
+  h.input("image", kestrel::Image{cv::Mat(2, 2, CV_8UC3), "bgr8"});
+  EXPECT_THROW(h.process(), kestrel::Error);
+}
+
+}  // namespace
