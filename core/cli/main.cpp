@@ -1,22 +1,22 @@
 // The `kestrel` runner: parse arguments, call the core API, print.
 #include <signal.h>
+#include <spdlog/sinks/basic_file_sink.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
 
 #include <atomic>
 #include <cstdio>
 #include <cstring>
+#include <fstream>
 #include <iostream>
 #include <kestrel/graph.hpp>
+#include <kestrel/metrics_server.hpp>
 #include <kestrel/pipeline.hpp>
 #include <kestrel/registry.hpp>
-#include <kestrel/metrics_server.hpp>
 #include <kestrel/report.hpp>
 #include <kestrel/skeleton.hpp>
-#include <fstream>
 #include <map>
 #include <optional>
-#include <spdlog/sinks/basic_file_sink.h>
-#include <spdlog/sinks/stdout_color_sinks.h>
-#include <spdlog/spdlog.h>
 #include <string>
 #include <thread>
 #include <vector>
@@ -136,27 +136,43 @@ Args parse_args(int argc, char** argv) {
       if (i + 1 >= argc) throw UsageError(s + " needs a value");
       return argv[++i];
     };
-    if (s == "--help" || s == "-h") a.help = true;
-    else if (s == "--set") a.sets.push_back(value());
-    else if (s == "--plugin-path") a.plugin_paths.push_back(value());
-    else if (s == "--frames") a.frames = parse_count(s, value());
-    else if (s == "--duration") a.duration = parse_seconds(s, value());
-    else if (s == "--executor") a.executor = value();
-    else if (s == "--log-level") a.log_level = value();
-    else if (s == "--log-file") a.log_file = value();
-    else if (s == "--json") a.json = true;
-    else if (s == "--report") a.report = value();
-    else if (s == "--trace") a.trace = value();
-    else if (s == "--html") a.html = value();
-    else if (s == "--metrics") a.metrics = value();
-    else if (s == "--dir") a.dir = value();
-    else if (s == "--no-accounting") a.accounting = false;
+    if (s == "--help" || s == "-h")
+      a.help = true;
+    else if (s == "--set")
+      a.sets.push_back(value());
+    else if (s == "--plugin-path")
+      a.plugin_paths.push_back(value());
+    else if (s == "--frames")
+      a.frames = parse_count(s, value());
+    else if (s == "--duration")
+      a.duration = parse_seconds(s, value());
+    else if (s == "--executor")
+      a.executor = value();
+    else if (s == "--log-level")
+      a.log_level = value();
+    else if (s == "--log-file")
+      a.log_file = value();
+    else if (s == "--json")
+      a.json = true;
+    else if (s == "--report")
+      a.report = value();
+    else if (s == "--trace")
+      a.trace = value();
+    else if (s == "--html")
+      a.html = value();
+    else if (s == "--metrics")
+      a.metrics = value();
+    else if (s == "--dir")
+      a.dir = value();
+    else if (s == "--no-accounting")
+      a.accounting = false;
     else if (s == "--stats-interval") {
       std::string v = value();
       a.stats_interval = v == "0" ? 0 : parse_seconds(s, v);
-    }
-    else if (s.rfind("--", 0) == 0) throw UsageError("unknown option '" + s + "'");
-    else a.positional.push_back(s);
+    } else if (s.rfind("--", 0) == 0)
+      throw UsageError("unknown option '" + s + "'");
+    else
+      a.positional.push_back(s);
   }
   return a;
 }
@@ -185,7 +201,8 @@ std::shared_ptr<kestrel::Registry> load_registry(const Args& a) {
 
 void print_summary(const kestrel::RunResult& r) {
   std::printf("%-16s %-18s %9s %9s %8s %7s %10s %10s %10s %7s %11s %11s\n", "node", "type", "calls",
-              "out", "dropped", "errors", "p50 us", "p99 us", "max us", "cpu %", "peak kB", "lat p50 ms");
+              "out", "dropped", "errors", "p50 us", "p99 us", "max us", "cpu %", "peak kB",
+              "lat p50 ms");
   for (const auto& n : r.nodes) {
     std::uint64_t dropped = 0;
     for (const auto& in : n.inputs) dropped += in.dropped;
@@ -195,12 +212,15 @@ void print_summary(const kestrel::RunResult& r) {
                 (unsigned long long)n.errors, n.wall_ns.quantile(0.5) / 1e3,
                 n.wall_ns.quantile(0.99) / 1e3, double(n.wall_ns.max()) / 1e3, n.cpu_share * 100,
                 double(n.peak_live_bytes) / 1e3, n.latency_ns.quantile(0.5) / 1e6);
-    for (const auto& [k, v] : n.metrics) std::printf("  %s.%s = %s\n", n.id.c_str(), k.c_str(), v.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
+    for (const auto& [k, v] : n.metrics)
+      std::printf("  %s.%s = %s\n", n.id.c_str(), k.c_str(),
+                  v.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   }
   const auto& p = r.process;
   std::printf("process: cpu %.1f%% of a core, fps %.1f", p.cpu_share * 100, p.achieved_fps);
   if (p.target_fps > 0) std::printf(" (target %g)", p.target_fps);
-  std::printf(", rss %.1f MB (peak %.1f MB)\n", double(p.rss_bytes) / 1e6, double(p.peak_rss_bytes) / 1e6);
+  std::printf(", rss %.1f MB (peak %.1f MB)\n", double(p.rss_bytes) / 1e6,
+              double(p.peak_rss_bytes) / 1e6);
   std::printf("executor %s, wall %.3f s%s\n", r.executor.c_str(), double(r.wall_ns) / 1e9,
               r.stopped ? ", stopped by signal" : "");
 }
@@ -254,10 +274,14 @@ int cmd_run(const Args& a) {
   print_summary(r);
   if (a.report || a.html) {
     nlohmann::json report = kestrel::report_json(r, pipeline->decl());
-    if (a.report) kestrel::write_file(*a.report, report.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
+    if (a.report)
+      kestrel::write_file(
+          *a.report, report.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
     if (a.html) kestrel::write_file(*a.html, kestrel::report_html(report));
   }
-  if (a.trace) kestrel::write_file(*a.trace, r.trace.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
+  if (a.trace)
+    kestrel::write_file(
+        *a.trace, r.trace.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
   if (!r.ok) {
     std::fprintf(stderr, "kestrel: run failed: %s\n", r.error.c_str());
     return kRunFailed;
@@ -266,13 +290,15 @@ int cmd_run(const Args& a) {
 }
 
 int cmd_report(const Args& a) {
-  if (a.positional.size() != 1 || !a.html) throw UsageError("report takes RUN.json and --html OUT.html");
+  if (a.positional.size() != 1 || !a.html)
+    throw UsageError("report takes RUN.json and --html OUT.html");
   std::ifstream in(a.positional[0]);
   if (!in) throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot read '" + a.positional[0] + "'");
   nlohmann::json report = nlohmann::json::parse(in, nullptr, false);
   if (report.is_discarded() || !report.contains("nodes") || !report.contains("series")) {
-    throw kestrel::Error(kestrel::ErrorCode::kIo,
-                         "'" + a.positional[0] + "' is not a Kestrel run report (kestrel run --report)");
+    throw kestrel::Error(
+        kestrel::ErrorCode::kIo,
+        "'" + a.positional[0] + "' is not a Kestrel run report (kestrel run --report)");
   }
   kestrel::write_file(*a.html, kestrel::report_html(report));
   return kOk;
@@ -313,12 +339,14 @@ int cmd_plugins(const Args& a) {
   }
   for (const auto& t : all) {
     std::printf("%s  (plugin %s %s, %s)\n", t["name"].get<std::string>().c_str(),
-                t["plugin"].get<std::string>().c_str(), t["plugin_version"].get<std::string>().c_str(),
+                t["plugin"].get<std::string>().c_str(),
+                t["plugin_version"].get<std::string>().c_str(),
                 t["file"].get<std::string>().c_str());
     std::printf("  %s\n", t["doc"].get<std::string>().c_str());
     for (const auto& p : t["inputs"]) {
       std::printf("  in  %-12s %-12s%s%s %s\n", p["name"].get<std::string>().c_str(),
-                  p["type"].get<std::string>().c_str(), p["optional"].get<bool>() ? " optional" : "",
+                  p["type"].get<std::string>().c_str(),
+                  p["optional"].get<bool>() ? " optional" : "",
                   p["sync"] == "latest" ? " latest" : "", p["doc"].get<std::string>().c_str());
     }
     for (const auto& p : t["outputs"]) {
@@ -389,7 +417,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "kestrel: %s\n\n%s", e.what(), kUsage);
     return kBadInput;
   } catch (const kestrel::Error& e) {
-    bool bad_input = e.code() != kestrel::ErrorCode::kNode && e.code() != kestrel::ErrorCode::kInternal;
+    bool bad_input =
+        e.code() != kestrel::ErrorCode::kNode && e.code() != kestrel::ErrorCode::kInternal;
     std::fprintf(stderr, "kestrel: %s\n", e.what());
     return bad_input ? kBadInput : kRunFailed;
   } catch (const std::exception& e) {

@@ -1,10 +1,10 @@
 #include "kestrel/context.hpp"
 
-#include "kestrel/error.hpp"
-#include "kestrel/spec.hpp"
-
 #include <mutex>
 #include <set>
+
+#include "kestrel/error.hpp"
+#include "kestrel/spec.hpp"
 
 namespace kestrel {
 

@@ -4,13 +4,20 @@ namespace kestrel {
 
 const char* to_string(ErrorCode code) {
   switch (code) {
-    case ErrorCode::kUsage: return "usage";
-    case ErrorCode::kGraph: return "graph";
-    case ErrorCode::kParam: return "param";
-    case ErrorCode::kPlugin: return "plugin";
-    case ErrorCode::kNode: return "node";
-    case ErrorCode::kIo: return "io";
-    case ErrorCode::kInternal: return "internal";
+    case ErrorCode::kUsage:
+      return "usage";
+    case ErrorCode::kGraph:
+      return "graph";
+    case ErrorCode::kParam:
+      return "param";
+    case ErrorCode::kPlugin:
+      return "plugin";
+    case ErrorCode::kNode:
+      return "node";
+    case ErrorCode::kIo:
+      return "io";
+    case ErrorCode::kInternal:
+      return "internal";
   }
   return "unknown";
 }

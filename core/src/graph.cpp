@@ -70,15 +70,23 @@ std::string show(const json& v) { return v.dump(-1, ' ', false, json::error_hand
 
 const char* json_kind(const json& v) {
   switch (v.type()) {
-    case json::value_t::null: return "null";
-    case json::value_t::boolean: return "a boolean";
+    case json::value_t::null:
+      return "null";
+    case json::value_t::boolean:
+      return "a boolean";
     case json::value_t::number_integer:
-    case json::value_t::number_unsigned: return "an integer";
-    case json::value_t::number_float: return "a number";
-    case json::value_t::string: return "a string";
-    case json::value_t::array: return "an array";
-    case json::value_t::object: return "an object";
-    default: return "a value";
+    case json::value_t::number_unsigned:
+      return "an integer";
+    case json::value_t::number_float:
+      return "a number";
+    case json::value_t::string:
+      return "a string";
+    case json::value_t::array:
+      return "an array";
+    case json::value_t::object:
+      return "an object";
+    default:
+      return "a value";
   }
 }
 
@@ -86,7 +94,9 @@ const char* json_kind(const json& v) {
 struct Problems {
   const GraphDecl& g;
   std::vector<std::string> list;
-  void add(const std::string& pointer, const std::string& msg) { list.push_back(g.at(pointer) + msg); }
+  void add(const std::string& pointer, const std::string& msg) {
+    list.push_back(g.at(pointer) + msg);
+  }
   void unknown_keys(const json& obj, const std::string& pointer,
                     const std::vector<std::string>& known, const char* what) {
     for (const auto& [k, v] : obj.items()) {
@@ -107,7 +117,8 @@ std::optional<OnError> parse_on_error(const json& v, const std::string& ptr, Pro
 
 bool positive_number(const json& v, const std::string& ptr, Problems& p, bool allow_zero) {
   if (v.is_number() && (v.get<double>() > 0 || (allow_zero && v.get<double>() == 0))) return true;
-  p.add(ptr, std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v));
+  p.add(ptr,
+        std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v));
   return false;
 }
 
@@ -135,20 +146,29 @@ void parse_input(const std::string& port, const json& v, const std::string& ptr,
       }
     }
     if (v.contains("policy")) {
-      if (v["policy"] == "block") in.policy = Policy::kBlock;
-      else if (v["policy"] == "latest") in.policy = Policy::kLatest;
-      else p.add(ptr + "/policy", "expected \"block\" or \"latest\", got " + show(v["policy"]));
+      if (v["policy"] == "block")
+        in.policy = Policy::kBlock;
+      else if (v["policy"] == "latest")
+        in.policy = Policy::kLatest;
+      else
+        p.add(ptr + "/policy", "expected \"block\" or \"latest\", got " + show(v["policy"]));
     }
     if (v.contains("sync")) {
-      if (v["sync"] == "match") in.sync = Sync::kMatch;
-      else if (v["sync"] == "latest") in.sync = Sync::kLatest;
-      else p.add(ptr + "/sync", "expected \"match\" or \"latest\", got " + show(v["sync"]));
+      if (v["sync"] == "match")
+        in.sync = Sync::kMatch;
+      else if (v["sync"] == "latest")
+        in.sync = Sync::kLatest;
+      else
+        p.add(ptr + "/sync", "expected \"match\" or \"latest\", got " + show(v["sync"]));
     }
     if (v.contains("back_edge")) {
-      if (v["back_edge"].is_boolean()) in.back_edge = v["back_edge"].get<bool>();
-      else p.add(ptr + "/back_edge", "expected a boolean, got " + show(v["back_edge"]));
+      if (v["back_edge"].is_boolean())
+        in.back_edge = v["back_edge"].get<bool>();
+      else
+        p.add(ptr + "/back_edge", "expected a boolean, got " + show(v["back_edge"]));
       if (in.back_edge && v.contains("policy") && v["policy"] == "block") {
-        p.add(ptr + "/policy", "a back edge never blocks (it would deadlock the loop); use \"latest\"");
+        p.add(ptr + "/policy",
+              "a back edge never blocks (it would deadlock the loop); use \"latest\"");
       }
     }
   } else {
@@ -177,8 +197,10 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
   }
   p.unknown_keys(root, "", {"$schema", "name", "description", "executor", "nodes"}, "graph");
   if (root.contains("name")) {
-    if (root["name"].is_string()) g.name = root["name"];
-    else p.add("/name", std::string("expected a string, got ") + json_kind(root["name"]));
+    if (root["name"].is_string())
+      g.name = root["name"];
+    else
+      p.add("/name", std::string("expected a string, got ") + json_kind(root["name"]));
   }
   if (g.name.empty()) g.name = fs::path(g.file).stem().string();
   if (root.contains("executor")) {
@@ -191,14 +213,16 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
         if (e["kind"] == "sequential" || e["kind"] == "pipelined") {
           g.executor.kind = e["kind"];
         } else {
-          p.add("/executor/kind", "expected \"sequential\" or \"pipelined\", got " + show(e["kind"]));
+          p.add("/executor/kind",
+                "expected \"sequential\" or \"pipelined\", got " + show(e["kind"]));
         }
       }
       if (e.contains("max_fps") && positive_number(e["max_fps"], "/executor/max_fps", p, true)) {
         g.executor.max_fps = e["max_fps"];
       }
       if (e.contains("on_error")) {
-        if (auto oe = parse_on_error(e["on_error"], "/executor/on_error", p)) g.executor.on_error = *oe;
+        if (auto oe = parse_on_error(e["on_error"], "/executor/on_error", p))
+          g.executor.on_error = *oe;
       }
       if (e.contains("spin_us") && positive_number(e["spin_us"], "/executor/spin_us", p, true)) {
         g.executor.spin_us = e["spin_us"];
@@ -206,7 +230,8 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
     }
   }
   if (!root.contains("nodes") || !root["nodes"].is_array()) {
-    p.add(root.contains("nodes") ? "/nodes" : "", "a graph needs \"nodes\": an array of node objects");
+    p.add(root.contains("nodes") ? "/nodes" : "",
+          "a graph needs \"nodes\": an array of node objects");
     return;
   }
   static const std::regex id_re("[A-Za-z_][A-Za-z0-9_]*");
@@ -218,7 +243,8 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
       p.add(ptr, std::string("expected a node object, got ") + json_kind(n));
       continue;
     }
-    p.unknown_keys(n, ptr, {"id", "type", "params", "inputs", "max_fps", "on_error", "doc"}, "node");
+    p.unknown_keys(n, ptr, {"id", "type", "params", "inputs", "max_fps", "on_error", "doc"},
+                   "node");
     NodeDecl d;
     d.json_path = ptr;
     if (!n.contains("id") || !n["id"].is_string()) {
@@ -235,8 +261,10 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
       d.type = n["type"];
     }
     if (n.contains("params")) {
-      if (n["params"].is_object()) d.params = n["params"];
-      else p.add(ptr + "/params", std::string("expected an object, got ") + json_kind(n["params"]));
+      if (n["params"].is_object())
+        d.params = n["params"];
+      else
+        p.add(ptr + "/params", std::string("expected an object, got ") + json_kind(n["params"]));
     }
     if (n.contains("inputs")) {
       if (!n["inputs"].is_object()) {
@@ -397,7 +425,8 @@ nlohmann::json check_params(const Spec& spec, const json& given, const fs::path&
   for (const auto& [k, v] : given.items()) {
     const ParamSpec* ps = spec.find_param(k);
     if (!ps) {
-      problems.push_back({k, "no param '" + k + "'" + did_you_mean(k, names) + "; params: " + list_names(names)});
+      problems.push_back(
+          {k, "no param '" + k + "'" + did_you_mean(k, names) + "; params: " + list_names(names)});
       continue;
     }
     std::string expected = ps->check(v);
@@ -411,7 +440,8 @@ nlohmann::json check_params(const Spec& spec, const json& given, const fs::path&
     if (!filled.contains(ps.name)) filled[ps.name] = ps.default_value;
     if (ps.type == ParamType::kPath) {
       fs::path v = filled[ps.name].get<std::string>();
-      if (!v.empty() && v.is_relative()) filled[ps.name] = (base_dir / v).lexically_normal().string();
+      if (!v.empty() && v.is_relative())
+        filled[ps.name] = (base_dir / v).lexically_normal().string();
     }
   }
   return filled;
@@ -422,10 +452,10 @@ void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problem
   json filled = check_params(t.spec, n.params, g.base_dir, bad);
   for (const auto& [k, why] : bad) {
     std::string from_cli = n.overridden.count(k) ? " (from --set " + n.id + "." + k + ")" : "";
-    p.add(n.json_path + "/params/" + k, (why.rfind("no param", 0) == 0
-                                             ? "node '" + n.id + "' (type '" + n.type + "') has " + why
-                                             : why + " (node '" + n.id + "', type '" + n.type + "')") +
-                                            from_cli);
+    p.add(n.json_path + "/params/" + k,
+          (why.rfind("no param", 0) == 0 ? "node '" + n.id + "' (type '" + n.type + "') has " + why
+                                         : why + " (node '" + n.id + "', type '" + n.type + "')") +
+              from_cli);
   }
   n.params = std::move(filled);
 }
@@ -468,7 +498,8 @@ json resolve_params(const Spec& spec, const json& given, const std::string& node
   std::vector<std::pair<std::string, std::string>> bad;
   json filled = check_params(spec, given, base_dir, bad);
   std::vector<std::string> problems;
-  for (const auto& [k, why] : bad) problems.push_back("node '" + node_id + "': param '" + k + "': " + why);
+  for (const auto& [k, why] : bad)
+    problems.push_back("node '" + node_id + "': param '" + k + "': " + why);
   if (!problems.empty()) throw GraphError(std::move(problems));
   return filled;
 }
@@ -532,7 +563,8 @@ void validate(GraphDecl& g, const Registry& registry) {
         for (const auto& o : st->spec.outputs()) outs.push_back(o.name);
         p.add(in.json_path, "node '" + in.from_node + "' (type '" + st->name +
                                 "') has no output '" + in.from_port + "'" +
-                                did_you_mean(in.from_port, outs) + "; outputs: " + list_names(outs));
+                                did_you_mean(in.from_port, outs) +
+                                "; outputs: " + list_names(outs));
         continue;
       }
       if (out->type != port->type) {

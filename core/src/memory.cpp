@@ -111,7 +111,8 @@ class CountingMatAllocator final : public cv::MatAllocator {
   void deallocate(cv::UMatData* u) const override {
     if (!u) return;
     if (u->userdata) {
-      credit(static_cast<std::uint32_t>(reinterpret_cast<std::uintptr_t>(u->userdata) - 1), u->size);
+      credit(static_cast<std::uint32_t>(reinterpret_cast<std::uintptr_t>(u->userdata) - 1),
+             u->size);
       u->userdata = nullptr;
     }
     u->currAllocator = std_;
@@ -131,8 +132,9 @@ std::uint32_t new_tag() {
 
 TagTotals read(std::uint32_t tag) {
   const Counters& c = g_counters[tag];
-  return {c.alloc_bytes.load(std::memory_order_relaxed), c.alloc_count.load(std::memory_order_relaxed),
-          c.live.load(std::memory_order_relaxed), c.peak.load(std::memory_order_relaxed)};
+  return {c.alloc_bytes.load(std::memory_order_relaxed),
+          c.alloc_count.load(std::memory_order_relaxed), c.live.load(std::memory_order_relaxed),
+          c.peak.load(std::memory_order_relaxed)};
 }
 
 bool active() { return g_active.load(std::memory_order_relaxed); }
@@ -168,10 +170,12 @@ KESTREL_MEM_API void* operator new(std::size_t n, std::align_val_t a) {
 KESTREL_MEM_API void* operator new[](std::size_t n, std::align_val_t a) {
   return allocate_or_throw(n, static_cast<std::size_t>(a));
 }
-KESTREL_MEM_API void* operator new(std::size_t n, std::align_val_t a, const std::nothrow_t&) noexcept {
+KESTREL_MEM_API void* operator new(std::size_t n, std::align_val_t a,
+                                   const std::nothrow_t&) noexcept {
   return kestrel::detail::mem::allocate(n, static_cast<std::size_t>(a));
 }
-KESTREL_MEM_API void* operator new[](std::size_t n, std::align_val_t a, const std::nothrow_t&) noexcept {
+KESTREL_MEM_API void* operator new[](std::size_t n, std::align_val_t a,
+                                     const std::nothrow_t&) noexcept {
   return kestrel::detail::mem::allocate(n, static_cast<std::size_t>(a));
 }
 KESTREL_MEM_API void operator delete(void* p) noexcept { release(p); }
@@ -182,8 +186,12 @@ KESTREL_MEM_API void operator delete(void* p, const std::nothrow_t&) noexcept { 
 KESTREL_MEM_API void operator delete[](void* p, const std::nothrow_t&) noexcept { release(p); }
 KESTREL_MEM_API void operator delete(void* p, std::align_val_t) noexcept { release(p); }
 KESTREL_MEM_API void operator delete[](void* p, std::align_val_t) noexcept { release(p); }
-KESTREL_MEM_API void operator delete(void* p, std::size_t, std::align_val_t) noexcept { release(p); }
-KESTREL_MEM_API void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { release(p); }
+KESTREL_MEM_API void operator delete(void* p, std::size_t, std::align_val_t) noexcept {
+  release(p);
+}
+KESTREL_MEM_API void operator delete[](void* p, std::size_t, std::align_val_t) noexcept {
+  release(p);
+}
 KESTREL_MEM_API void operator delete(void* p, std::align_val_t, const std::nothrow_t&) noexcept {
   release(p);
 }

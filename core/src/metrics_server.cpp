@@ -34,7 +34,8 @@ MetricsServer::MetricsServer(const Pipeline& pipeline, const std::string& addres
   impl_->server.Get("/metrics", [&pipeline](const httplib::Request&, httplib::Response& res) {
     res.set_content(pipeline.prometheus(), "text/plain; version=0.0.4");
   });
-  impl_->port = p == 0 ? impl_->server.bind_to_any_port(host) : (impl_->server.bind_to_port(host, p) ? p : -1);
+  impl_->port = p == 0 ? impl_->server.bind_to_any_port(host)
+                       : (impl_->server.bind_to_port(host, p) ? p : -1);
   if (impl_->port <= 0) {
     throw Error(ErrorCode::kIo, "cannot listen on " + host + ":" + port + " for metrics");
   }

@@ -1,11 +1,11 @@
 #include "monitor.hpp"
 
+#include <spdlog/spdlog.h>
 #include <time.h>
 #include <unistd.h>
 
 #include <fstream>
 #include <sstream>
-#include <spdlog/spdlog.h>
 
 #include "memory.hpp"
 
@@ -20,7 +20,9 @@ void read_cores(std::vector<std::uint64_t>& busy, std::vector<std::uint64_t>& to
   std::ifstream in("/proc/stat");
   std::string line;
   while (std::getline(in, line)) {
-    if (line.rfind("cpu", 0) != 0 || line.size() < 4 || !std::isdigit(static_cast<unsigned char>(line[3]))) continue;
+    if (line.rfind("cpu", 0) != 0 || line.size() < 4 ||
+        !std::isdigit(static_cast<unsigned char>(line[3])))
+      continue;
     std::istringstream ss(line.substr(line.find(' ')));
     std::uint64_t v, sum = 0, idle = 0;
     for (int field = 0; ss >> v; ++field) {
@@ -58,8 +60,10 @@ std::int64_t process_cpu_ns() {
 
 namespace {
 
-std::vector<double> shares(const std::vector<std::uint64_t>& b0, const std::vector<std::uint64_t>& t0,
-                           const std::vector<std::uint64_t>& b1, const std::vector<std::uint64_t>& t1) {
+std::vector<double> shares(const std::vector<std::uint64_t>& b0,
+                           const std::vector<std::uint64_t>& t0,
+                           const std::vector<std::uint64_t>& b1,
+                           const std::vector<std::uint64_t>& t1) {
   std::vector<double> out;
   for (std::size_t i = 0; i < b1.size() && i < b0.size(); ++i) {
     std::uint64_t dt = t1[i] - t0[i];
@@ -150,16 +154,19 @@ void Monitor::sample(bool log) {
   }
   double cores = 0;
   for (double c : s.core_busy) cores += c;
-  if (log) spdlog::info("t={:.1f}s fps {:.1f}{} cpu {:.0f}% of a core (machine {:.0f}% of {} cores) rss {:.1f} MB",
-               s.t_s, s.fps, g_.executor.max_fps > 0 ? fmt::format("/{:g}", g_.executor.max_fps) : "",
-               s.cpu_share * 100, s.core_busy.empty() ? 0.0 : cores * 100 / double(s.core_busy.size()),
-               s.core_busy.size(), double(s.rss_bytes) / 1e6);
+  if (log)
+    spdlog::info(
+        "t={:.1f}s fps {:.1f}{} cpu {:.0f}% of a core (machine {:.0f}% of {} cores) rss {:.1f} MB",
+        s.t_s, s.fps, g_.executor.max_fps > 0 ? fmt::format("/{:g}", g_.executor.max_fps) : "",
+        s.cpu_share * 100, s.core_busy.empty() ? 0.0 : cores * 100 / double(s.core_busy.size()),
+        s.core_busy.size(), double(s.rss_bytes) / 1e6);
   if (log && spdlog::should_log(spdlog::level::debug)) {
     for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
-      spdlog::debug("  {:<16} calls {:>7} cpu {:5.1f}% live {:.1f} kB latency p50 {:.2f} ms p99 {:.2f} ms",
-                    g_.nodes[i].id, s.nodes[i].calls, s.nodes[i].cpu_share * 100,
-                    double(s.nodes[i].live_bytes) / 1e3, s.nodes[i].latency_p50_ns / 1e6,
-                    s.nodes[i].latency_p99_ns / 1e6);
+      spdlog::debug(
+          "  {:<16} calls {:>7} cpu {:5.1f}% live {:.1f} kB latency p50 {:.2f} ms p99 {:.2f} ms",
+          g_.nodes[i].id, s.nodes[i].calls, s.nodes[i].cpu_share * 100,
+          double(s.nodes[i].live_bytes) / 1e3, s.nodes[i].latency_p50_ns / 1e6,
+          s.nodes[i].latency_p99_ns / 1e6);
     }
   }
   {
@@ -190,14 +197,17 @@ void Monitor::finish() {
   process.peak_rss_bytes = read_status_kb("VmHWM:");
   process.target_fps = g_.executor.max_fps;
   for (std::size_t src : sources_) {
-    process.achieved_fps = std::max(process.achieved_fps, wall_ns > 0 ? double(end.calls[src]) * 1e9 / wall_ns : 0);
+    process.achieved_fps =
+        std::max(process.achieved_fps, wall_ns > 0 ? double(end.calls[src]) * 1e9 / wall_ns : 0);
     if (g_.nodes[src].max_fps > 0) process.target_fps = g_.nodes[src].max_fps;
   }
   // Steady state: from the sample nearest the middle of the run to its end.
-  const Snapshot& mid = history_[history_.size() / 2 < history_.size() - 1 ? history_.size() / 2 : 0];
+  const Snapshot& mid =
+      history_[history_.size() / 2 < history_.size() - 1 ? history_.size() / 2 : 0];
   for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
     std::uint64_t calls = end.calls[i] - mid.calls[i];
-    node_allocs_per_call[i] = calls ? double(end.alloc_count[i] - mid.alloc_count[i]) / double(calls) : 0.0;
+    node_allocs_per_call[i] =
+        calls ? double(end.alloc_count[i] - mid.alloc_count[i]) / double(calls) : 0.0;
   }
 }
 

@@ -26,8 +26,8 @@ class Monitor {
   void finish();
 
   std::vector<Sample> series;
-  std::vector<double> node_cpu_ns;            // run totals
-  std::vector<double> node_allocs_per_call;   // second half of the run
+  std::vector<double> node_cpu_ns;           // run totals
+  std::vector<double> node_allocs_per_call;  // second half of the run
   ProcessStats process;
 
  private:

@@ -6,10 +6,10 @@
 #include <map>
 
 #include "cycle_clock.hpp"
-#include "memory.hpp"
-#include "monitor.hpp"
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
+#include "memory.hpp"
+#include "monitor.hpp"
 #include "runtime.hpp"
 
 namespace kestrel {
@@ -36,23 +36,35 @@ nlohmann::json trace_json(const detail::RtGraph& g, const RunResult& r, std::int
   for (std::size_t k = 0; k < g.threads.size(); ++k) {
     const auto& t = g.threads[k];
     std::string name = t.nodes.size() == 1 ? "worker " + g.nodes[t.nodes[0]].id : "sequential";
-    events.push_back({{"name", "thread_name"}, {"ph", "M"}, {"pid", 1}, {"tid", k}, {"args", {{"name", name}}}});
+    events.push_back(
+        {{"name", "thread_name"}, {"ph", "M"}, {"pid", 1}, {"tid", k}, {"args", {{"name", name}}}});
     for (const auto& e : t.events) {
-      events.push_back({{"name", g.nodes[e.node].id}, {"cat", g.nodes[e.node].type}, {"ph", "X"},
-                        {"ts", double(e.start_ns - t0) / 1e3}, {"dur", double(e.dur_ns) / 1e3},
-                        {"pid", 1}, {"tid", k}});
+      events.push_back({{"name", g.nodes[e.node].id},
+                        {"cat", g.nodes[e.node].type},
+                        {"ph", "X"},
+                        {"ts", double(e.start_ns - t0) / 1e3},
+                        {"dur", double(e.dur_ns) / 1e3},
+                        {"pid", 1},
+                        {"tid", k}});
     }
   }
   for (const auto& s : r.series) {
     double ts = s.t_s * 1e6;
-    events.push_back({{"name", "rss"}, {"ph", "C"}, {"ts", ts}, {"pid", 1}, {"args", {{"bytes", s.rss_bytes}}}});
+    events.push_back(
+        {{"name", "rss"}, {"ph", "C"}, {"ts", ts}, {"pid", 1}, {"args", {{"bytes", s.rss_bytes}}}});
     for (std::size_t i = 0; i < s.nodes.size(); ++i) {
-      events.push_back({{"name", "live bytes " + g.nodes[i].id}, {"ph", "C"}, {"ts", ts}, {"pid", 1},
+      events.push_back({{"name", "live bytes " + g.nodes[i].id},
+                        {"ph", "C"},
+                        {"ts", ts},
+                        {"pid", 1},
                         {"args", {{"bytes", s.nodes[i].live_bytes}}}});
       for (std::size_t k = 0; k < s.nodes[i].queue_depth.size(); ++k) {
         if (g.nodes[i].input_edge[k] < 0) continue;
-        events.push_back({{"name", "queue " + g.nodes[i].id + "." + r.nodes[i].inputs[k].port}, {"ph", "C"},
-                          {"ts", ts}, {"pid", 1}, {"args", {{"depth", s.nodes[i].queue_depth[k]}}}});
+        events.push_back({{"name", "queue " + g.nodes[i].id + "." + r.nodes[i].inputs[k].port},
+                          {"ph", "C"},
+                          {"ts", ts},
+                          {"pid", 1},
+                          {"args", {{"depth", s.nodes[i].queue_depth[k]}}}});
       }
     }
   }
@@ -148,15 +160,16 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
                        in.queue, in.policy,
                        *in.sync, in.back_edge};
       g.nodes[i].input_edge[e.to_port] = static_cast<int>(g.edges.size());
-      (e.sync == Sync::kMatch ? g.nodes[i].match_inputs : g.nodes[i].latest_inputs).push_back(e.to_port);
+      (e.sync == Sync::kMatch ? g.nodes[i].match_inputs : g.nodes[i].latest_inputs)
+          .push_back(e.to_port);
       g.nodes[from].out_edges[e.from_port].push_back(g.edges.size());
       g.edges.push_back(e);
       forward = forward || !in.back_edge;
     }
     g.nodes[i].source = !forward;
     if (forward && g.nodes[i].match_inputs.empty()) {
-      throw GraphError({im.decl.at(d.json_path + "/inputs") + "every wired input of node '" +
-                        d.id + "' is sync latest, so nothing would trigger it; match at least one"});
+      throw GraphError({im.decl.at(d.json_path + "/inputs") + "every wired input of node '" + d.id +
+                        "' is sync latest, so nothing would trigger it; match at least one"});
     }
   }
   g.order = topological_order(im.decl);
@@ -180,7 +193,8 @@ void Pipeline::tap(const std::string& endpoint, TapFn fn) {
     for (const auto& o : spec.outputs()) outs.push_back(o.name);
     std::string near = nearest(port, outs);
     throw Error(ErrorCode::kUsage, "tap '" + endpoint + "': node '" + id + "' has no output '" +
-                                       port + "'" + (near.empty() ? "" : " (did you mean '" + near + "'?)"));
+                                       port + "'" +
+                                       (near.empty() ? "" : " (did you mean '" + near + "'?)"));
   }
   throw Error(ErrorCode::kUsage, "tap '" + endpoint + "': no node '" + id + "' in the graph");
 }
@@ -195,7 +209,9 @@ std::string Pipeline::prometheus() const {
       for (std::size_t i : t.nodes) run += double(g.nodes[i].stats.run_ns);
       double c = double(t.cpu_ns());
       for (std::size_t i : t.nodes) {
-        cpu[i] = t.nodes.size() == 1 ? c : run > 0 ? c * double(g.nodes[i].stats.run_ns) / run : 0.0;
+        cpu[i] = t.nodes.size() == 1 ? c
+                 : run > 0           ? c * double(g.nodes[i].stats.run_ns) / run
+                                     : 0.0;
       }
     }
   }
@@ -216,15 +232,23 @@ std::string Pipeline::prometheus() const {
   };
   auto each = [&](const char* name, const char* type, const char* help, auto value) {
     family(name, type, help);
-    for (const auto& n : g.nodes) out += std::string(name) + "{" + node_labels(n) + "} " + fmt_num(value(n)) + "\n";
+    for (const auto& n : g.nodes)
+      out += std::string(name) + "{" + node_labels(n) + "} " + fmt_num(value(n)) + "\n";
   };
   std::size_t idx = 0;
-  each("kestrel_node_calls_total", "counter", "process calls", [](auto& n) { return double(n.stats.calls); });
-  each("kestrel_node_packets_out_total", "counter", "packets emitted", [](auto& n) { return double(n.stats.packets_out); });
-  each("kestrel_node_errors_total", "counter", "process calls that threw", [](auto& n) { return double(n.stats.errors); });
-  family("kestrel_node_cpu_seconds_total", "counter", "sampled thread CPU time attributed to the node");
-  for (const auto& n : g.nodes) out += "kestrel_node_cpu_seconds_total{" + node_labels(n) + "} " + fmt_num(cpu[idx++] / 1e9) + "\n";
-  each("kestrel_node_run_seconds_total", "counter", "wall time inside process", [](auto& n) { return double(n.stats.run_ns) / 1e9; });
+  each("kestrel_node_calls_total", "counter", "process calls",
+       [](auto& n) { return double(n.stats.calls); });
+  each("kestrel_node_packets_out_total", "counter", "packets emitted",
+       [](auto& n) { return double(n.stats.packets_out); });
+  each("kestrel_node_errors_total", "counter", "process calls that threw",
+       [](auto& n) { return double(n.stats.errors); });
+  family("kestrel_node_cpu_seconds_total", "counter",
+         "sampled thread CPU time attributed to the node");
+  for (const auto& n : g.nodes)
+    out += "kestrel_node_cpu_seconds_total{" + node_labels(n) + "} " + fmt_num(cpu[idx++] / 1e9) +
+           "\n";
+  each("kestrel_node_run_seconds_total", "counter", "wall time inside process",
+       [](auto& n) { return double(n.stats.run_ns) / 1e9; });
   each("kestrel_node_live_bytes", "gauge", "bytes allocated by the node and not yet freed",
        [](auto& n) { return double(detail::mem::read(n.mem_tag).live_bytes); });
   each("kestrel_node_peak_live_bytes", "gauge", "most live bytes at once",
@@ -237,12 +261,13 @@ std::string Pipeline::prometheus() const {
     for (double q : {0.5, 0.99}) {
       out += "kestrel_node_wall_seconds{" + node_labels(n) + ",quantile=\"" + fmt_num(q) + "\"} " +
              fmt_num(n.stats.wall_ns.quantile(q) / 1e9) + "\n";
-      out += "kestrel_node_latency_seconds{" + node_labels(n) + ",quantile=\"" + fmt_num(q) + "\"} " +
-             fmt_num(n.stats.latency_ns.quantile(q) / 1e9) + "\n";
+      out += "kestrel_node_latency_seconds{" + node_labels(n) + ",quantile=\"" + fmt_num(q) +
+             "\"} " + fmt_num(n.stats.latency_ns.quantile(q) / 1e9) + "\n";
     }
   }
   family("kestrel_input_received_total", "counter", "packets taken from an input");
-  family("kestrel_input_dropped_total", "counter", "packets dropped at an input (latest policy, unmatched)");
+  family("kestrel_input_dropped_total", "counter",
+         "packets dropped at an input (latest policy, unmatched)");
   family("kestrel_input_queue_depth", "gauge", "packets queued at an input now");
   for (const auto& n : g.nodes) {
     const Spec& spec = im.registry->find(n.type)->spec;
@@ -259,13 +284,15 @@ std::string Pipeline::prometheus() const {
   for (const auto& n : g.nodes) {
     for (const auto& [k, v] : detail::ContextAccess::metrics(*n.ctx)) {
       if (!v.is_number()) continue;
-      out += "kestrel_node_metric{" + node_labels(n) + ",name=\"" + label(k) + "\"} " + fmt_num(v.get<double>()) + "\n";
+      out += "kestrel_node_metric{" + node_labels(n) + ",name=\"" + label(k) + "\"} " +
+             fmt_num(v.get<double>()) + "\n";
     }
   }
   family("kestrel_process_resident_bytes", "gauge", "resident set size");
   out += "kestrel_process_resident_bytes " + fmt_num(double(detail::process_rss_bytes())) + "\n";
   family("kestrel_process_cpu_seconds_total", "counter", "process CPU time, user + system");
-  out += "kestrel_process_cpu_seconds_total " + fmt_num(double(detail::process_cpu_ns()) / 1e9) + "\n";
+  out +=
+      "kestrel_process_cpu_seconds_total " + fmt_num(double(detail::process_cpu_ns()) / 1e9) + "\n";
   return out;
 }
 
@@ -284,7 +311,8 @@ RunResult Pipeline::run(const RunOptions& options) {
   }
   for (auto& n : im.graph.nodes) {
     for (std::size_t o = 0; o < n.out_edges.size(); ++o) {
-      detail::ContextAccess::set_connected(*n.ctx, o, !n.out_edges[o].empty() || !n.taps[o].empty());
+      detail::ContextAccess::set_connected(*n.ctx, o,
+                                           !n.out_edges[o].empty() || !n.taps[o].empty());
     }
   }
   detail::CycleClock::calibrate();

@@ -312,8 +312,10 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       bool ok = call_process(n, control);
       account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
-      if (ok) deliver(n, emit);
-      else failed = n.on_error == OnError::kStop;
+      if (ok)
+        deliver(n, emit);
+      else
+        failed = n.on_error == OnError::kStop;
     }
     release_inputs(n);
     close_outputs(n);
@@ -323,8 +325,10 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   std::vector<std::thread> threads;
   threads.reserve(g.nodes.size());
   for (std::size_t i : g.order) {
-    if (g.nodes[i].source) threads.emplace_back(run_source, i);
-    else threads.emplace_back(run_node, i);
+    if (g.nodes[i].source)
+      threads.emplace_back(run_source, i);
+    else
+      threads.emplace_back(run_node, i);
   }
   for (auto& t : threads) t.join();
 

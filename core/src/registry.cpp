@@ -1,13 +1,13 @@
 #include "kestrel/registry.hpp"
 
 #include <dlfcn.h>
+#include <spdlog/spdlog.h>
 
 #include <algorithm>
 #include <boost/dll/runtime_symbol_info.hpp>
 #include <boost/dll/shared_library.hpp>
 #include <cstdlib>
 #include <set>
-#include <spdlog/spdlog.h>
 #include <sstream>
 
 #include "kestrel/error.hpp"
@@ -153,8 +153,8 @@ void Registry::load_file(const fs::path& file) {
     }
     for (const auto& mine : entries) {
       if (mine->type.name == e->type.name) {
-        throw Error(ErrorCode::kPlugin, "node type '" + e->type.name + "' is defined twice in '" +
-                                            file.string() + "'");
+        throw Error(ErrorCode::kPlugin,
+                    "node type '" + e->type.name + "' is defined twice in '" + file.string() + "'");
       }
     }
     try {

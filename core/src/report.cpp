@@ -14,8 +14,8 @@ namespace kestrel {
 namespace {
 
 json histogram_json(const Histogram& h) {
-  return {{"count", h.count()},          {"mean", h.mean()},           {"p50", h.quantile(0.5)},
-          {"p95", h.quantile(0.95)},     {"p99", h.quantile(0.99)},    {"max", h.max()}};
+  return {{"count", h.count()},      {"mean", h.mean()},        {"p50", h.quantile(0.5)},
+          {"p95", h.quantile(0.95)}, {"p99", h.quantile(0.99)}, {"max", h.max()}};
 }
 
 // The graph as drawn in the HTML page: nodes and edges with ports.
@@ -24,12 +24,19 @@ json graph_json(const GraphDecl& g) {
   for (const auto& n : g.nodes) {
     nodes.push_back({{"id", n.id}, {"type", n.type}});
     for (const auto& in : n.inputs) {
-      edges.push_back({{"from", in.from_node}, {"from_port", in.from_port}, {"to", n.id},
-                       {"to_port", in.port}, {"back_edge", in.back_edge}});
+      edges.push_back({{"from", in.from_node},
+                       {"from_port", in.from_port},
+                       {"to", n.id},
+                       {"to_port", in.port},
+                       {"back_edge", in.back_edge}});
     }
   }
-  return {{"name", g.name}, {"file", g.file}, {"executor", g.executor.kind},
-          {"max_fps", g.executor.max_fps}, {"nodes", nodes}, {"edges", edges}};
+  return {{"name", g.name},
+          {"file", g.file},
+          {"executor", g.executor.kind},
+          {"max_fps", g.executor.max_fps},
+          {"nodes", nodes},
+          {"edges", edges}};
 }
 
 }  // namespace
@@ -48,7 +55,8 @@ json report_json(const RunResult& r, const GraphDecl& g) {
     const NodeStats& n = r.nodes[i];
     json inputs = json::object();
     for (const auto& in : n.inputs) {
-      inputs[in.port] = {{"received", in.received}, {"dropped", in.dropped}, {"max_depth", in.max_depth}};
+      inputs[in.port] = {
+          {"received", in.received}, {"dropped", in.dropped}, {"max_depth", in.max_depth}};
     }
     json metrics = json::object();
     for (const auto& [k, v] : n.metrics) metrics[k] = v;
@@ -82,12 +90,17 @@ json report_json(const RunResult& r, const GraphDecl& g) {
     json sn = json::object();
     for (std::size_t i = 0; i < s.nodes.size() && i < r.nodes.size(); ++i) {
       const auto& x = s.nodes[i];
-      sn[r.nodes[i].id] = {{"cpu_share", x.cpu_share}, {"calls", x.calls}, {"live_bytes", x.live_bytes},
-                           {"latency_p50_ns", x.latency_p50_ns}, {"latency_p99_ns", x.latency_p99_ns},
-                           {"queue_depth", x.queue_depth}};
+      sn[r.nodes[i].id] = {
+          {"cpu_share", x.cpu_share},           {"calls", x.calls},
+          {"live_bytes", x.live_bytes},         {"latency_p50_ns", x.latency_p50_ns},
+          {"latency_p99_ns", x.latency_p99_ns}, {"queue_depth", x.queue_depth}};
     }
-    series.push_back({{"t_s", s.t_s}, {"cpu_share", s.cpu_share}, {"core_busy", s.core_busy},
-                      {"rss_bytes", s.rss_bytes}, {"fps", s.fps}, {"nodes", sn}});
+    series.push_back({{"t_s", s.t_s},
+                      {"cpu_share", s.cpu_share},
+                      {"core_busy", s.core_busy},
+                      {"rss_bytes", s.rss_bytes},
+                      {"fps", s.fps},
+                      {"nodes", sn}});
   }
   return {{"kestrel", kVersion},
           {"graph", graph},

@@ -1,8 +1,7 @@
 #include "runtime.hpp"
 
-#include <spdlog/spdlog.h>
-
 #include <pthread.h>
+#include <spdlog/spdlog.h>
 
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"

@@ -5,8 +5,8 @@
 
 #include <atomic>
 #include <condition_variable>
-#include <deque>
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <mutex>
 #include <string>
@@ -124,9 +124,9 @@ struct RtNode {
   std::string id, type;
   std::shared_ptr<Node> node;
   std::unique_ptr<Context> ctx;
-  std::vector<int> input_edge;                    // per input port; -1 when unwired
-  std::vector<std::size_t> match_inputs;          // wired ports that gate a set
-  std::vector<std::size_t> latest_inputs;         // wired ports read as their newest value
+  std::vector<int> input_edge;                      // per input port; -1 when unwired
+  std::vector<std::size_t> match_inputs;            // wired ports that gate a set
+  std::vector<std::size_t> latest_inputs;           // wired ports read as their newest value
   std::vector<std::vector<std::size_t>> out_edges;  // per output port
   std::vector<std::vector<TapFn>> taps;             // per output port
   bool source = false;
@@ -194,8 +194,10 @@ void deliver(RtNode& n, Push&& push) {
     }
     const auto& edges = n.out_edges[port];
     for (std::size_t k = 0; k < edges.size(); ++k) {
-      if (k + 1 < edges.size()) push(edges[k], Packet(packet));
-      else push(edges[k], std::move(packet));
+      if (k + 1 < edges.size())
+        push(edges[k], Packet(packet));
+      else
+        push(edges[k], std::move(packet));
     }
   }
   emitted.clear();
@@ -204,8 +206,9 @@ void deliver(RtNode& n, Push&& push) {
 /// What both executors record after a process call of node `index` that started at cycle
 /// `t0` and ended at `t1`: wall time always; with accounting the run time, latency from the
 /// capture time of the header it processed, and the trace event. No clock is read here.
-[[gnu::always_inline]] inline void account_call(RtGraph& g, std::size_t index, ThreadSlot& thread, SteadyFromCycles& steady,
-                         std::uint64_t t0, std::uint64_t t1) {
+[[gnu::always_inline]] inline void account_call(RtGraph& g, std::size_t index, ThreadSlot& thread,
+                                                SteadyFromCycles& steady, std::uint64_t t0,
+                                                std::uint64_t t1) {
   RtNode& n = g.nodes[index];
   std::uint64_t dt = CycleClock::to_ns(t1 - t0);
   n.stats.wall_ns.record(dt);

@@ -42,7 +42,8 @@ class LocalQueue {
   }
   void grow() {
     std::vector<Packet> bigger(ring_.size() * 2);
-    for (std::size_t i = 0; i < size_; ++i) bigger[i] = std::move(ring_[(head_ + i) & (ring_.size() - 1)]);
+    for (std::size_t i = 0; i < size_; ++i)
+      bigger[i] = std::move(ring_[(head_ + i) & (ring_.size() - 1)]);
     ring_ = std::move(bigger);
     head_ = 0;
   }
@@ -137,7 +138,8 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     // The source due soonest ticks next (ties: topological order).
     std::size_t k = sources.size();
     for (std::size_t j = 0; j < sources.size(); ++j) {
-      if (active[j] && (k == sources.size() || clocks[j].next_due_ns < clocks[k].next_due_ns)) k = j;
+      if (active[j] && (k == sources.size() || clocks[j].next_due_ns < clocks[k].next_due_ns))
+        k = j;
     }
     RtNode& src = g.nodes[sources[k]];
     SourceClock& clock = clocks[k];

@@ -111,7 +111,8 @@ without --plugin-path. `kestrel plugins` lists its contract.
 std::vector<std::filesystem::path> write_plugin_skeleton(const std::string& name,
                                                          const std::filesystem::path& dir) {
   if (!std::regex_match(name, std::regex("[a-z_][a-z0-9_]*"))) {
-    throw Error(ErrorCode::kUsage, "plugin name '" + name + "' must be lower case letters, digits and _");
+    throw Error(ErrorCode::kUsage,
+                "plugin name '" + name + "' must be lower case letters, digits and _");
   }
   const std::vector<std::pair<std::filesystem::path, const char*>> files = {
       {"CMakeLists.txt", kCMake},
@@ -121,7 +122,8 @@ std::vector<std::filesystem::path> write_plugin_skeleton(const std::string& name
       {"README.md", kReadme}};
   for (const auto& [rel, text] : files) {  // check everything before writing anything
     if (std::filesystem::exists(dir / rel)) {
-      throw Error(ErrorCode::kIo, "'" + (dir / rel).string() + "' exists already; nothing was written");
+      throw Error(ErrorCode::kIo,
+                  "'" + (dir / rel).string() + "' exists already; nothing was written");
     }
   }
   std::vector<std::filesystem::path> written;

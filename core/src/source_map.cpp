@@ -42,7 +42,8 @@ class Scanner {
     } else if (c == '"') {
       string();
     } else {
-      while (i_ < t_.size() && std::string_view(",]} \t\r\n").find(t_[i_]) == std::string::npos) ++i_;
+      while (i_ < t_.size() && std::string_view(",]} \t\r\n").find(t_[i_]) == std::string::npos)
+        ++i_;
     }
   }
 
@@ -65,9 +66,12 @@ class Scanner {
   static std::string escape(const std::string& key) {  // RFC 6901
     std::string out;
     for (char c : key) {
-      if (c == '~') out += "~0";
-      else if (c == '/') out += "~1";
-      else out += c;
+      if (c == '~')
+        out += "~0";
+      else if (c == '/')
+        out += "~1";
+      else
+        out += c;
     }
     return out;
   }

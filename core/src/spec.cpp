@@ -9,13 +9,20 @@ namespace kestrel {
 
 const char* to_string(ParamType t) {
   switch (t) {
-    case ParamType::kBool: return "boolean";
-    case ParamType::kInt: return "integer";
-    case ParamType::kDouble: return "number";
-    case ParamType::kString: return "string";
-    case ParamType::kPath: return "path";
-    case ParamType::kNumberList: return "number list";
-    case ParamType::kJson: return "any JSON value";
+    case ParamType::kBool:
+      return "boolean";
+    case ParamType::kInt:
+      return "integer";
+    case ParamType::kDouble:
+      return "number";
+    case ParamType::kString:
+      return "string";
+    case ParamType::kPath:
+      return "path";
+    case ParamType::kNumberList:
+      return "number list";
+    case ParamType::kJson:
+      return "any JSON value";
   }
   return "unknown";
 }
@@ -49,13 +56,27 @@ ParamSpec& ParamSpec::choices(std::vector<nlohmann::json> values) {
 std::string ParamSpec::expectation() const {
   std::string s;
   switch (type) {
-    case ParamType::kBool: s = "a boolean"; break;
-    case ParamType::kInt: s = "an integer"; break;
-    case ParamType::kDouble: s = "a number"; break;
-    case ParamType::kString: s = "a string"; break;
-    case ParamType::kPath: s = "a path string"; break;
-    case ParamType::kNumberList: s = "an array of numbers"; break;
-    case ParamType::kJson: s = "any JSON value"; break;
+    case ParamType::kBool:
+      s = "a boolean";
+      break;
+    case ParamType::kInt:
+      s = "an integer";
+      break;
+    case ParamType::kDouble:
+      s = "a number";
+      break;
+    case ParamType::kString:
+      s = "a string";
+      break;
+    case ParamType::kPath:
+      s = "a path string";
+      break;
+    case ParamType::kNumberList:
+      s = "an array of numbers";
+      break;
+    case ParamType::kJson:
+      s = "any JSON value";
+      break;
   }
   if (min || max) {
     s += (type == ParamType::kNumberList) ? " each in [" : " in [";
@@ -71,16 +92,25 @@ std::string ParamSpec::expectation() const {
 std::string ParamSpec::check(const nlohmann::json& v) const {
   bool ok = true;
   switch (type) {
-    case ParamType::kBool: ok = v.is_boolean(); break;
-    case ParamType::kInt: ok = v.is_number_integer() && in_range(*this, v.get<double>()); break;
-    case ParamType::kDouble: ok = v.is_number() && in_range(*this, v.get<double>()); break;
+    case ParamType::kBool:
+      ok = v.is_boolean();
+      break;
+    case ParamType::kInt:
+      ok = v.is_number_integer() && in_range(*this, v.get<double>());
+      break;
+    case ParamType::kDouble:
+      ok = v.is_number() && in_range(*this, v.get<double>());
+      break;
     case ParamType::kString:
-    case ParamType::kPath: ok = v.is_string(); break;
+    case ParamType::kPath:
+      ok = v.is_string();
+      break;
     case ParamType::kNumberList:
       ok = v.is_array();
       for (const auto& e : v) ok = ok && e.is_number() && in_range(*this, e.get<double>());
       break;
-    case ParamType::kJson: break;
+    case ParamType::kJson:
+      break;
   }
   if (ok && !allowed.empty()) {
     ok = false;
@@ -138,8 +168,6 @@ const PortSpec* Spec::find_input(std::string_view name) const { return find_name
 const PortSpec* Spec::find_output(std::string_view name) const {
   return find_named(outputs_, name);
 }
-const ParamSpec* Spec::find_param(std::string_view name) const {
-  return find_named(params_, name);
-}
+const ParamSpec* Spec::find_param(std::string_view name) const { return find_named(params_, name); }
 
 }  // namespace kestrel

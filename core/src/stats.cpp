@@ -6,7 +6,8 @@ namespace kestrel {
 
 Histogram& Histogram::operator=(const Histogram& o) {
   if (this == &o) return *this;
-  for (int i = 0; i < kBuckets; ++i) counts_[i].store(o.counts_[i].load(std::memory_order_relaxed), std::memory_order_relaxed);
+  for (int i = 0; i < kBuckets; ++i)
+    counts_[i].store(o.counts_[i].load(std::memory_order_relaxed), std::memory_order_relaxed);
   count_.store(o.count_.load(std::memory_order_relaxed), std::memory_order_relaxed);
   sum_.store(o.sum_.load(std::memory_order_relaxed), std::memory_order_relaxed);
   max_.store(o.max_.load(std::memory_order_relaxed), std::memory_order_relaxed);
@@ -17,12 +18,14 @@ Histogram Histogram::since(const Histogram& earlier) const {
   Histogram d;
   std::uint64_t top = 0;
   for (int i = 0; i < kBuckets; ++i) {
-    std::uint64_t n = counts_[i].load(std::memory_order_relaxed) - earlier.counts_[i].load(std::memory_order_relaxed);
+    std::uint64_t n = counts_[i].load(std::memory_order_relaxed) -
+                      earlier.counts_[i].load(std::memory_order_relaxed);
     d.counts_[i].store(n, std::memory_order_relaxed);
     if (n) top = i;
   }
   d.count_.store(count() - earlier.count(), std::memory_order_relaxed);
-  d.sum_.store(sum_.load(std::memory_order_relaxed) - earlier.sum_.load(std::memory_order_relaxed), std::memory_order_relaxed);
+  d.sum_.store(sum_.load(std::memory_order_relaxed) - earlier.sum_.load(std::memory_order_relaxed),
+               std::memory_order_relaxed);
   // The interval's maximum is not kept; the top bucket's upper edge bounds it.
   std::uint64_t bound = top + 1 < kBuckets ? std::uint64_t(lower_bound(int(top) + 1)) : max();
   d.max_.store(d.count() ? std::min(bound, max()) : 0, std::memory_order_relaxed);

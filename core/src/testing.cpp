@@ -33,7 +33,8 @@ Harness::Harness(const std::string& type, const nlohmann::json& params,
     throw Error(ErrorCode::kGraph, "harness: unknown node type '" + type + "'" +
                                        (near.empty() ? "" : " (did you mean '" + near + "'?)"));
   }
-  nlohmann::json resolved = resolve_params(impl_->type->spec, params, type, std::filesystem::current_path());
+  nlohmann::json resolved =
+      resolve_params(impl_->type->spec, params, type, std::filesystem::current_path());
   impl_->node = impl_->registry->create(*impl_->type);
   impl_->ctx = std::make_unique<Context>(type, impl_->type->spec);
   for (std::size_t o = 0; o < impl_->type->spec.outputs().size(); ++o) {
@@ -49,7 +50,8 @@ Harness::~Harness() {
   }
 }
 
-void Harness::stage(const std::string& port, std::shared_ptr<const void> payload, std::string_view type) {
+void Harness::stage(const std::string& port, std::shared_ptr<const void> payload,
+                    std::string_view type) {
   const auto& inputs = impl_->type->spec.inputs();
   for (std::size_t i = 0; i < inputs.size(); ++i) {
     if (inputs[i].name != port) continue;
@@ -61,7 +63,8 @@ void Harness::stage(const std::string& port, std::shared_ptr<const void> payload
         Packet{impl_->next, std::move(payload), intern_type_name(inputs[i].type)};
     return;
   }
-  throw Error(ErrorCode::kUsage, "harness: node type '" + impl_->type->name + "' has no input '" + port + "'");
+  throw Error(ErrorCode::kUsage,
+              "harness: node type '" + impl_->type->name + "' has no input '" + port + "'");
 }
 
 void Harness::set_header(PacketHeader h) { impl_->next = h; }
@@ -100,7 +103,8 @@ void Harness::stop() {
 
 std::vector<Packet> Harness::packets(const std::string& port) const {
   if (!impl_->type->spec.find_output(port)) {
-    throw Error(ErrorCode::kUsage, "harness: node type '" + impl_->type->name + "' has no output '" + port + "'");
+    throw Error(ErrorCode::kUsage,
+                "harness: node type '" + impl_->type->name + "' has no output '" + port + "'");
   }
   auto it = impl_->emitted.find(port);
   return it == impl_->emitted.end() ? std::vector<Packet>{} : it->second;

@@ -38,13 +38,15 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "run failed: %s\n", r.error.c_str());
       return 1;
     }
-    std::printf("tapped %s: %zu frames, mean gray %.2f\n", argv[2], frames, frames ? gray_sum / double(frames) : 0.0);
+    std::printf("tapped %s: %zu frames, mean gray %.2f\n", argv[2], frames,
+                frames ? gray_sum / double(frames) : 0.0);
     for (const auto& n : r.nodes) {
       std::printf("node %s: %llu calls, cpu %.2f%%, peak live %lld bytes\n", n.id.c_str(),
                   static_cast<unsigned long long>(n.calls), n.cpu_share * 100,
                   static_cast<long long>(n.peak_live_bytes));
     }
-    std::printf("process: %.1f fps, peak rss %.1f MB\n", r.process.achieved_fps, double(r.process.peak_rss_bytes) / 1e6);
+    std::printf("process: %.1f fps, peak rss %.1f MB\n", r.process.achieved_fps,
+                double(r.process.peak_rss_bytes) / 1e6);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "embed: %s\n", e.what());
     return 2;

@@ -1,16 +1,16 @@
-#include <opencv2/core.hpp>
-
 #include <kestrel/plugin.hpp>
+#include <opencv2/core.hpp>
 
 // Two inputs matched frame by frame, typed and range-checked params, and a metric in the
 // run report.
 class Blend final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Blends two frames of one size: out = alpha * a + (1 - alpha) * b + offset.\n"
-          "Publishes the mean gray level of the last output as metric `mean`.\n"
-          "  {\"id\": \"mix\", \"type\": \"blend\", \"params\": {\"alpha\": 0.5},\n"
-          "   \"inputs\": {\"a\": \"camera.image\", \"b\": \"invert.image\"}}");
+    s.doc(
+        "Blends two frames of one size: out = alpha * a + (1 - alpha) * b + offset.\n"
+        "Publishes the mean gray level of the last output as metric `mean`.\n"
+        "  {\"id\": \"mix\", \"type\": \"blend\", \"params\": {\"alpha\": 0.5},\n"
+        "   \"inputs\": {\"a\": \"camera.image\", \"b\": \"invert.image\"}}");
     s.input<kestrel::Image>("a").doc("first frame");
     s.input<kestrel::Image>("b").doc("second frame, same size and type as a");
     s.output<kestrel::Image>("image");

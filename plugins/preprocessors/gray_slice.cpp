@@ -1,6 +1,5 @@
-#include <opencv2/core.hpp>
-
 #include <kestrel/plugin.hpp>
+#include <opencv2/core.hpp>
 
 namespace {
 
@@ -9,9 +8,10 @@ namespace {
 class GraySlice final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Gray-level slicing: pixels in [low, high] become 255, the rest 0.\n"
-          "  {\"id\": \"slice\", \"type\": \"gray_slice\", \"inputs\": {\"image\": \"gray.image\"},\n"
-          "   \"params\": {\"low\": 0, \"high\": 90}}");
+    s.doc(
+        "Gray-level slicing: pixels in [low, high] become 255, the rest 0.\n"
+        "  {\"id\": \"slice\", \"type\": \"gray_slice\", \"inputs\": {\"image\": \"gray.image\"},\n"
+        "   \"params\": {\"low\": 0, \"high\": 90}}");
     s.input<kestrel::Image>("image").doc("mono8");
     s.output<kestrel::Image>("mask").doc("mono8, 255 inside [low, high]");
     s.param<int>("low", 0, "lowest gray level kept").range(0, 255);
@@ -21,14 +21,16 @@ class GraySlice final : public kestrel::Node {
     low_ = p.get<int>("low");
     high_ = p.get<int>("high");
     if (low_ > high_) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "low (" + std::to_string(low_) +
-                                                           ") is above high (" + std::to_string(high_) + ")");
+      throw kestrel::Error(
+          kestrel::ErrorCode::kParam,
+          "low (" + std::to_string(low_) + ") is above high (" + std::to_string(high_) + ")");
     }
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");
     if (in->mat.type() != CV_8UC1) {
-      throw kestrel::Error(kestrel::ErrorCode::kNode, "gray_slice takes mono8, not " + in->encoding);
+      throw kestrel::Error(kestrel::ErrorCode::kNode,
+                           "gray_slice takes mono8, not " + in->encoding);
     }
     kestrel::Image out{cv::Mat(), "mono8"};
     cv::inRange(in->mat, cv::Scalar(low_), cv::Scalar(high_), out.mat);

@@ -1,6 +1,5 @@
-#include <opencv2/imgproc.hpp>
-
 #include <kestrel/plugin.hpp>
+#include <opencv2/imgproc.hpp>
 
 namespace {
 
@@ -8,9 +7,10 @@ namespace {
 class Grayscale final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Converts a bgr8 or rgb8 frame to mono8 (ITU-R BT.601 weights); mono8 passes through\n"
-          "unchanged, without a copy.\n"
-          "  {\"id\": \"gray\", \"type\": \"grayscale\", \"inputs\": {\"image\": \"camera.image\"}}");
+    s.doc(
+        "Converts a bgr8 or rgb8 frame to mono8 (ITU-R BT.601 weights); mono8 passes through\n"
+        "unchanged, without a copy.\n"
+        "  {\"id\": \"gray\", \"type\": \"grayscale\", \"inputs\": {\"image\": \"camera.image\"}}");
     s.input<kestrel::Image>("image").doc("bgr8, rgb8 or mono8");
     s.output<kestrel::Image>("image").doc("mono8");
   }
@@ -18,9 +18,13 @@ class Grayscale final : public kestrel::Node {
     auto in = ctx.input<kestrel::Image>("image");
     if (in->encoding == "mono8") return ctx.forward("image", "image");
     int code;
-    if (in->encoding == "bgr8") code = cv::COLOR_BGR2GRAY;
-    else if (in->encoding == "rgb8") code = cv::COLOR_RGB2GRAY;
-    else throw kestrel::Error(kestrel::ErrorCode::kNode, "grayscale takes bgr8, rgb8 or mono8, not " + in->encoding);
+    if (in->encoding == "bgr8")
+      code = cv::COLOR_BGR2GRAY;
+    else if (in->encoding == "rgb8")
+      code = cv::COLOR_RGB2GRAY;
+    else
+      throw kestrel::Error(kestrel::ErrorCode::kNode,
+                           "grayscale takes bgr8, rgb8 or mono8, not " + in->encoding);
     kestrel::Image out{cv::Mat(), "mono8"};
     cv::cvtColor(in->mat, out.mat, code);
     ctx.emit("image", std::move(out));

@@ -1,6 +1,5 @@
-#include <opencv2/imgproc.hpp>
-
 #include <kestrel/plugin.hpp>
+#include <opencv2/imgproc.hpp>
 
 namespace {
 
@@ -9,10 +8,11 @@ namespace {
 class TestPattern final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Synthetic frames: pixel (x, y) of frame n is (x + y + speed * n) mod 256 (gradient),\n"
-          "or 8x8 squares that swap every frame (checker). Ends after `count` frames (0: never).\n"
-          "  {\"id\": \"camera\", \"type\": \"test_pattern\",\n"
-          "   \"params\": {\"width\": 176, \"height\": 144, \"count\": 100}}");
+    s.doc(
+        "Synthetic frames: pixel (x, y) of frame n is (x + y + speed * n) mod 256 (gradient),\n"
+        "or 8x8 squares that swap every frame (checker). Ends after `count` frames (0: never).\n"
+        "  {\"id\": \"camera\", \"type\": \"test_pattern\",\n"
+        "   \"params\": {\"width\": 176, \"height\": 144, \"count\": 100}}");
     s.output<kestrel::Image>("image").doc("mono8 or bgr8 frame");
     s.param<int>("width", 640, "frame width in pixels").range(1, 8192);
     s.param<int>("height", 480, "frame height in pixels").range(1, 8192);

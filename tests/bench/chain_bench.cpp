@@ -24,22 +24,31 @@ int main(int argc, char** argv) {
   bool accounting = true, image = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
-    if (a == "--executor" && i + 1 < argc) executor = argv[++i];
-    else if (a == "--k" && i + 1 < argc) k = std::atoi(argv[++i]);
-    else if (a == "--frames" && i + 1 < argc) frames = std::atol(argv[++i]);
-    else if (a == "--latency") latency = true;
-    else if (a == "--spin-us" && i + 1 < argc) spin = argv[++i];
-    else if (a == "--queue" && i + 1 < argc) queue = argv[++i];
-    else if (a == "--no-accounting") accounting = false;
-    else if (a == "--image") image = true;
+    if (a == "--executor" && i + 1 < argc)
+      executor = argv[++i];
+    else if (a == "--k" && i + 1 < argc)
+      k = std::atoi(argv[++i]);
+    else if (a == "--frames" && i + 1 < argc)
+      frames = std::atol(argv[++i]);
+    else if (a == "--latency")
+      latency = true;
+    else if (a == "--spin-us" && i + 1 < argc)
+      spin = argv[++i];
+    else if (a == "--queue" && i + 1 < argc)
+      queue = argv[++i];
+    else if (a == "--no-accounting")
+      accounting = false;
+    else if (a == "--image")
+      image = true;
     else {
       std::fprintf(stderr, "usage: chain_bench --executor E --k K --frames N [--latency]\n");
       return 2;
     }
   }
-  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "spin_us": )" + spin +
-                  R"(, "max_fps": )" + (latency ? "1000" : "0") + R"(}, "nodes": [
-    {"id": "src", "type": "test_counter", "params": {"count": )" + std::to_string(frames) + "}}";
+  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "spin_us": )" +
+                  spin + R"(, "max_fps": )" + (latency ? "1000" : "0") + R"(}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": )" +
+                  std::to_string(frames) + "}}";
   std::string prev = "src";
   // The last pass-through stands for the sink, so that the tap sees every hop.
   // --image: a real pipeline instead, gray -> blur -> otsu on every 640x480 frame.
@@ -49,7 +58,8 @@ int main(int argc, char** argv) {
     std::string id = "p" + std::to_string(i);
     g += R"(, {"id": ")" + id + R"(", "type": ")" + (image ? "test_cv" : "test_pass") +
          R"(", "inputs": {"image": {"from": ")" + prev + R"(.image", "queue": )" + queue + "}}" +
-         (image ? std::string(R"(, "params": {"op": ")") + ops[i - 1] + "\"}" : std::string()) + "}";
+         (image ? std::string(R"(, "params": {"op": ")") + ops[i - 1] + "\"}" : std::string()) +
+         "}";
     prev = id;
   }
   g += "]}";
@@ -80,9 +90,11 @@ int main(int argc, char** argv) {
       std::printf("latency executor=%s k=%d frames=%ld p50_ns_per_hop=%.0f p99_ns_per_hop=%.0f\n",
                   executor.c_str(), k, frames, lat.quantile(0.5) / hops, lat.quantile(0.99) / hops);
     } else {
-      std::printf("throughput executor=%s k=%d frames=%ld accounting=%d ns_per_hop=%.1f ns_per_frame=%.0f\n",
-                  executor.c_str(), image ? 3 : k, frames, accounting ? 1 : 0,
-                  double(r.wall_ns) / (double(frames) * hops), double(r.wall_ns) / double(frames));
+      std::printf(
+          "throughput executor=%s k=%d frames=%ld accounting=%d ns_per_hop=%.1f "
+          "ns_per_frame=%.0f\n",
+          executor.c_str(), image ? 3 : k, frames, accounting ? 1 : 0,
+          double(r.wall_ns) / (double(frames) * hops), double(r.wall_ns) / double(frames));
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "chain_bench: %s\n", e.what());

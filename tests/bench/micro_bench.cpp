@@ -3,10 +3,10 @@
 #include <time.h>
 
 #include <atomic>
+#include <cstdlib>
 #include <kestrel/clock.hpp>
 #include <kestrel/packet.hpp>
 #include <kestrel/stats.hpp>
-#include <cstdlib>
 #include <memory>
 #include <thread>
 

@@ -22,12 +22,29 @@ std::string read(const std::string& path) {
 // One random edit: flip a byte, delete or duplicate a span, truncate, or splice in a token
 // that graph files often get wrong.
 std::string mutate(std::string s, std::mt19937& rng) {
-  static const char* tokens[] = {"{", "}", "[", "]", ",", ":", "\"", "null", "-1", "1e309",
-                                 "\"x.y\"", "true", "\"back_edge\": true", "\"queue\": 0", "\\u0000"};
-  auto pick = [&](std::size_t n) { return std::uniform_int_distribution<std::size_t>(0, n - 1)(rng); };
+  static const char* tokens[] = {"{",
+                                 "}",
+                                 "[",
+                                 "]",
+                                 ",",
+                                 ":",
+                                 "\"",
+                                 "null",
+                                 "-1",
+                                 "1e309",
+                                 "\"x.y\"",
+                                 "true",
+                                 "\"back_edge\": true",
+                                 "\"queue\": 0",
+                                 "\\u0000"};
+  auto pick = [&](std::size_t n) {
+    return std::uniform_int_distribution<std::size_t>(0, n - 1)(rng);
+  };
   if (s.empty()) return s;
   switch (pick(5)) {
-    case 0: s[pick(s.size())] = static_cast<char>(pick(256)); break;
+    case 0:
+      s[pick(s.size())] = static_cast<char>(pick(256));
+      break;
     case 1: {
       std::size_t at = pick(s.size());
       s.erase(at, pick(16) + 1);
@@ -38,8 +55,12 @@ std::string mutate(std::string s, std::mt19937& rng) {
       s.insert(at, s.substr(at, len));
       break;
     }
-    case 3: s.resize(pick(s.size())); break;
-    default: s.insert(pick(s.size()), tokens[pick(std::size(tokens))]); break;
+    case 3:
+      s.resize(pick(s.size()));
+      break;
+    default:
+      s.insert(pick(s.size()), tokens[pick(std::size(tokens))]);
+      break;
   }
   return s;
 }
@@ -47,7 +68,8 @@ std::string mutate(std::string s, std::mt19937& rng) {
 TEST(GraphFuzz, MutatedGraphsLoadOrFailCleanly) {
   const std::string dir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
   std::vector<std::string> seeds;
-  for (const char* f : {"chain.json", "loop.json", "endless.json", "throwing.json"}) seeds.push_back(read(dir + f));
+  for (const char* f : {"chain.json", "loop.json", "endless.json", "throwing.json"})
+    seeds.push_back(read(dir + f));
   // KESTREL_FUZZ_ITERATIONS (and KESTREL_FUZZ_SEED) run it longer outside the suite.
   const char* n_env = std::getenv("KESTREL_FUZZ_ITERATIONS");
   const char* seed_env = std::getenv("KESTREL_FUZZ_SEED");

@@ -1,7 +1,6 @@
 // The numbers in the report are right: memory attributed to the allocating node, CPU share
 // sampled per thread, drops, FPS capping, node metrics, the trace's events.
 #include <gtest/gtest.h>
-
 #include <httplib.h>
 
 #include <kestrel/metrics_server.hpp>
@@ -45,7 +44,8 @@ std::string alloc_graph(const std::string& kind, int keep, bool hold) {
   std::string g = R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 100, "width": 4, "height": 4}},
     {"id": "alloc", "type": "test_alloc", "inputs": {"image": "src.image"},
-     "params": {"bytes": 100000, "keep": )" + std::to_string(keep) + R"(, "kind": ")" + kind + "\"}}";
+     "params": {"bytes": 100000, "keep": )" +
+                  std::to_string(keep) + R"(, "kind": ")" + kind + "\"}}";
   if (hold) g += R"(, {"id": "hold", "type": "test_hold", "inputs": {"blob": "alloc.blob"}})";
   return g + "]}";
 }
@@ -85,7 +85,8 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
     return std::string(R"({"executor": {"max_fps": 200}, "nodes": [
       {"id": "src", "type": "test_counter", "params": {"count": 0, "width": 4, "height": 4}},
       {"id": "n", "type": "test_slow", "inputs": {"image": "src.image"},
-       "params": {"micros": 2000, "mode": ")") + mode + "\"}}]}";
+       "params": {"micros": 2000, "mode": ")") +
+           mode + "\"}}]}";
   };
   auto busy = run(graph("busy"), 1.0);
   if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
@@ -131,7 +132,8 @@ TEST_P(Accounting, FpsCapLowersCpuInProportionAtTheSameCpuPerFrame) {
   double per_frame_free = free.process.cpu_s / double(free.find("work")->calls);
   double per_frame_capped = capped.process.cpu_s / double(capped.find("work")->calls);
   EXPECT_NEAR(per_frame_capped / per_frame_free, 1.0, 0.1);
-  EXPECT_NEAR((capped.process.cpu_share / free.process.cpu_share) / (fps_capped / fps_free), 1.0, 0.1);
+  EXPECT_NEAR((capped.process.cpu_share / free.process.cpu_share) / (fps_capped / fps_free), 1.0,
+              0.1);
 }
 
 TEST_P(Accounting, LatencyGrowsAlongTheChain) {
@@ -140,7 +142,7 @@ TEST_P(Accounting, LatencyGrowsAlongTheChain) {
     {"id": "a", "type": "test_slow", "inputs": {"image": "src.image"}, "params": {"micros": 1000}},
     {"id": "b", "type": "test_slow", "inputs": {"image": "a.image"}, "params": {"micros": 1000}}]})");
   double la = r.find("a")->latency_ns.quantile(0.5), lb = r.find("b")->latency_ns.quantile(0.5);
-  EXPECT_GT(la, 1.0e6);  // at least a's own sleep
+  EXPECT_GT(la, 1.0e6);       // at least a's own sleep
   EXPECT_GT(lb - la, 1.0e6);  // b adds its own
   EXPECT_LT(lb, 20.0e6);
 }
@@ -149,7 +151,8 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
   auto r = run(R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 50, "width": 4, "height": 4}},
     {"id": "p", "type": "test_pass", "inputs": {"image": "src.image"}},
-    {"id": "out", "type": "test_sink", "inputs": {"image": "p.image"}}]})", 0, true);
+    {"id": "out", "type": "test_sink", "inputs": {"image": "p.image"}}]})",
+               0, true);
   const auto& events = r.trace["traceEvents"];
   ASSERT_TRUE(events.is_array());
   std::map<int, std::vector<std::pair<double, double>>> by_thread;
@@ -159,7 +162,8 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
     if (e["ph"] != "X") continue;
     ASSERT_TRUE(e["ts"].is_number() && e["dur"].is_number() && e.contains("tid"));
     EXPECT_GE(e["dur"].get<double>(), 0);
-    by_thread[e["tid"].get<int>()].push_back({e["ts"].get<double>(), e["ts"].get<double>() + e["dur"].get<double>()});
+    by_thread[e["tid"].get<int>()].push_back(
+        {e["ts"].get<double>(), e["ts"].get<double>() + e["dur"].get<double>()});
     ++calls[e["name"].get<std::string>()];
   }
   EXPECT_EQ(calls["p"], 50);
@@ -167,7 +171,8 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
   EXPECT_EQ(calls["src"], 51);
   for (auto& [tid, spans] : by_thread) {  // calls on one thread never overlap
     std::sort(spans.begin(), spans.end());
-    for (std::size_t i = 1; i < spans.size(); ++i) EXPECT_LE(spans[i - 1].second, spans[i].first + 0.01);
+    for (std::size_t i = 1; i < spans.size(); ++i)
+      EXPECT_LE(spans[i - 1].second, spans[i].first + 0.01);
   }
   EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 3u : 1u);
 }
@@ -189,17 +194,24 @@ TEST(Metrics, PrometheusScrapeDuringARun) {
     ASSERT_TRUE(res) << "no answer from the metrics server";
     EXPECT_EQ(res->status, 200);
     body = res->body;
-    if (body.find("kestrel_node_calls_total{node=\"hold\",type=\"test_hold\"} 0\n") == std::string::npos) break;
+    if (body.find("kestrel_node_calls_total{node=\"hold\",type=\"test_hold\"} 0\n") ==
+        std::string::npos)
+      break;
   }
   p->request_stop();
   runner.join();
   ASSERT_TRUE(r.ok) << r.error;
   EXPECT_NE(body.find("# TYPE kestrel_node_calls_total counter"), std::string::npos) << body;
   std::smatch m;
-  ASSERT_TRUE(std::regex_search(body, m, std::regex(R"(kestrel_node_calls_total\{node="hold",type="test_hold"\} (\d+))")));
+  ASSERT_TRUE(std::regex_search(
+      body, m, std::regex(R"(kestrel_node_calls_total\{node="hold",type="test_hold"\} (\d+))")));
   EXPECT_GT(std::stoul(m[1]), 0u);
-  EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_node_metric\{node="hold",type="test_hold",name="held"\} [1-9])")));
-  EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_input_queue_depth\{node="alloc",type="test_alloc",port="image"\} \d)")));
+  EXPECT_TRUE(std::regex_search(
+      body,
+      std::regex(R"(kestrel_node_metric\{node="hold",type="test_hold",name="held"\} [1-9])")));
+  EXPECT_TRUE(std::regex_search(
+      body, std::regex(
+                R"(kestrel_input_queue_depth\{node="alloc",type="test_alloc",port="image"\} \d)")));
   EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_process_resident_bytes [1-9])")));
 }
 

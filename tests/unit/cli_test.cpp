@@ -15,7 +15,9 @@ namespace {
 const std::string kRunner = KESTREL_RUNNER;
 const std::string kGraphs = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
 
-kestrel::test::Command kestrel_cmd(const std::string& args) { return run_command(kRunner + " " + args); }
+kestrel::test::Command kestrel_cmd(const std::string& args) {
+  return run_command(kRunner + " " + args);
+}
 
 TEST(Cli, ValidateAcceptsGoodGraphs) {
   auto c = kestrel_cmd("validate " + kGraphs + "chain.json " + kGraphs + "loop.json " + kGraphs +
@@ -32,12 +34,20 @@ struct BadGraph {
 
 TEST(Cli, ValidateRejectsBadGraphsWithWhereAndWhat) {
   const BadGraph cases[] = {
-      {"malformed.json", "invalid/malformed.json:3:23: malformed JSON: syntax error while parsing object"},
-      {"unknown_type.json", "invalid/unknown_type.json:3:27: /nodes/0/type: unknown node type 'test_countr' (did you mean 'test_counter'?)"},
-      {"bad_param.json", "invalid/bad_param.json:3:63: /nodes/0/params/width: expected an integer in [1, 8192], got 0 (node 'src', type 'test_counter')"},
+      {"malformed.json",
+       "invalid/malformed.json:3:23: malformed JSON: syntax error while parsing object"},
+      {"unknown_type.json",
+       "invalid/unknown_type.json:3:27: /nodes/0/type: unknown node type 'test_countr' (did you "
+       "mean 'test_counter'?)"},
+      {"bad_param.json",
+       "invalid/bad_param.json:3:63: /nodes/0/params/width: expected an integer in [1, 8192], got "
+       "0 (node 'src', type 'test_counter')"},
       {"cycle.json", "cycle without a back edge: a -> b -> a"},
-      {"type_mismatch.json", "/nodes/1/inputs/image: port type mismatch: 'src.value' emits 'test.value' but 'p.image' takes 'image'"},
-      {"unknown_key.json", "/nodes/0/parameters: unknown node key 'parameters' (did you mean 'params'?)"},
+      {"type_mismatch.json",
+       "/nodes/1/inputs/image: port type mismatch: 'src.value' emits 'test.value' but 'p.image' "
+       "takes 'image'"},
+      {"unknown_key.json",
+       "/nodes/0/parameters: unknown node key 'parameters' (did you mean 'params'?)"},
   };
   for (const auto& bad : cases) {
     auto c = kestrel_cmd("validate " + kGraphs + "invalid/" + bad.file);
@@ -49,13 +59,15 @@ TEST(Cli, ValidateRejectsBadGraphsWithWhereAndWhat) {
 TEST(Cli, RunPrintsSummaryAndHonoursSet) {
   auto c = kestrel_cmd("run " + kGraphs + "chain.json --set src.count=7 --log-level warn");
   EXPECT_EQ(c.status, 0) << c.out;
-  EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nout\s+test_sink\s+7\s+0\s+0\s+0\s)"))) << c.out;
+  EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nout\s+test_sink\s+7\s+0\s+0\s+0\s)")))
+      << c.out;
   EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nsrc\s+test_counter\s+8\s+7\s)"))) << c.out;
   EXPECT_THAT(c.out, HasSubstr("executor sequential"));
 }
 
 TEST(Cli, RunWithOtherExecutorAndFrameLimit) {
-  auto c = kestrel_cmd("run " + kGraphs + "endless.json --executor sequential --frames 25 --set src.width=8");
+  auto c = kestrel_cmd("run " + kGraphs +
+                       "endless.json --executor sequential --frames 25 --set src.width=8");
   EXPECT_EQ(c.status, 0) << c.out;
   EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(\nout\s+test_sink\s+25\s)"))) << c.out;
 }
@@ -65,7 +77,8 @@ TEST(Cli, FailingNodeExitsOneNamingIt) {
   EXPECT_EQ(c.status, 1) << c.out;
   EXPECT_THAT(c.out, HasSubstr("kestrel: run failed: node 'boom' (type 'test_throw') failed in "
                                "process at seq 2: lens cap on"));
-  auto skip = kestrel_cmd("run " + kGraphs + "throwing.json --log-level error --set boom.every=1000");
+  auto skip =
+      kestrel_cmd("run " + kGraphs + "throwing.json --log-level error --set boom.every=1000");
   EXPECT_EQ(skip.status, 0) << skip.out;
 }
 
@@ -76,7 +89,8 @@ TEST(Cli, SigintStopsCleanlyAndStillReports) {
   EXPECT_THAT(c.out, HasSubstr("stopping sources and draining"));
   EXPECT_THAT(c.out, HasSubstr("stopped by signal"));
   std::smatch m;
-  ASSERT_TRUE(std::regex_search(c.out, m, std::regex(R"(\nsrc\s+test_counter\s+(\d+)\s+(\d+)\s)"))) << c.out;
+  ASSERT_TRUE(std::regex_search(c.out, m, std::regex(R"(\nsrc\s+test_counter\s+(\d+)\s+(\d+)\s)")))
+      << c.out;
   ASSERT_TRUE(std::regex_search(c.out, m, std::regex(R"(\nout\s+test_sink\s+(\d+)\s)"))) << c.out;
   EXPECT_GT(std::stoul(m[1]), 100u);  // about 1000 in a second at max_fps 1000
 }
@@ -93,7 +107,8 @@ TEST(Cli, UsageErrorsExitTwo) {
   EXPECT_THAT(c.out, HasSubstr("--frames expects a non-negative integer, got 'ten'"));
   c = kestrel_cmd("run " + kGraphs + "chain.json --plugin-path /nonexistent/dir");
   EXPECT_EQ(c.status, 2);
-  EXPECT_THAT(c.out, HasSubstr("plugin directory '/nonexistent/dir' (from --plugin-path) does not exist"));
+  EXPECT_THAT(c.out,
+              HasSubstr("plugin directory '/nonexistent/dir' (from --plugin-path) does not exist"));
   c = kestrel_cmd("run /nonexistent/g.json");
   EXPECT_EQ(c.status, 2);
   EXPECT_THAT(c.out, HasSubstr("/nonexistent/g.json: cannot read graph file (no such file)"));
@@ -114,7 +129,9 @@ TEST(Cli, DotDrawsTheWiredGraph) {
   auto c = kestrel_cmd("dot " + kGraphs + "loop.json");
   EXPECT_EQ(c.status, 0) << c.out;
   EXPECT_THAT(c.out, HasSubstr("\"src\" -> \"inc\" [label=\"value -> value (test.value)\"];"));
-  EXPECT_THAT(c.out, HasSubstr("\"inc\" -> \"src\" [label=\"value -> feedback (test.value)\", style=dashed"));
+  EXPECT_THAT(
+      c.out,
+      HasSubstr("\"inc\" -> \"src\" [label=\"value -> feedback (test.value)\", style=dashed"));
 }
 
 TEST(Cli, PluginsListsContracts) {
@@ -130,7 +147,8 @@ TEST(Cli, PluginsListsContracts) {
   EXPECT_EQ((*it)["params"][0]["max"], 1000);
   EXPECT_EQ((*it)["params"][2]["choices"], nlohmann::json({"round", "floor"}));
   auto text = kestrel_cmd("plugins");
-  EXPECT_THAT(text.out, HasSubstr("param factor       number = 1.0 in [-1000.0, 1000.0]  multiplier"));
+  EXPECT_THAT(text.out,
+              HasSubstr("param factor       number = 1.0 in [-1000.0, 1000.0]  multiplier"));
 }
 
 TEST(Cli, CommittedSchemaIsWhatTheRunnerGenerates) {

@@ -51,7 +51,8 @@ TEST_P(Executors, ChainDeliversEveryPacketInOrderWithItsHeader) {
   ASSERT_EQ(at_src.packets.size(), 200u);
   for (std::size_t i = 0; i < 200; ++i) {
     EXPECT_EQ(at_end.packets[i].header.capture_ns, at_src.packets[i].header.capture_ns);
-    EXPECT_EQ(at_end.packets[i].payload.get(), at_src.packets[0].payload.get());  // shared, not copied
+    EXPECT_EQ(at_end.packets[i].payload.get(),
+              at_src.packets[0].payload.get());  // shared, not copied
   }
   EXPECT_EQ(r.find("src")->calls, 201u);  // the last tick says end of stream
   EXPECT_EQ(r.find("p1")->calls, 200u);
@@ -248,8 +249,9 @@ TEST_P(Executors, ConfigureFailureNamesNodeBeforeAnythingRuns) {
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
     EXPECT_EQ(e.code(), kestrel::ErrorCode::kNode);
-    EXPECT_THAT(std::string(e.what()),
-                HasSubstr("/nodes/1: node 'boom' (type 'test_throw') failed to configure: no model"));
+    EXPECT_THAT(
+        std::string(e.what()),
+        HasSubstr("/nodes/1: node 'boom' (type 'test_throw') failed to configure: no model"));
   }
 }
 
@@ -271,7 +273,8 @@ TEST(Pipeline, TapOnUnknownPortSuggests) {
     p->tap("p1.imag", [](const kestrel::Packet&) {});
     FAIL();
   } catch (const kestrel::Error& e) {
-    EXPECT_EQ(std::string(e.what()), "tap 'p1.imag': node 'p1' has no output 'imag' (did you mean 'image'?)");
+    EXPECT_EQ(std::string(e.what()),
+              "tap 'p1.imag': node 'p1' has no output 'imag' (did you mean 'image'?)");
   }
   EXPECT_THROW(p->tap("nobody.image", [](const kestrel::Packet&) {}), kestrel::Error);
   EXPECT_TRUE(p->run().ok);

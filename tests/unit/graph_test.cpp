@@ -52,7 +52,8 @@ TEST(GraphLoad, UnknownNodeTypeSuggestsNearest) {
 }
 
 TEST(GraphLoad, UnknownInputPortSuggestsNearest) {
-  std::string e = graph_error(replace(kChain, "{\"image\": \"src.image\"}", "{\"imgae\": \"src.image\"}"));
+  std::string e =
+      graph_error(replace(kChain, "{\"image\": \"src.image\"}", "{\"imgae\": \"src.image\"}"));
   EXPECT_THAT(e, HasSubstr("/nodes/1/inputs/imgae: node 'p' (type 'test_pass') has no input "
                            "'imgae' (did you mean 'image'?); inputs: image"));
 }
@@ -109,15 +110,17 @@ TEST(GraphLoad, CycleWithoutBackEdgeIsNamed) {
   ]})";
   EXPECT_THAT(graph_error(loop), HasSubstr("cycle without a back edge: a -> b -> a; mark one of "
                                            "its inputs \"back_edge\": true"));
-  std::string ok = replace(loop, "\"b\": \"b.value\"", "\"b\": {\"from\": \"b.value\", \"back_edge\": true}");
+  std::string ok =
+      replace(loop, "\"b\": \"b.value\"", "\"b\": {\"from\": \"b.value\", \"back_edge\": true}");
   EXPECT_EQ(graph_error(ok), "");  // the back edge breaks the cycle
 }
 
 TEST(GraphLoad, ShapeErrors) {
   EXPECT_THAT(graph_error(R"({"nodes": [{"id": "src", "type": "test_counter", "parms": {}}]})"),
               HasSubstr("/nodes/0/parms: unknown node key 'parms' (did you mean 'params'?)"));
-  EXPECT_THAT(graph_error(R"({"executor": {"kind": "parallel"}, "nodes": []})"),
-              HasSubstr("/executor/kind: expected \"sequential\" or \"pipelined\", got \"parallel\""));
+  EXPECT_THAT(
+      graph_error(R"({"executor": {"kind": "parallel"}, "nodes": []})"),
+      HasSubstr("/executor/kind: expected \"sequential\" or \"pipelined\", got \"parallel\""));
   EXPECT_THAT(graph_error(R"([1, 2])"), HasSubstr("a graph file holds an object, got an array"));
   EXPECT_THAT(graph_error(R"({"nodes": [{"id": "2x", "type": "test_counter"}]})"),
               HasSubstr("node id '2x' must match"));
@@ -141,14 +144,16 @@ TEST(GraphLoad, SetOverridesAndChecksParams) {
 }
 
 TEST(GraphLoad, RelativePathParamsResolveAgainstGraphFolder) {
-  auto g = parse(replace(kChain, "\"inputs\": {\"image\": \"p.image\"}",
-                         "\"inputs\": {\"image\": \"p.image\"}, \"params\": {\"log\": \"../out/seq.txt\"}"));
+  auto g = parse(
+      replace(kChain, "\"inputs\": {\"image\": \"p.image\"}",
+              "\"inputs\": {\"image\": \"p.image\"}, \"params\": {\"log\": \"../out/seq.txt\"}"));
   kestrel::validate(g, *kestrel::test::registry());
   EXPECT_EQ(g.nodes[3].params["log"], std::string(KESTREL_SOURCE_DIR) + "/tests/out/seq.txt");
 }
 
 TEST(GraphLoad, EveryProblemIsReported) {
-  std::string two = replace(replace(kChain, "\"test_pass\"", "\"nope\""), "{\"factor\": 2}", "{\"factor\": true}");
+  std::string two = replace(replace(kChain, "\"test_pass\"", "\"nope\""), "{\"factor\": 2}",
+                            "{\"factor\": true}");
   std::string e = graph_error(two);
   EXPECT_THAT(e, HasSubstr("unknown node type 'nope'"));
   EXPECT_THAT(e, HasSubstr("/nodes/2/params/factor: expected a number in [-1000, 1000], got true"));
@@ -159,7 +164,8 @@ TEST(GraphLoad, MissingFile) {
     kestrel::parse_graph_file("/nonexistent/graph.json");
     FAIL();
   } catch (const kestrel::GraphError& e) {
-    EXPECT_EQ(std::string(e.what()), "/nonexistent/graph.json: cannot read graph file (no such file)");
+    EXPECT_EQ(std::string(e.what()),
+              "/nonexistent/graph.json: cannot read graph file (no such file)");
   }
 }
 
@@ -171,7 +177,8 @@ TEST(GraphLoad, DotShowsPortsAndBackEdges) {
   std::string dot = kestrel::to_dot(g, *kestrel::test::registry());
   EXPECT_THAT(dot, HasSubstr("digraph \"loop\" {"));
   EXPECT_THAT(dot, HasSubstr("\"src\" -> \"x\" [label=\"value -> value (test.value)\"];"));
-  EXPECT_THAT(dot, HasSubstr("\"x\" -> \"src\" [label=\"value -> feedback (test.value)\", style=dashed, constraint=false];"));
+  EXPECT_THAT(dot, HasSubstr("\"x\" -> \"src\" [label=\"value -> feedback (test.value)\", "
+                             "style=dashed, constraint=false];"));
 }
 
 }  // namespace

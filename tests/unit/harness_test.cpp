@@ -54,7 +54,10 @@ TEST(Harness, ParamsAreCheckedAsInAGraph) {
     Harness h("test_scale", {{"factor", 5000}});
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_THAT(e.what(), HasSubstr("node 'test_scale': param 'factor': expected a number in [-1000, 1000], got 5000"));
+    EXPECT_THAT(
+        e.what(),
+        HasSubstr(
+            "node 'test_scale': param 'factor': expected a number in [-1000, 1000], got 5000"));
   }
   try {
     Harness h("test_scal");
@@ -95,7 +98,8 @@ TEST(TestPattern, GradientShiftsBySpeedPerFrame) {
 }
 
 TEST(TestPattern, CheckerSwapsAndBgr) {
-  Harness h("test_pattern", {{"width", 16}, {"height", 8}, {"pattern", "checker"}, {"encoding", "bgr8"}});
+  Harness h("test_pattern",
+            {{"width", 16}, {"height", 8}, {"pattern", "checker"}, {"encoding", "bgr8"}});
   h.process();
   h.process();
   auto f = h.outputs<kestrel::Image>("image");
@@ -104,7 +108,7 @@ TEST(TestPattern, CheckerSwapsAndBgr) {
   EXPECT_EQ(f[0]->mat.at<cv::Vec3b>(0, 0), cv::Vec3b(0, 0, 0));
   EXPECT_EQ(f[0]->mat.at<cv::Vec3b>(0, 8), cv::Vec3b(255, 255, 255));
   EXPECT_EQ(f[1]->mat.at<cv::Vec3b>(0, 0), cv::Vec3b(255, 255, 255));  // swapped
-  EXPECT_FALSE(h.ended());  // count 0: endless
+  EXPECT_FALSE(h.ended());                                             // count 0: endless
 }
 
 }  // namespace

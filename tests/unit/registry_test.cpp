@@ -52,9 +52,10 @@ TEST(Registry, MissingPluginDirectoryIsAnError) {
 
 TEST(Registry, WrongAbiVersionNamesBothVersions) {
   std::string e = load_error({kBad + "/wrong_abi"});
-  EXPECT_THAT(e, HasSubstr("wrong_abi/wrong_abi.so' was built for Kestrel ABI version " +
-                           std::to_string(kestrel::kAbiVersion + 41) +
-                           ", but this runner has ABI version " + std::to_string(kestrel::kAbiVersion)));
+  EXPECT_THAT(
+      e, HasSubstr("wrong_abi/wrong_abi.so' was built for Kestrel ABI version " +
+                   std::to_string(kestrel::kAbiVersion + 41) +
+                   ", but this runner has ABI version " + std::to_string(kestrel::kAbiVersion)));
 }
 
 TEST(Registry, SharedObjectThatIsNotAPlugin) {
@@ -87,12 +88,13 @@ TEST(Registry, NodesKeepTheirLibraryLoaded) {
   }  // the registry is gone; the node's deleter still holds its library
   using Access = kestrel::detail::ContextAccess;
   kestrel::Spec spec = kestrel::test::registry()->find("test_scale")->spec;
-  node->configure(kestrel::Params(
-      "x", {{"factor", 3.0}, {"offset", 1}, {"mode", "round"}, {"negate", false}}));
+  node->configure(
+      kestrel::Params("x", {{"factor", 3.0}, {"offset", 1}, {"mode", "round"}, {"negate", false}}));
   kestrel::Context ctx("x", spec);
-  Access::input(ctx, 0) = kestrel::Packet{
-      {0, 0}, std::make_shared<const kestrel_test::Value>(kestrel_test::Value{4}),
-      kestrel::intern_type_name("test.value")};
+  Access::input(ctx, 0) =
+      kestrel::Packet{{0, 0},
+                      std::make_shared<const kestrel_test::Value>(kestrel_test::Value{4}),
+                      kestrel::intern_type_name("test.value")};
   node->process(ctx);
   ASSERT_EQ(Access::emitted(ctx).size(), 1u);
   EXPECT_EQ(Access::emitted(ctx)[0].second.as<kestrel_test::Value>()->v, 13);

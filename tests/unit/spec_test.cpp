@@ -39,8 +39,7 @@ TEST(ParamSpec, NumberChoicesAndLists) {
   EXPECT_EQ(s.find_param("gain")->check(json(3)), "");  // an integer is a number
   EXPECT_EQ(s.find_param("gain")->check(json(10.5)), "a number in [0, 10]");
   EXPECT_EQ(s.find_param("path")->check(json("line")), "");
-  EXPECT_EQ(s.find_param("path")->check(json("spiral")),
-            "a string, one of \"circle\", \"line\"");
+  EXPECT_EQ(s.find_param("path")->check(json("spiral")), "a string, one of \"circle\", \"line\"");
   EXPECT_EQ(s.find_param("weights")->check(json({0.1, 0.9})), "");
   EXPECT_EQ(s.find_param("weights")->check(json({0.1, 1.9})), "an array of numbers each in [0, 1]");
   EXPECT_EQ(s.find_param("weights")->default_value, json({0.5, 0.5}));
@@ -100,7 +99,8 @@ TEST(Context, PortsAreCheckedByNameAndType) {
     ctx.input<kestrel::Rois>("image");
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_EQ(std::string(e.what()), "node 'slice': input port 'image' carries another type than 'rois'");
+    EXPECT_EQ(std::string(e.what()),
+              "node 'slice': input port 'image' carries another type than 'rois'");
   }
   EXPECT_THROW(ctx.forward("image", "rois"), kestrel::Error);  // image -> rois: type differs
   ctx.forward("image", "image");

@@ -130,8 +130,7 @@ class KESTREL_API Context {
                           Packet{header_, std::move(payload), outputs_[port].type});
   }
   [[noreturn]] void fail_empty(std::string_view port) const;
-  [[noreturn]] void fail_port(const char* what, std::string_view port,
-                              std::string_view type) const;
+  [[noreturn]] void fail_port(const char* what, std::string_view port, std::string_view type) const;
 
   std::string node_id_;
   PacketHeader header_;

@@ -10,13 +10,13 @@ namespace kestrel {
 
 /// What kind of failure an Error reports; the CLI maps codes to exit status.
 enum class ErrorCode {
-  kUsage,      ///< bad command-line usage
-  kGraph,      ///< the graph file is malformed or inconsistent
-  kParam,      ///< a param has the wrong type, range or value
-  kPlugin,     ///< a plugin file cannot be loaded or clashes with another
-  kNode,       ///< a node failed in configure, start, process or stop
-  kIo,         ///< a file could not be read or written
-  kInternal,   ///< a bug in Kestrel itself
+  kUsage,     ///< bad command-line usage
+  kGraph,     ///< the graph file is malformed or inconsistent
+  kParam,     ///< a param has the wrong type, range or value
+  kPlugin,    ///< a plugin file cannot be loaded or clashes with another
+  kNode,      ///< a node failed in configure, start, process or stop
+  kIo,        ///< a file could not be read or written
+  kInternal,  ///< a bug in Kestrel itself
 };
 
 /// Returns a short lowercase name of `code` ("graph", "param", ...).

@@ -45,10 +45,10 @@ struct NodeDecl {
   std::string id, type;
   nlohmann::json params = nlohmann::json::object();
   std::vector<InputDecl> inputs;
-  std::optional<double> max_fps;    ///< sources: ticks per second at most
-  std::optional<OnError> on_error;  ///< unset: the executor's
-  std::string json_path;            ///< "/nodes/2"
-  std::set<std::string> overridden; ///< params set by --set, for messages
+  std::optional<double> max_fps;     ///< sources: ticks per second at most
+  std::optional<OnError> on_error;   ///< unset: the executor's
+  std::string json_path;             ///< "/nodes/2"
+  std::set<std::string> overridden;  ///< params set by --set, for messages
 };
 
 struct ExecutorDecl {
@@ -75,8 +75,8 @@ class KESTREL_API SourceMap {
 
 /// A parsed graph file.
 struct KESTREL_API GraphDecl {
-  std::string file;               ///< as given, for messages
-  std::filesystem::path base_dir; ///< relative path params resolve against it
+  std::string file;                ///< as given, for messages
+  std::filesystem::path base_dir;  ///< relative path params resolve against it
   std::string name;
   ExecutorDecl executor;
   std::vector<NodeDecl> nodes;
@@ -122,7 +122,8 @@ KESTREL_API nlohmann::json resolve_params(const Spec& spec, const nlohmann::json
 KESTREL_API std::vector<std::size_t> topological_order(const GraphDecl& graph);
 
 /// The closest of `candidates` to `name`, or "" when none is close.
-KESTREL_API std::string nearest(const std::string& name, const std::vector<std::string>& candidates);
+KESTREL_API std::string nearest(const std::string& name,
+                                const std::vector<std::string>& candidates);
 
 /// The JSON Schema for graph files, with one branch per node type of `registry`.
 KESTREL_API nlohmann::json graph_schema(const Registry& registry);

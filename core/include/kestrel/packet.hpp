@@ -12,8 +12,8 @@ namespace kestrel {
 /// Set by the source for every tick and carried unchanged through every node, so that the
 /// end-to-end latency is known at every sink.
 struct PacketHeader {
-  std::uint64_t seq = 0;         ///< source sequence number, 0 for the first tick
-  std::int64_t capture_ns = 0;   ///< capture time on the steady clock (kestrel::now_ns)
+  std::uint64_t seq = 0;        ///< source sequence number, 0 for the first tick
+  std::int64_t capture_ns = 0;  ///< capture time on the steady clock (kestrel::now_ns)
 };
 
 /// Names a payload type: edges are type-checked by this name at load time. Specialise it

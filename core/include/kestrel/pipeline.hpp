@@ -22,24 +22,24 @@ namespace kestrel {
 using TapFn = std::function<void(const Packet&)>;
 
 struct RunOptions {
-  std::optional<std::string> executor;   ///< overrides the graph's executor kind
-  std::optional<std::uint64_t> frames;   ///< stop each source after this many ticks
-  std::optional<double> duration_s;      ///< stop sources after this long
-  double stats_interval_s = 5;           ///< time-series sample and log line period; 0: none
-  bool accounting = true;                ///< per-node CPU, memory and latency (benchmarks turn it off)
-  bool trace = false;                    ///< record every process call for RunResult::trace
+  std::optional<std::string> executor;  ///< overrides the graph's executor kind
+  std::optional<std::uint64_t> frames;  ///< stop each source after this many ticks
+  std::optional<double> duration_s;     ///< stop sources after this long
+  double stats_interval_s = 5;          ///< time-series sample and log line period; 0: none
+  bool accounting = true;  ///< per-node CPU, memory and latency (benchmarks turn it off)
+  bool trace = false;      ///< record every process call for RunResult::trace
 };
 
 /// What one run did.
 struct KESTREL_API RunResult {
   bool ok = true;
-  std::string error;            ///< the first failure, naming the node; empty when ok
-  bool stopped = false;         ///< ended by request_stop (a signal) rather than end of stream
-  std::int64_t wall_ns = 0;     ///< from the first tick to the last node closed
-  std::string executor;         ///< which executor ran
-  std::vector<NodeStats> nodes; ///< in graph-file order
+  std::string error;             ///< the first failure, naming the node; empty when ok
+  bool stopped = false;          ///< ended by request_stop (a signal) rather than end of stream
+  std::int64_t wall_ns = 0;      ///< from the first tick to the last node closed
+  std::string executor;          ///< which executor ran
+  std::vector<NodeStats> nodes;  ///< in graph-file order
   ProcessStats process;
-  std::vector<Sample> series;   ///< one sample per stats interval, and one at the end
+  std::vector<Sample> series;      ///< one sample per stats interval, and one at the end
   bool memory_attributed = false;  ///< false where a sanitizer owns operator new
   /// With RunOptions::trace: Chrome Trace Event Format (Perfetto, chrome://tracing), a
   /// complete event per process call on one track per thread, counters for queue depth and
@@ -65,7 +65,8 @@ class KESTREL_API Pipeline {
                                         std::shared_ptr<const Registry> registry,
                                         const std::vector<std::string>& sets = {});
   /// The same from a parsed declaration.
-  static std::unique_ptr<Pipeline> from_decl(GraphDecl decl, std::shared_ptr<const Registry> registry,
+  static std::unique_ptr<Pipeline> from_decl(GraphDecl decl,
+                                             std::shared_ptr<const Registry> registry,
                                              const std::vector<std::string>& sets = {});
   ~Pipeline();
 

@@ -81,21 +81,24 @@ struct NodeRegistrar {
 #define KESTREL_CONCAT(a, b) KESTREL_CONCAT_INNER(a, b)
 
 /// Registers node class `Class` under graph type name `Name` in this plugin.
-#define KESTREL_NODE(Class, Name)                                                     \
-  namespace {                                                                         \
-  const ::kestrel::detail::NodeRegistrar KESTREL_CONCAT(kestrel_node_, __LINE__){     \
-      ::kestrel::NodeFactory{Name, &Class::describe,                                  \
-                             []() -> ::kestrel::Node* { return new Class(); }}};      \
+#define KESTREL_NODE(Class, Name)                                                         \
+  namespace {                                                                             \
+  const ::kestrel::detail::NodeRegistrar KESTREL_CONCAT(kestrel_node_,                    \
+                                                        __LINE__){::kestrel::NodeFactory{ \
+      Name, &Class::describe, []() -> ::kestrel::Node* { return new Class(); }}};         \
   }
 
 /// Defines the plugin's exported entry point: once per shared object.
-#define KESTREL_PLUGIN(Name, Version)                                                   \
-  namespace kestrel_plugin_entry {                                                      \
-  const ::kestrel::PluginInfo* info() {                                                 \
-    static const ::kestrel::PluginInfo record{                                          \
-        ::kestrel::kAbiVersion, ::kestrel::kPluginMagic, Name, Version,                 \
-        ::kestrel::detail::plugin_nodes().data(), ::kestrel::detail::plugin_nodes().size()}; \
-    return &record;                                                                     \
-  }                                                                                     \
-  }                                                                                     \
+#define KESTREL_PLUGIN(Name, Version)                                                    \
+  namespace kestrel_plugin_entry {                                                       \
+  const ::kestrel::PluginInfo* info() {                                                  \
+    static const ::kestrel::PluginInfo record{::kestrel::kAbiVersion,                    \
+                                              ::kestrel::kPluginMagic,                   \
+                                              Name,                                      \
+                                              Version,                                   \
+                                              ::kestrel::detail::plugin_nodes().data(),  \
+                                              ::kestrel::detail::plugin_nodes().size()}; \
+    return &record;                                                                      \
+  }                                                                                      \
+  }                                                                                      \
   BOOST_DLL_ALIAS(kestrel_plugin_entry::info, kestrel_plugin)

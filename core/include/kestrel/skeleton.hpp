@@ -13,7 +13,7 @@ namespace kestrel {
 /// graphs/NAME.json and README.md under `dir`. NAME is a C identifier in lower case. Throws
 /// Error naming the file when `dir` already holds one of them; writes nothing then.
 /// Returns the files written.
-KESTREL_API std::vector<std::filesystem::path> write_plugin_skeleton(const std::string& name,
-                                                                     const std::filesystem::path& dir);
+KESTREL_API std::vector<std::filesystem::path> write_plugin_skeleton(
+    const std::string& name, const std::filesystem::path& dir);
 
 }  // namespace kestrel

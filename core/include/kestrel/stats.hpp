@@ -36,7 +36,9 @@ class KESTREL_API Histogram {
   Histogram since(const Histogram& earlier) const;
   std::uint64_t count() const { return count_.load(std::memory_order_relaxed); }
   std::uint64_t max() const { return max_.load(std::memory_order_relaxed); }
-  double mean() const { return count() ? double(sum_.load(std::memory_order_relaxed)) / double(count()) : 0.0; }
+  double mean() const {
+    return count() ? double(sum_.load(std::memory_order_relaxed)) / double(count()) : 0.0;
+  }
   /// The value below which `q` (0..1) of the samples lie; 0 when empty.
   double quantile(double q) const;
 
@@ -93,12 +95,12 @@ struct NodeStats {
 /// Whole-process figures over a run.
 struct ProcessStats {
   double wall_s = 0;
-  double cpu_s = 0;                 ///< process CPU time (user + system)
-  double cpu_share = 0;             ///< cpu_s / wall_s (1.0 = one core)
-  std::vector<double> core_busy;    ///< each core's busy fraction, whole system (/proc/stat)
+  double cpu_s = 0;               ///< process CPU time (user + system)
+  double cpu_share = 0;           ///< cpu_s / wall_s (1.0 = one core)
+  std::vector<double> core_busy;  ///< each core's busy fraction, whole system (/proc/stat)
   std::uint64_t rss_bytes = 0, peak_rss_bytes = 0;
-  double target_fps = 0;            ///< executor max_fps (0: unpaced)
-  double achieved_fps = 0;          ///< source ticks per second, the busiest source
+  double target_fps = 0;    ///< executor max_fps (0: unpaced)
+  double achieved_fps = 0;  ///< source ticks per second, the busiest source
 };
 
 /// One sample of the time series, taken every stats interval.
@@ -113,7 +115,7 @@ struct Sample {
     std::uint64_t calls = 0;  ///< in the interval
     std::int64_t live_bytes = 0;
     double latency_p50_ns = 0, latency_p99_ns = 0;  ///< in the interval
-    std::vector<std::uint64_t> queue_depth;          ///< per input, now
+    std::vector<std::uint64_t> queue_depth;         ///< per input, now
   };
   std::vector<Node> nodes;  ///< in graph-file order
 };

@@ -3,8 +3,8 @@
 
 namespace {
 const kestrel::PluginInfo* info() {
-  static const kestrel::PluginInfo record{kestrel::kAbiVersion + 41, kestrel::kPluginMagic,
-                                          "wrong_abi", "1.0", nullptr, 0};
+  static const kestrel::PluginInfo record{
+      kestrel::kAbiVersion + 41, kestrel::kPluginMagic, "wrong_abi", "1.0", nullptr, 0};
   return &record;
 }
 }  // namespace

@@ -6,9 +6,10 @@ namespace {
 class TestAdd final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test adder: sum = a + b (+ bias, its newest value, when wired).\n"
-          "  {\"id\": \"add\", \"type\": \"test_add\",\n"
-          "   \"inputs\": {\"a\": \"x.value\", \"b\": \"y.value\"}}");
+    s.doc(
+        "Test adder: sum = a + b (+ bias, its newest value, when wired).\n"
+        "  {\"id\": \"add\", \"type\": \"test_add\",\n"
+        "   \"inputs\": {\"a\": \"x.value\", \"b\": \"y.value\"}}");
     s.input<kestrel_test::Value>("a");
     s.input<kestrel_test::Value>("b");
     s.input<kestrel_test::Value>("bias").optional().latest();
@@ -16,9 +17,9 @@ class TestAdd final : public kestrel::Node {
   }
   void process(kestrel::Context& ctx) override {
     auto bias = ctx.input<kestrel_test::Value>("bias");
-    ctx.emit("sum", kestrel_test::Value{ctx.input<kestrel_test::Value>("a")->v +
-                                        ctx.input<kestrel_test::Value>("b")->v +
-                                        (bias ? bias->v : 0)});
+    ctx.emit("sum",
+             kestrel_test::Value{ctx.input<kestrel_test::Value>("a")->v +
+                                 ctx.input<kestrel_test::Value>("b")->v + (bias ? bias->v : 0)});
   }
 };
 

@@ -9,9 +9,10 @@ namespace {
 class TestAlloc final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test allocator: `bytes` per frame (a vector or a cv::Mat), keeps the newest `keep`.\n"
-          "  {\"id\": \"alloc\", \"type\": \"test_alloc\", \"inputs\": {\"image\": \"src.image\"},\n"
-          "   \"params\": {\"bytes\": 10000, \"keep\": 100}}");
+    s.doc(
+        "Test allocator: `bytes` per frame (a vector or a cv::Mat), keeps the newest `keep`.\n"
+        "  {\"id\": \"alloc\", \"type\": \"test_alloc\", \"inputs\": {\"image\": \"src.image\"},\n"
+        "   \"params\": {\"bytes\": 10000, \"keep\": 100}}");
     s.input<kestrel::Image>("image");
     s.output<kestrel_test::Blob>("blob");
     s.param<int>("bytes", 10000, "bytes per frame").range(1, 100000000);

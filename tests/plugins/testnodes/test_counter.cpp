@@ -6,8 +6,9 @@ namespace {
 class TestCounter final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test source: per tick emits the same shared frame and the value seq + feedback.\n"
-          "  {\"id\": \"src\", \"type\": \"test_counter\", \"params\": {\"count\": 100}}");
+    s.doc(
+        "Test source: per tick emits the same shared frame and the value seq + feedback.\n"
+        "  {\"id\": \"src\", \"type\": \"test_counter\", \"params\": {\"count\": 100}}");
     s.input<kestrel_test::Value>("feedback").optional().latest().doc("added to the value");
     s.output<kestrel::Image>("image").doc("one frame, shared by every tick");
     s.output<kestrel_test::Value>("value").doc("seq + the newest feedback");

@@ -1,6 +1,5 @@
-#include <opencv2/imgproc.hpp>
-
 #include <kestrel/plugin.hpp>
+#include <opencv2/imgproc.hpp>
 
 namespace {
 
@@ -8,9 +7,10 @@ namespace {
 class TestCv final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test OpenCV stage: gray (BGR to mono), blur (5x5 Gaussian) or otsu (threshold).\n"
-          "  {\"id\": \"gray\", \"type\": \"test_cv\", \"inputs\": {\"image\": \"src.image\"},\n"
-          "   \"params\": {\"op\": \"gray\"}}");
+    s.doc(
+        "Test OpenCV stage: gray (BGR to mono), blur (5x5 Gaussian) or otsu (threshold).\n"
+        "  {\"id\": \"gray\", \"type\": \"test_cv\", \"inputs\": {\"image\": \"src.image\"},\n"
+        "   \"params\": {\"op\": \"gray\"}}");
     s.input<kestrel::Image>("image");
     s.output<kestrel::Image>("image");
     s.param("op", "gray", "the operation").choices({"gray", "blur", "otsu"});
@@ -21,8 +21,10 @@ class TestCv final : public kestrel::Node {
     kestrel::Image out;
     out.encoding = "mono8";
     if (op_ == "gray") {
-      if (in.channels() == 3) cv::cvtColor(in, out.mat, cv::COLOR_BGR2GRAY);
-      else out.mat = in.clone();
+      if (in.channels() == 3)
+        cv::cvtColor(in, out.mat, cv::COLOR_BGR2GRAY);
+      else
+        out.mat = in.clone();
     } else if (op_ == "blur") {
       cv::GaussianBlur(in, out.mat, cv::Size(5, 5), 0);
     } else {

@@ -6,8 +6,9 @@ namespace {
 class TestHold final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test sink that holds every blob until stop; metric `held` is their count.\n"
-          "  {\"id\": \"hold\", \"type\": \"test_hold\", \"inputs\": {\"blob\": \"alloc.blob\"}}");
+    s.doc(
+        "Test sink that holds every blob until stop; metric `held` is their count.\n"
+        "  {\"id\": \"hold\", \"type\": \"test_hold\", \"inputs\": {\"blob\": \"alloc.blob\"}}");
     s.input<kestrel_test::Blob>("blob");
   }
   void start() override { held_.reserve(1024); }

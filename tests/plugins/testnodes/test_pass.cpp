@@ -5,8 +5,9 @@ namespace {
 class TestPass final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test pass-through: forwards the frame unchanged.\n"
-          "  {\"id\": \"p\", \"type\": \"test_pass\", \"inputs\": {\"image\": \"src.image\"}}");
+    s.doc(
+        "Test pass-through: forwards the frame unchanged.\n"
+        "  {\"id\": \"p\", \"type\": \"test_pass\", \"inputs\": {\"image\": \"src.image\"}}");
     s.input<kestrel::Image>("image");
     s.output<kestrel::Image>("image");
   }

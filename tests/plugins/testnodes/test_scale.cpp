@@ -5,9 +5,10 @@ namespace {
 class TestScale final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test scaler: value = round(value * factor) + offset.\n"
-          "  {\"id\": \"x2\", \"type\": \"test_scale\", \"inputs\": {\"value\": \"src.value\"},\n"
-          "   \"params\": {\"factor\": 2}}");
+    s.doc(
+        "Test scaler: value = round(value * factor) + offset.\n"
+        "  {\"id\": \"x2\", \"type\": \"test_scale\", \"inputs\": {\"value\": \"src.value\"},\n"
+        "   \"params\": {\"factor\": 2}}");
     s.input<kestrel_test::Value>("value");
     s.output<kestrel_test::Value>("value");
     s.param<double>("factor", 1.0, "multiplier").range(-1000, 1000);

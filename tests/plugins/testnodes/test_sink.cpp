@@ -7,8 +7,9 @@ namespace {
 class TestSink final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test sink: consumes frames and fails on a sequence number that goes backwards.\n"
-          "  {\"id\": \"out\", \"type\": \"test_sink\", \"inputs\": {\"image\": \"p.image\"}}");
+    s.doc(
+        "Test sink: consumes frames and fails on a sequence number that goes backwards.\n"
+        "  {\"id\": \"out\", \"type\": \"test_sink\", \"inputs\": {\"image\": \"p.image\"}}");
     s.input<kestrel::Image>("image");
     s.param<std::filesystem::path>("log", "", "if set, the sequence numbers seen, one a line");
   }
@@ -22,9 +23,9 @@ class TestSink final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     std::uint64_t seq = ctx.header().seq;
     if (seen_ && seq <= last_) {
-      throw kestrel::Error(kestrel::ErrorCode::kNode, "sequence went from " +
-                                                          std::to_string(last_) + " to " +
-                                                          std::to_string(seq));
+      throw kestrel::Error(
+          kestrel::ErrorCode::kNode,
+          "sequence went from " + std::to_string(last_) + " to " + std::to_string(seq));
     }
     seen_ = true;
     last_ = seq;

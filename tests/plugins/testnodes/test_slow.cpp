@@ -7,9 +7,10 @@ namespace {
 class TestSlow final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test slow node: sleeps or busy-waits `micros` per frame, then forwards it.\n"
-          "  {\"id\": \"slow\", \"type\": \"test_slow\", \"inputs\": {\"image\": \"src.image\"},\n"
-          "   \"params\": {\"micros\": 1000}}");
+    s.doc(
+        "Test slow node: sleeps or busy-waits `micros` per frame, then forwards it.\n"
+        "  {\"id\": \"slow\", \"type\": \"test_slow\", \"inputs\": {\"image\": \"src.image\"},\n"
+        "   \"params\": {\"micros\": 1000}}");
     s.input<kestrel::Image>("image");
     s.output<kestrel::Image>("image");
     s.param<int>("micros", 1000, "time per frame in microseconds").range(0, 10000000);

@@ -5,9 +5,10 @@ namespace {
 class TestThrow final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
-    s.doc("Test node that throws: in configure, start, or on every `every`-th process call.\n"
-          "  {\"id\": \"boom\", \"type\": \"test_throw\", \"inputs\": {\"image\": \"src.image\"},\n"
-          "   \"params\": {\"stage\": \"process\", \"every\": 3}}");
+    s.doc(
+        "Test node that throws: in configure, start, or on every `every`-th process call.\n"
+        "  {\"id\": \"boom\", \"type\": \"test_throw\", \"inputs\": {\"image\": \"src.image\"},\n"
+        "   \"params\": {\"stage\": \"process\", \"every\": 3}}");
     s.input<kestrel::Image>("image");
     s.output<kestrel::Image>("image");
     s.param("stage", "process", "where to throw").choices({"configure", "start", "process"});
