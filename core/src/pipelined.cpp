@@ -1,10 +1,13 @@
 // The pipelined executor: a worker thread per node and a bounded single-producer,
 // single-consumer queue per edge, so stages overlap across cores.
 //
-// Handoff: a condvar wake costs ~10 us on these boards and a spinning handoff ~150 ns, so an
-// idle worker spins for `spin_us` before it sleeps on its doorbell (a futex through
-// std::atomic::wait), a producer rings a consumer's doorbell only when that consumer sleeps,
-// and a woken worker drains everything queued before it waits again.
+// Handoff: waking a sleeping thread costs microseconds (a futex round trip ~1 us on the
+// 2-core development VM, the wake-up latency of an idle core 4-8 us; tests/bench/micro_bench
+// and passthrough.sh), a spinning round trip ~460 ns. So an idle worker spins briefly and then
+// yields for `spin_us` before it sleeps on its doorbell (a futex through std::atomic::wait), a
+// producer rings a consumer's doorbell only when that consumer sleeps, a consumer wakes a
+// blocked producer only once its queue is half empty, and a woken worker drains everything
+// queued before it waits again.
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
