@@ -197,8 +197,10 @@ void Monitor::finish() {
   process.peak_rss_bytes = read_status_kb("VmHWM:");
   process.target_fps = g_.executor.max_fps;
   for (std::size_t src : sources_) {
-    process.achieved_fps =
-        std::max(process.achieved_fps, wall_ns > 0 ? double(end.calls[src]) * 1e9 / wall_ns : 0);
+    // The tick that said end of stream produced no frame.
+    double frames =
+        double(end.calls[src]) - (g_.nodes[src].ctx->end_of_stream_requested() ? 1.0 : 0.0);
+    process.achieved_fps = std::max(process.achieved_fps, wall_ns > 0 ? frames * 1e9 / wall_ns : 0);
     if (g_.nodes[src].max_fps > 0) process.target_fps = g_.nodes[src].max_fps;
   }
   // Steady state: from the sample nearest the middle of the run to its end.
