@@ -108,6 +108,10 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     }
   };
 
+  // A node whose error stopped the run drains its inputs without processing them, as in the
+  // pipelined executor.
+  std::vector<bool> failed(g.nodes.size(), false);
+
   // Runs every downstream node while it has complete input sets. One clock read per call:
   // a node's end is the next one's start.
   auto run_downstream = [&](std::uint64_t t_prev) {
@@ -123,13 +127,20 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
           }
           break;
         }
+        if (failed[i]) {
+          ContextAccess::clear_inputs(*n.ctx);
+          continue;
+        }
         ++n.stats.calls;
         bool ok = call_process(n, control);
         std::uint64_t t = CycleClock::now();
         account_call(g, i, thread, steady, t_prev, t);
         t_prev = t;
         ContextAccess::clear_inputs(*n.ctx);
-        if (ok) deliver(n, push);
+        if (ok)
+          deliver(n, push);
+        else
+          failed[i] = n.on_error == OnError::kStop;
       }
     }
   };
