@@ -273,7 +273,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       bool ok = call_process(n, control);
       account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
-      if (ok) deliver(n, emit);
+      if (ok) deliver(n, control, emit);
       if (n.ctx->end_of_stream_requested()) break;
     }
     release_inputs(n);
@@ -316,7 +316,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
       if (ok)
-        deliver(n, emit);
+        deliver(n, control, emit);
       else
         failed = n.on_error == OnError::kStop;
     }

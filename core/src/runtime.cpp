@@ -101,6 +101,16 @@ bool call_process(RtNode& n, RunControl& control) {
   }
 }
 
+void call_taps(RtNode& n, std::size_t port, const Packet& packet, RunControl& control) {
+  for (auto& tap : n.taps[port]) {
+    try {
+      tap(packet);
+    } catch (const std::exception& e) {
+      control.fail("a tap on node '" + n.id + "' threw: " + e.what());
+    }
+  }
+}
+
 bool start_nodes(RtGraph& g, RunControl& control) {
   for (std::size_t i : g.order) {
     RtNode& n = g.nodes[i];

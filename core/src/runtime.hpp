@@ -183,15 +183,16 @@ struct SourceClock {
 /// when the call failed.
 bool call_process(RtNode& n, RunControl& control);
 
+/// Calls the taps of output `port` of `n`; a tap that throws stops the run, naming it.
+void call_taps(RtNode& n, std::size_t port, const Packet& packet, RunControl& control);
+
 /// Hands what the node emitted to its taps and to `push(edge, packet)`.
 template <class Push>
-void deliver(RtNode& n, Push&& push) {
+void deliver(RtNode& n, RunControl& control, Push&& push) {
   auto& emitted = ContextAccess::emitted(*n.ctx);
   for (auto& [port, packet] : emitted) {
     ++n.stats.packets_out;
-    if (!n.taps[port].empty()) {
-      for (auto& tap : n.taps[port]) tap(packet);
-    }
+    if (!n.taps[port].empty()) call_taps(n, port, packet, control);
     const auto& edges = n.out_edges[port];
     for (std::size_t k = 0; k < edges.size(); ++k) {
       if (k + 1 < edges.size())

@@ -138,7 +138,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
         t_prev = t;
         ContextAccess::clear_inputs(*n.ctx);
         if (ok)
-          deliver(n, push);
+          deliver(n, control, push);
         else
           failed[i] = n.on_error == OnError::kStop;
       }
@@ -176,7 +176,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     std::uint64_t t1 = CycleClock::now();
     account_call(g, sources[k], thread, steady, t0, t1);
     ContextAccess::clear_inputs(*src.ctx);
-    if (ok) deliver(src, push);
+    if (ok) deliver(src, control, push);
     if (src.ctx->end_of_stream_requested()) close_source(k);
     run_downstream(t1);
   }

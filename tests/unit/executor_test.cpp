@@ -267,6 +267,17 @@ TEST_P(Executors, SinkWritesItsLogOnStop) {
   EXPECT_EQ(all, "0\n1\n2\n");
 }
 
+TEST_P(Executors, ThrowingTapStopsTheRunNamingIt) {
+  auto p = load(kChain);
+  p->tap("p1.image", [](const kestrel::Packet& pk) {
+    if (pk.header.seq == 10) throw std::runtime_error("disk full");
+  });
+  auto r = p->run(opts());
+  EXPECT_FALSE(r.ok);
+  EXPECT_EQ(r.error, "a tap on node 'p1' threw: disk full");
+  EXPECT_LT(r.find("src")->calls, 200u);
+}
+
 TEST(Pipeline, TapOnUnknownPortSuggests) {
   auto p = load(kChain);
   try {
