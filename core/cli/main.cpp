@@ -126,6 +126,16 @@ double parse_seconds(const std::string& flag, const std::string& v) {
   throw UsageError(flag + " expects a positive number of seconds, got '" + v + "'");
 }
 
+// Options that take one string value, stored as given.
+const std::map<std::string, std::optional<std::string> Args::*> kStringFlags = {
+    {"--executor", &Args::executor},
+    {"--log-file", &Args::log_file},
+    {"--report", &Args::report},
+    {"--trace", &Args::trace},
+    {"--html", &Args::html},
+    {"--metrics", &Args::metrics},
+    {"--dir", &Args::dir}};
+
 Args parse_args(int argc, char** argv) {
   Args a;
   if (argc < 2) throw UsageError("no command given");
@@ -136,7 +146,9 @@ Args parse_args(int argc, char** argv) {
       if (i + 1 >= argc) throw UsageError(s + " needs a value");
       return argv[++i];
     };
-    if (s == "--help" || s == "-h")
+    if (auto f = kStringFlags.find(s); f != kStringFlags.end())
+      a.*(f->second) = value();
+    else if (s == "--help" || s == "-h")
       a.help = true;
     else if (s == "--set")
       a.sets.push_back(value());
@@ -146,24 +158,10 @@ Args parse_args(int argc, char** argv) {
       a.frames = parse_count(s, value());
     else if (s == "--duration")
       a.duration = parse_seconds(s, value());
-    else if (s == "--executor")
-      a.executor = value();
     else if (s == "--log-level")
       a.log_level = value();
-    else if (s == "--log-file")
-      a.log_file = value();
     else if (s == "--json")
       a.json = true;
-    else if (s == "--report")
-      a.report = value();
-    else if (s == "--trace")
-      a.trace = value();
-    else if (s == "--html")
-      a.html = value();
-    else if (s == "--metrics")
-      a.metrics = value();
-    else if (s == "--dir")
-      a.dir = value();
     else if (s == "--no-accounting")
       a.accounting = false;
     else if (s == "--stats-interval") {
