@@ -16,7 +16,7 @@ build: deps
 	cmake --build $(BUILD) -j$(JOBS)
 
 demo: build
-	$(BUILD)/bin/kestrel run graphs/demo.json
+	$(BUILD)/bin/kestrel run graphs/cap_tracker.json
 
 # Every test: the normal build, then the whole suite under ASan+UBSan, then the executor
 # and accounting tests (worker threads, the monitor, the metrics server) under TSan.

@@ -3,6 +3,7 @@ add_library(kestrel_core SHARED
   src/cycle_clock.cpp
   src/error.cpp
   src/graph.cpp
+  src/log.cpp
   src/memory.cpp
   src/metrics_server.cpp
   src/monitor.cpp

@@ -1,4 +1,5 @@
-# One shared object per folder; shared vision helpers would live in plugins/common.
+# plugins/common is the library the vision plugins share; then one shared object per folder.
+add_subdirectory(common)
 foreach(kind sources preprocessors classifiers controllers sinks)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${kind}/CMakeLists.txt)
     add_subdirectory(${kind})

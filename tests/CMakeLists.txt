@@ -40,7 +40,7 @@ function(kestrel_unit_test name)
   if(KESTREL_SANITIZE)
     target_compile_definitions(${name} PRIVATE KESTREL_SANITIZED)
   endif()
-  add_dependencies(${name} kestrel_testnodes kestrel_sources kestrel_preprocessors wrong_abi duplicate_node not_a_plugin kestrel)
+  add_dependencies(${name} kestrel_testnodes kestrel_sources kestrel_preprocessors kestrel_classifiers kestrel_controllers kestrel_sinks wrong_abi duplicate_node not_a_plugin kestrel)
   # CPU-share checks need the machine to themselves: a test beside them would take its cores.
   set(serial FALSE)
   if(ARGV1 STREQUAL "accounting")
@@ -59,6 +59,13 @@ kestrel_unit_test(accounting_test accounting)
 kestrel_unit_test(harness_test unit)
 kestrel_unit_test(preprocessors_test unit)
 kestrel_unit_test(graph_fuzz_test fuzz)
+kestrel_unit_test(vision_test unit)
+kestrel_unit_test(sources_test unit)
+kestrel_unit_test(mission_nodes_test unit)
+kestrel_unit_test(cap_mission_test mission)
+foreach(t vision_test sources_test mission_nodes_test cap_mission_test)
+  target_link_libraries(${t} PRIVATE kestrel_vision opencv_imgcodecs)
+endforeach()
 target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)
 
 add_subdirectory(bench)
@@ -76,6 +83,9 @@ foreach(graph ${KESTREL_SHIPPED_GRAPHS})
   add_test(NAME Graphs.${name} COMMAND kestrel run ${graph} --log-level warn)
   set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)
 endforeach()
+# The data-set graph writes data/cap, which the training and evaluation graphs read.
+set_tests_properties(Graphs.make_cap_dataset PROPERTIES FIXTURES_SETUP cap_dataset)
+set_tests_properties(Graphs.train_cap_glvq Graphs.eval_cap_glvq PROPERTIES FIXTURES_REQUIRED cap_dataset)
 
 # cmake --install into a fresh prefix gives a runner that works on its own.
 add_test(NAME Install.RunnerWorksFromPrefix

@@ -567,7 +567,7 @@ void validate(GraphDecl& g, const Registry& registry) {
                                 "; outputs: " + list_names(outs));
         continue;
       }
-      if (out->type != port->type) {
+      if (out->type != port->type && port->type != kAnyType) {
         p.add(in.json_path, "port type mismatch: '" + in.from_node + "." + in.from_port +
                                 "' emits '" + out->type + "' but '" + n.id + "." + in.port +
                                 "' takes '" + port->type + "'");

@@ -55,12 +55,13 @@ void Harness::stage(const std::string& port, std::shared_ptr<const void> payload
   const auto& inputs = impl_->type->spec.inputs();
   for (std::size_t i = 0; i < inputs.size(); ++i) {
     if (inputs[i].name != port) continue;
-    if (inputs[i].type != type) {
+    bool any = inputs[i].type == kAnyType;
+    if (inputs[i].type != type && !any) {
       throw Error(ErrorCode::kUsage, "harness: input '" + port + "' takes '" + inputs[i].type +
                                          "', not '" + std::string(type) + "'");
     }
     detail::ContextAccess::input(*impl_->ctx, i) =
-        Packet{impl_->next, std::move(payload), intern_type_name(inputs[i].type)};
+        Packet{impl_->next, std::move(payload), intern_type_name(any ? type : inputs[i].type)};
     return;
   }
   throw Error(ErrorCode::kUsage,

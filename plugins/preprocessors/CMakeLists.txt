@@ -1,2 +1,4 @@
-# Preprocessors: image in, image (or regions) out.
-kestrel_add_plugin(kestrel_preprocessors SOURCES grayscale.cpp gray_slice.cpp LINK opencv_imgproc)
+# Preprocessors: image in, image, regions, patches or features out.
+kestrel_vision_plugin(kestrel_preprocessors
+  SOURCES ccd.cpp crop.cpp flatten.cpp grayscale.cpp gray_slice.cpp grid_check.cpp pca.cpp
+  LINK opencv_imgproc)

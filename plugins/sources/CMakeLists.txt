@@ -1,2 +1,4 @@
-# Sources: nodes that make frames.
-kestrel_add_plugin(kestrel_sources SOURCES test_pattern.cpp LINK opencv_imgproc)
+# Sources: nodes that make frames (synthetic cameras, data sets, video).
+kestrel_vision_plugin(kestrel_sources
+  SOURCES image_folder.cpp synthetic_floor.cpp test_pattern.cpp video.cpp
+  LINK opencv_imgproc opencv_imgcodecs opencv_videoio)

@@ -7,3 +7,14 @@ add_dependencies(chain_bench kestrel_testnodes)
 find_package(benchmark REQUIRED)
 add_executable(micro_bench micro_bench.cpp)
 target_link_libraries(micro_bench PRIVATE kestrel_core benchmark::benchmark benchmark::benchmark_main)
+
+# The cap detector against a hand-written loop over the same functions (issue: within 10%).
+set(KESTREL_BENCH_PLUGIN_DIR ${CMAKE_CURRENT_BINARY_DIR}/plugins)
+kestrel_add_plugin(kestrel_bench_nodes NO_INSTALL SOURCES bench_replay.cpp
+  OUTPUT_DIRECTORY ${KESTREL_BENCH_PLUGIN_DIR})
+target_link_libraries(kestrel_bench_nodes PRIVATE kestrel_vision)
+add_executable(cap_vs_loop cap_vs_loop.cpp)
+target_link_libraries(cap_vs_loop PRIVATE kestrel_core kestrel_vision opencv_imgproc)
+target_compile_definitions(cap_vs_loop PRIVATE KESTREL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  KESTREL_BENCH_PLUGIN_DIR="${KESTREL_BENCH_PLUGIN_DIR}")
+add_dependencies(cap_vs_loop kestrel_bench_nodes kestrel_sources kestrel_preprocessors kestrel_classifiers)

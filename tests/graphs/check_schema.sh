@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Validates graph files against the committed JSON Schema with a real validator (ajv):
 # every graphs/*.json and every valid test fixture must pass; the fixtures a schema can
-# catch (unknown type, wrong param type, unknown key) must fail.
+# catch (unknown type, wrong param type, unknown key) must fail. Shipped models pass the
+# model schema; a broken model fails it.
 set -u
 root=$1
 ajv=$2
@@ -25,5 +26,8 @@ check() {  # expect(pass|fail) file
 }
 for f in "$root"/graphs/*.json "$root"/tests/graphs/*.json; do check pass "$f"; done
 for f in unknown_type bad_param unknown_key; do check fail "$root/tests/graphs/invalid/$f.json"; done
+schema="$root/schemas/glvq_model.schema.json"
+for f in "$root"/graphs/models/*.json; do check pass "$f"; done
+check fail "$root/tests/graphs/invalid/bad_model.json"
 echo "$failures schema check(s) failed"
 [[ $failures -eq 0 ]]

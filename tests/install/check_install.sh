@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs the build tree into a fresh prefix and checks that the installed runner works on
 # its own: it runs from the prefix, finds libkestrel through its rpath, reports its version,
-# and loads plugins from a --plugin-path.
+# loads plugins from a --plugin-path, and runs the cap mission on its installed plugins.
 set -euo pipefail
 build=$1
 root=$2
@@ -20,4 +20,8 @@ if "$prefix/bin/kestrel" validate "$root/tests/graphs/chain.json" 2>/dev/null; t
 fi
 "$prefix/bin/kestrel" run "$root/tests/graphs/chain.json" --log-level warn \
   --plugin-path "$build/lib/kestrel/plugins" | grep -qE "^out +test_sink +50 "
+# The installed mission plugins find libkestrel_vision through their own rpath.
+[[ -e "$prefix/include/kestrel/vision/types.hpp" ]] || { echo "FAIL: vision headers missing"; exit 1; }
+"$prefix/bin/kestrel" run "$root/graphs/cap_tracker.json" --frames 20 --log-level warn \
+  | grep -qE "^glvq +glvq +20 "
 echo "install ok: $prefix"

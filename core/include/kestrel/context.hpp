@@ -32,10 +32,15 @@ class KESTREL_API Context {
 
   /// The payload on input `port` in this set, or null when the port is unwired or (for a
   /// `sync: latest` or back-edge input) nothing has arrived yet.
+  /// On an input declared with Spec::input_any, null also when the packet holds another type.
   template <class T>
   std::shared_ptr<const T> input(std::string_view port) const {
-    const Packet& p = inputs_[input_index(port, type_name<T>())].packet;
-    return p ? std::static_pointer_cast<const T>(p.payload) : nullptr;
+    const InputSlot& s = inputs_[find_input(port)];
+    if (!same(s.type, type_name<T>())) {
+      if (!same(s.type, kAnyType)) fail_port("input", port, type_name<T>());
+      return s.packet.template as<T>();
+    }
+    return s.packet ? std::static_pointer_cast<const T>(s.packet.payload) : nullptr;
   }
   /// The whole packet on input `port` (its header is the producer's).
   const Packet& packet(std::string_view port) const;
@@ -56,9 +61,9 @@ class KESTREL_API Context {
   /// Passes the packet on input `in` to output `out` unchanged (no copy, header kept).
   void forward(std::string_view in, std::string_view out) {
     std::size_t i = find_input(in);
-    std::size_t o = output_index(out, inputs_[i].type);
     Packet& p = inputs_[i].packet;
     if (!p) fail_empty(in);
+    std::size_t o = output_index(out, p.type);
     emitted_.emplace_back(static_cast<std::uint32_t>(o), std::move(p));
   }
   /// Whether anything consumes output `port` (an edge or a tap): a node may skip the work
@@ -113,11 +118,6 @@ class KESTREL_API Context {
       if (same(outputs_[i].name, port)) return i;
     }
     fail_port("output", port, {});
-  }
-  std::size_t input_index(std::string_view port, std::string_view type) const {
-    std::size_t i = find_input(port);
-    if (!same(inputs_[i].type, type)) fail_port("input", port, type);
-    return i;
   }
   std::size_t output_index(std::string_view port, std::string_view type) const {
     std::size_t i = find_output(port);

@@ -38,6 +38,9 @@ constexpr std::string_view type_name() {
     static constexpr std::string_view name = Name; \
   }
 
+/// The type name of an input that takes packets of every type (Spec::input_any).
+inline constexpr std::string_view kAnyType = "any";
+
 /// A process-lifetime copy of a type name, so packets may outlive the graph that made them.
 KESTREL_API std::string_view intern_type_name(std::string_view name);
 

@@ -32,6 +32,7 @@
 #include "kestrel/clock.hpp"
 #include "kestrel/context.hpp"
 #include "kestrel/error.hpp"
+#include "kestrel/log.hpp"
 #include "kestrel/node.hpp"
 #include "kestrel/packet.hpp"
 #include "kestrel/params.hpp"

@@ -107,6 +107,9 @@ class KESTREL_API Spec {
   PortSpec& input(std::string name) {
     return add_port(inputs_, std::move(name), type_name<T>());
   }
+  /// An input that accepts any payload type (a logger, a recorder): read it with
+  /// Context::packet(), whose `type` names what arrived.
+  PortSpec& input_any(std::string name) { return add_port(inputs_, std::move(name), kAnyType); }
   template <class T>
   PortSpec& output(std::string name) {
     return add_port(outputs_, std::move(name), type_name<T>());

@@ -1,0 +1,85 @@
+#include <algorithm>
+#include <kestrel/plugin.hpp>
+#include <kestrel/vision/glvq_model.hpp>
+#include <kestrel/vision/types.hpp>
+
+namespace {
+
+// AR.Drone paper, Section 2: at test time "the LVQ family algorithm only used distance
+// calculation": nearest prototype by squared Euclidean distance, and eq. (2) as confidence.
+class Glvq final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc(
+        "Classifies every feature vector by its nearest GLVQ prototype (squared Euclidean\n"
+        "distance d1; d2 to the nearest prototype of another class) and the confidence\n"
+        "mu = (d1 - d2) / (d1 + d2), from -1 (on a prototype) to 0 (on the border).\n"
+        "`classes`: every verdict, in input order. `detections`: the windows of\n"
+        "`target_class` with score -mu >= min_score, best first, box = the shape's box\n"
+        "(ccd: the blob) or the window; the first is the frame's target.\n"
+        "  {\"id\": \"glvq\", \"type\": \"glvq\", \"inputs\": {\"features\": \"pca.features\"},\n"
+        "   \"params\": {\"model\": \"models/cap_glvq.json\"}}");
+    s.input<kestrel::vision::FeatureSet>("features").doc("projected as the model's prototypes");
+    s.output<kestrel::vision::Classes>("classes").doc("a verdict per feature vector");
+    s.output<kestrel::Detections>("detections").doc("target-class windows, best first");
+    s.param<std::filesystem::path>("model", std::filesystem::path(), "model file");
+    s.param("target_class", "cap", "class reported as detections");
+    s.param<double>("min_score", 0.0, "least -mu of a detection").range(0, 1);
+  }
+  void configure(const kestrel::Params& p) override {
+    path_ = p.get<std::filesystem::path>("model");
+    target_name_ = p.get<std::string>("target_class");
+    min_score_ = float(p.get<double>("min_score"));
+    if (path_.empty()) throw kestrel::Error(kestrel::ErrorCode::kParam, "model is required");
+  }
+  void start() override {
+    model_ = kestrel::vision::GlvqModel::load(path_);
+    target_ = model_.class_index(target_name_);
+    if (target_ < 0) {
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "target_class '" + target_name_ +
+                                                           "' is not a class of model '" +
+                                                           path_.string() + "'");
+    }
+  }
+  void process(kestrel::Context& ctx) override {
+    auto in = ctx.input<kestrel::vision::FeatureSet>("features");
+    kestrel::vision::Classes classes;
+    classes.frame_size = in->frame_size;
+    kestrel::Detections dets;
+    dets.frame_size = in->frame_size;
+    const long k = model_.prototypes.cols();
+    for (std::size_t i = 0; i < in->items.size(); ++i) {
+      const auto& item = in->items[i];
+      if (item.values.size() != k) {
+        throw kestrel::Error(kestrel::ErrorCode::kNode,
+                             "item " + std::to_string(i) + " has " +
+                                 std::to_string(item.values.size()) + " values, the prototypes of '" +
+                                 path_.string() + "' have " + std::to_string(k) +
+                                 " (is pca using the same model?)");
+      }
+      auto v = model_.classify(item.values);
+      cv::Rect2f shape = i < in->shapes.size() ? in->shapes[i] : cv::Rect2f();
+      classes.items.push_back(
+          {v.label, model_.classes[std::size_t(v.label)], v.d1, v.mu, item.roi, shape});
+      if (v.label == target_ && -v.mu >= min_score_) {
+        cv::Rect2f box = shape.empty() ? cv::Rect2f(item.roi) : shape;
+        dets.items.push_back({v.label, target_name_, -v.mu, box});
+      }
+    }
+    std::stable_sort(dets.items.begin(), dets.items.end(),
+                     [](const auto& a, const auto& b) { return a.score > b.score; });
+    ctx.emit("classes", std::move(classes));
+    ctx.emit("detections", std::move(dets));
+  }
+
+ private:
+  std::filesystem::path path_;
+  std::string target_name_;
+  float min_score_ = 0;
+  int target_ = -1;
+  kestrel::vision::GlvqModel model_;
+};
+
+}  // namespace
+
+KESTREL_NODE(Glvq, "glvq");

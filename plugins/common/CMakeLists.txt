@@ -1,0 +1,25 @@
+# kestrel_vision: what several vision plugin folders share (payload types, the grid layout,
+# centroid-contour distance, the PCA + GLVQ model, the synthetic floor, overlays). Plugins
+# link it; it is installed with its headers so out-of-tree plugins can use the same types.
+add_library(kestrel_vision SHARED
+  src/ccd.cpp
+  src/floor_scene.cpp
+  src/glvq_model.cpp
+  src/grid.cpp
+  src/overlay.cpp)
+add_library(Kestrel::vision ALIAS kestrel_vision)
+set_target_properties(kestrel_vision PROPERTIES EXPORT_NAME vision VERSION ${PROJECT_VERSION}
+  SOVERSION ${PROJECT_VERSION_MAJOR})
+target_include_directories(kestrel_vision PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(kestrel_vision PUBLIC kestrel_core opencv_core opencv_imgproc Eigen3::Eigen)
+install(TARGETS kestrel_vision EXPORT KestrelTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+
+# Plugins that link kestrel_vision find it two folders up once installed (lib/kestrel/plugins).
+function(kestrel_vision_plugin name)
+  kestrel_add_plugin(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE kestrel_vision)
+  set_target_properties(${name} PROPERTIES INSTALL_RPATH "$ORIGIN/../..")
+endfunction()

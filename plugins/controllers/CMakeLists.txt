@@ -1,0 +1,2 @@
+# Controllers: detections in, commands out.
+kestrel_add_plugin(kestrel_controllers SOURCES velocity_p.cpp)

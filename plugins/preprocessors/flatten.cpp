@@ -1,0 +1,54 @@
+#include <kestrel/plugin.hpp>
+#include <kestrel/vision/types.hpp>
+#include <opencv2/imgproc.hpp>
+
+namespace {
+
+// Any image as a feature vector (its pixels, row by row), so any image data set can go
+// through pca, glvq_train and glvq without a shape extractor.
+class Flatten final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc(
+        "Turns an image into one feature vector: optionally resized to width x height (area\n"
+        "interpolation), then every channel value row by row, multiplied by `scale`.\n"
+        "  {\"id\": \"pixels\", \"type\": \"flatten\", \"inputs\": {\"image\": \"gray.image\"},\n"
+        "   \"params\": {\"width\": 16, \"height\": 16}}");
+    s.input<kestrel::Image>("image");
+    s.output<kestrel::vision::FeatureSet>("features").doc("one item, roi = the whole image");
+    s.param<int>("width", 0, "resize to this width first; 0: keep").range(0, 4096);
+    s.param<int>("height", 0, "resize to this height first; 0: keep").range(0, 4096);
+    s.param<double>("scale", 1.0 / 255.0, "factor applied to every value").range(-1e6, 1e6);
+  }
+  void configure(const kestrel::Params& p) override {
+    size_ = {p.get<int>("width"), p.get<int>("height")};
+    if ((size_.width == 0) != (size_.height == 0)) {
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "set both width and height, or neither");
+    }
+    scale_ = p.get<double>("scale");
+  }
+  void process(kestrel::Context& ctx) override {
+    auto in = ctx.input<kestrel::Image>("image");
+    cv::Mat m = in->mat;
+    if (size_.width && m.size() != size_) cv::resize(m, m, size_, 0, 0, cv::INTER_AREA);
+    cv::Mat f;
+    m.convertTo(f, CV_32F, scale_);
+    f = f.reshape(1, 1);  // also makes a continuous copy when m was a view
+    if (!f.isContinuous()) f = f.clone();
+    kestrel::vision::FeatureSet out;
+    out.frame_size = in->mat.size();
+    out.items.resize(1);
+    out.items[0].values = Eigen::Map<const Eigen::VectorXf>(f.ptr<float>(), f.cols);
+    out.items[0].roi = cv::Rect(cv::Point(0, 0), in->mat.size());
+    out.shapes.resize(1);
+    ctx.emit("features", std::move(out));
+  }
+
+ private:
+  cv::Size size_;
+  double scale_ = 1.0 / 255.0;
+};
+
+}  // namespace
+
+KESTREL_NODE(Flatten, "flatten");
