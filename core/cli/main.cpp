@@ -312,12 +312,15 @@ int cmd_new_plugin(const Args& a) {
 
 int cmd_validate(const Args& a) {
   if (a.positional.empty()) throw UsageError("validate takes one or more GRAPH files");
-  auto registry = load_registry(a);
+  // Plugins are loaded once the first file parses: a malformed file is reported without
+  // loading every plugin's libraries.
+  decltype(load_registry(a)) registry;
   int status = kOk;
   for (const auto& file : a.positional) {
     try {
       kestrel::GraphDecl g = kestrel::parse_graph_file(file);
       kestrel::apply_sets(g, a.sets);
+      if (!registry) registry = load_registry(a);
       kestrel::validate(g, *registry);
       std::printf("%s: ok (%zu nodes)\n", file.c_str(), g.nodes.size());
     } catch (const kestrel::Error& e) {

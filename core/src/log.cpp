@@ -21,9 +21,7 @@ spdlog::level::level_enum to_spdlog(LogLevel level) {
 
 }  // namespace
 
-void log(LogLevel level, std::string_view message) {
-  spdlog::log(to_spdlog(level), "{}", message);
-}
+void log(LogLevel level, std::string_view message) { spdlog::log(to_spdlog(level), "{}", message); }
 
 bool log_enabled(LogLevel level) { return spdlog::should_log(to_spdlog(level)); }
 

@@ -36,9 +36,9 @@ class Glvq final : public kestrel::Node {
     model_ = kestrel::vision::GlvqModel::load(path_);
     target_ = model_.class_index(target_name_);
     if (target_ < 0) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "target_class '" + target_name_ +
-                                                           "' is not a class of model '" +
-                                                           path_.string() + "'");
+      throw kestrel::Error(
+          kestrel::ErrorCode::kParam,
+          "target_class '" + target_name_ + "' is not a class of model '" + path_.string() + "'");
     }
   }
   void process(kestrel::Context& ctx) override {
@@ -53,9 +53,9 @@ class Glvq final : public kestrel::Node {
       if (item.values.size() != k) {
         throw kestrel::Error(kestrel::ErrorCode::kNode,
                              "item " + std::to_string(i) + " has " +
-                                 std::to_string(item.values.size()) + " values, the prototypes of '" +
-                                 path_.string() + "' have " + std::to_string(k) +
-                                 " (is pca using the same model?)");
+                                 std::to_string(item.values.size()) +
+                                 " values, the prototypes of '" + path_.string() + "' have " +
+                                 std::to_string(k) + " (is pca using the same model?)");
       }
       auto v = model_.classify(item.values);
       cv::Rect2f shape = i < in->shapes.size() ? in->shapes[i] : cv::Rect2f();

@@ -47,8 +47,8 @@ class VelocityP final : public kestrel::Node {
     if (!dets->items.empty() && dets->frame_size.width > 0) {
       const auto& b = dets->items.front().box;
       double cx = dets->frame_size.width / 2.0, cy = dets->frame_size.height / 2.0;
-      double x_vel = cy - (b.y + b.height / 2.0);     // eq. (8)
-      double y_vel = -((b.x + b.width / 2.0) - cx);   // eq. (9)
+      double x_vel = cy - (b.y + b.height / 2.0);    // eq. (8)
+      double y_vel = -((b.x + b.width / 2.0) - cx);  // eq. (9)
       double m_per_px = 2.0 * altitude_ * std::tan(hfov_ / 2.0) / dets->frame_size.width;
       if (std::hypot(x_vel, y_vel) <= deadband_) x_vel = y_vel = 0;
       desired_fwd_ = gain_ * x_vel * m_per_px;

@@ -41,9 +41,8 @@ class Ccd final : public kestrel::Node {
     bins_ = p.get<int>("bins");
     auto f = p.get<std::vector<double>>("fixed_point");
     if (!f.empty() && f.size() != 2) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           "fixed_point takes [x, y] or [], not " + std::to_string(f.size()) +
-                               " values");
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "fixed_point takes [x, y] or [], not " +
+                                                           std::to_string(f.size()) + " values");
     }
     centre_ = f.empty();
     if (!centre_) fixed_ = cv::Point2f(float(f[0]), float(f[1]));
@@ -61,8 +60,9 @@ class Ccd final : public kestrel::Node {
     for (std::size_t i = 0; i < in->images.size(); ++i) {
       const cv::Mat& m = in->images[i];
       if (m.type() != CV_8UC1) {
-        throw kestrel::Error(kestrel::ErrorCode::kNode,
-                             "ccd takes mono8 masks, patch " + std::to_string(i) + " is " + in->encoding);
+        throw kestrel::Error(
+            kestrel::ErrorCode::kNode,
+            "ccd takes mono8 masks, patch " + std::to_string(i) + " is " + in->encoding);
       }
       cv::Point2f f = centre_ ? cv::Point2f((m.cols - 1) / 2.0f, (m.rows - 1) / 2.0f) : fixed_;
       if (f.x >= m.cols || f.y >= m.rows) {

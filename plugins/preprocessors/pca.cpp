@@ -28,10 +28,10 @@ class Pca final : public kestrel::Node {
     model_ = kestrel::vision::GlvqModel::load(path_);
     if (k_ == 0) k_ = model_.components();
     if (k_ > model_.components()) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           "components " + std::to_string(k_) + " exceeds the " +
-                               std::to_string(model_.components()) + " of model '" +
-                               path_.string() + "'");
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "components " + std::to_string(k_) +
+                                                           " exceeds the " +
+                                                           std::to_string(model_.components()) +
+                                                           " of model '" + path_.string() + "'");
     }
   }
   void process(kestrel::Context& ctx) override {
@@ -41,10 +41,10 @@ class Pca final : public kestrel::Node {
     for (long i = 0; i < n; ++i) {
       const auto& v = in->items[std::size_t(i)].values;
       if (v.size() != d) {
-        throw kestrel::Error(kestrel::ErrorCode::kNode,
-                             "item " + std::to_string(i) + " has " + std::to_string(v.size()) +
-                                 " features, model '" + path_.string() + "' takes " +
-                                 std::to_string(d));
+        throw kestrel::Error(kestrel::ErrorCode::kNode, "item " + std::to_string(i) + " has " +
+                                                            std::to_string(v.size()) +
+                                                            " features, model '" + path_.string() +
+                                                            "' takes " + std::to_string(d));
       }
       x.col(i) = v;
     }

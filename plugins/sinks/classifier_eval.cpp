@@ -42,7 +42,8 @@ class ClassifierEval final : public kestrel::Node {
     if (!samples_) return;
     std::string text = "classifier_eval '" + id_ + "': accuracy " +
                        std::to_string(100.0 * double(hits_) / double(samples_)) + "% of " +
-                       std::to_string(samples_) + " samples; confusion (rows true, columns predicted):";
+                       std::to_string(samples_) +
+                       " samples; confusion (rows true, columns predicted):";
     for (const auto& [truth, row] : confusion_) {
       text += "\n  " + truth + ":";
       for (const auto& [pred, n] : row) text += " " + pred + "=" + std::to_string(n);

@@ -69,7 +69,8 @@ class GlvqTrain final : public kestrel::Node {
     std::vector<int> y;
     for (std::size_t i = 0; i < samples_.size(); ++i) {
       x.col(long(i)) = samples_[i];
-      y.push_back(int(std::lower_bound(classes.begin(), classes.end(), names_[i]) - classes.begin()));
+      y.push_back(
+          int(std::lower_bound(classes.begin(), classes.end(), names_[i]) - classes.begin()));
     }
     kestrel::vision::GlvqModel model;
     try {

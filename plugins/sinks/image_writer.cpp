@@ -62,8 +62,10 @@ class ImageWriter final : public kestrel::Node {
     fs::path folder = dir_;
     if (classes_) {
       auto label = ctx.input<kestrel::vision::Label>("label");
-      if (!label) throw kestrel::Error(kestrel::ErrorCode::kNode, "mode classes needs `label` wired");
-      if (label->name.empty() || label->name.find('/') != std::string::npos || label->name[0] == '.') {
+      if (!label)
+        throw kestrel::Error(kestrel::ErrorCode::kNode, "mode classes needs `label` wired");
+      if (label->name.empty() || label->name.find('/') != std::string::npos ||
+          label->name[0] == '.') {
         throw kestrel::Error(kestrel::ErrorCode::kNode,
                              "label '" + label->name + "' cannot name a folder");
       }

@@ -41,7 +41,8 @@ class Jsonl final : public kestrel::Node {
     std::error_code ec;
     if (file_.has_parent_path()) fs::create_directories(file_.parent_path(), ec);
     out_.open(file_, std::ios::trunc);
-    if (!out_) throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot write '" + file_.string() + "'");
+    if (!out_)
+      throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot write '" + file_.string() + "'");
   }
   void process(kestrel::Context& ctx) override {
     const kestrel::Packet& p = ctx.packet("in");
@@ -63,7 +64,8 @@ class Jsonl final : public kestrel::Node {
     json out = json::array();
     for (const auto& f : items) {
       json j = {{"size", f.values.size()}, {"roi", box(f.roi)}, {"label", f.label}};
-      if (values_) j["values"] = std::vector<float>(f.values.data(), f.values.data() + f.values.size());
+      if (values_)
+        j["values"] = std::vector<float>(f.values.data(), f.values.data() + f.values.size());
       out.push_back(j);
     }
     return out;
@@ -83,7 +85,8 @@ class Jsonl final : public kestrel::Node {
     if (auto v = p.as<Detections>()) {
       json items = json::array();
       for (const auto& d : v->items) {
-        items.push_back({{"label", d.label}, {"name", d.name}, {"score", d.score}, {"box", box(d.box)}});
+        items.push_back(
+            {{"label", d.label}, {"name", d.name}, {"score", d.score}, {"box", box(d.box)}});
       }
       return {{"items", items}, {"frame_size", size(v->frame_size)}};
     }
@@ -108,8 +111,12 @@ class Jsonl final : public kestrel::Node {
     if (auto v = p.as<vision::Classes>()) {
       json items = json::array();
       for (const auto& c : v->items) {
-        items.push_back({{"label", c.label}, {"name", c.name}, {"distance", c.distance},
-                         {"mu", c.mu}, {"roi", box(c.roi)}, {"shape", box(c.shape)}});
+        items.push_back({{"label", c.label},
+                         {"name", c.name},
+                         {"distance", c.distance},
+                         {"mu", c.mu},
+                         {"roi", box(c.roi)},
+                         {"shape", box(c.shape)}});
       }
       return {{"items", items}, {"frame_size", size(v->frame_size)}};
     }

@@ -33,10 +33,12 @@ class TrackScore final : public kestrel::Node {
     auto dets = ctx.input<kestrel::Detections>("detections");
     auto truth = ctx.input<kestrel::Detections>("truth");
     if (truth->items.empty()) {
-      throw kestrel::Error(kestrel::ErrorCode::kNode, "frame " + std::to_string(ctx.header().seq) +
-                                                          " has no ground truth");
+      throw kestrel::Error(kestrel::ErrorCode::kNode,
+                           "frame " + std::to_string(ctx.header().seq) + " has no ground truth");
     }
-    auto centre = [](const cv::Rect2f& b) { return cv::Point2d(b.x + b.width / 2.0, b.y + b.height / 2.0); };
+    auto centre = [](const cv::Rect2f& b) {
+      return cv::Point2d(b.x + b.width / 2.0, b.y + b.height / 2.0);
+    };
     cv::Point2d t = centre(truth->items.front().box);
     cv::Size f = truth->frame_size;
     bool in_view = t.x >= 0 && t.y >= 0 && t.x < f.width && t.y < f.height;
@@ -61,8 +63,7 @@ class TrackScore final : public kestrel::Node {
   }
   void stop() override {
     if (!frames_) return;
-    kestrel::log(kestrel::LogLevel::kInfo,
-                 "track_score '" + id_ + "': " + summary_.dump());
+    kestrel::log(kestrel::LogLevel::kInfo, "track_score '" + id_ + "': " + summary_.dump());
   }
 
  private:

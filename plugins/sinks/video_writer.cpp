@@ -16,7 +16,8 @@ class VideoWriter final : public kestrel::Node {
         "extension, the codec `fourcc`). Frames go to <name>.part<ext> and the file is renamed\n"
         "into place when the run ends, so a crash never leaves a half-written `file`. Every\n"
         "frame must have the first frame's size. With `overlay`, the optional inputs are drawn.\n"
-        "  {\"id\": \"record\", \"type\": \"video_writer\", \"inputs\": {\"image\": \"camera.image\"},\n"
+        "  {\"id\": \"record\", \"type\": \"video_writer\", \"inputs\": {\"image\": "
+        "\"camera.image\"},\n"
         "   \"params\": {\"file\": \"../data/flight.avi\", \"fps\": 30}}");
     s.input<kestrel::Image>("image");
     kestrel::vision::declare_overlay_inputs(s);
@@ -32,7 +33,8 @@ class VideoWriter final : public kestrel::Node {
     overlay_ = p.get<bool>("overlay");
     if (file_.empty()) throw kestrel::Error(kestrel::ErrorCode::kParam, "file is required");
     if (fourcc_.size() != 4) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "fourcc '" + fourcc_ + "' is not 4 characters");
+      throw kestrel::Error(kestrel::ErrorCode::kParam,
+                           "fourcc '" + fourcc_ + "' is not 4 characters");
     }
     part_ = file_.parent_path() / (file_.stem().string() + ".part" + file_.extension().string());
   }
@@ -48,8 +50,8 @@ class VideoWriter final : public kestrel::Node {
       color_ = frame.channels() == 3;
       int code = cv::VideoWriter::fourcc(fourcc_[0], fourcc_[1], fourcc_[2], fourcc_[3]);
       if (!writer_.open(part_.string(), code, fps_, size_, color_)) {
-        throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot open '" + file_.string() +
-                                                          "' for writing with " + fourcc_);
+        throw kestrel::Error(kestrel::ErrorCode::kIo,
+                             "cannot open '" + file_.string() + "' for writing with " + fourcc_);
       }
     }
     if (frame.size() != size_ || (frame.channels() == 3) != color_) {
@@ -67,7 +69,9 @@ class VideoWriter final : public kestrel::Node {
     writer_.release();
     std::error_code ec;
     fs::rename(part_, file_, ec);
-    if (ec) throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot move the video into '" + file_.string() + "'");
+    if (ec)
+      throw kestrel::Error(kestrel::ErrorCode::kIo,
+                           "cannot move the video into '" + file_.string() + "'");
   }
 
  private:

@@ -35,10 +35,12 @@ class ImageFolder final : public kestrel::Node {
     shuffle_ = p.get<bool>("shuffle");
     loop_ = p.get<bool>("loop");
     gray_ = p.get<std::string>("color") == "gray";
-    rng_ = std::make_unique<kestrel::vision::SplitMix64>(std::uint64_t(p.get<std::int64_t>("seed")));
+    rng_ =
+        std::make_unique<kestrel::vision::SplitMix64>(std::uint64_t(p.get<std::int64_t>("seed")));
     std::error_code ec;
     if (!fs::is_directory(dir_, ec)) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "dir '" + dir_.string() + "' is not a folder");
+      throw kestrel::Error(kestrel::ErrorCode::kParam,
+                           "dir '" + dir_.string() + "' is not a folder");
     }
   }
   void start() override {
@@ -50,7 +52,8 @@ class ImageFolder final : public kestrel::Node {
     for (std::size_t c = 0; c < classes.size(); ++c) {
       std::vector<fs::path> files;
       for (const auto& e : fs::directory_iterator(classes[c])) {
-        if (e.is_regular_file() && e.path().filename().string()[0] != '.') files.push_back(e.path());
+        if (e.is_regular_file() && e.path().filename().string()[0] != '.')
+          files.push_back(e.path());
       }
       std::sort(files.begin(), files.end());
       for (auto& f : files) samples_.push_back({f, int(c), classes[c].filename().string()});
@@ -93,7 +96,8 @@ class ImageFolder final : public kestrel::Node {
     order_.resize(samples_.size());
     for (std::size_t i = 0; i < order_.size(); ++i) order_[i] = i;
     if (shuffle_) {
-      for (std::size_t i = order_.size(); i > 1; --i) std::swap(order_[i - 1], order_[rng_->below(i)]);
+      for (std::size_t i = order_.size(); i > 1; --i)
+        std::swap(order_[i - 1], order_[rng_->below(i)]);
     }
     next_ = 0;
     read_this_pass_ = 0;

@@ -44,7 +44,8 @@ class SyntheticFloor final : public kestrel::Node {
     s.param<double>("altitude_m", 1.0, "camera height above the floor").range(0.2, 20);
     s.param<double>("hfov_deg", 64.0, "horizontal field of view").range(10, 150);
     s.param<double>("fps", 30.0, "simulated frame rate (the time step)").range(1, 1000);
-    s.param("path", "circle", "how the cap moves").choices({"circle", "line", "random_walk", "still"});
+    s.param("path", "circle", "how the cap moves")
+        .choices({"circle", "line", "random_walk", "still"});
     s.param<double>("path_size_m", 0.3, "circle radius, half the line, random-walk box half-side")
         .range(0, 5);
     s.param<double>("speed_mps", 0.2, "cap speed along its path").range(0, 5);
@@ -54,7 +55,8 @@ class SyntheticFloor final : public kestrel::Node {
     s.param<double>("cap_diameter_m", 0.2, "crown diameter").range(0.05, 1);
     s.param<double>("distractors_per_m2", 1.0, "dark objects that are not caps").range(0, 20);
     s.param<double>("noise_sigma", 4.0, "sensor noise, gray levels").range(0, 50);
-    s.param<double>("lighting_drift", 0.12, "amplitude of the slow brightness change").range(0, 0.5);
+    s.param<double>("lighting_drift", 0.12, "amplitude of the slow brightness change")
+        .range(0, 0.5);
     s.param<double>("lighting_period_s", 20.0, "period of that change").range(0.1, 1e4);
     s.param<double>("response_s", 0.4, "vehicle velocity lag time constant").range(0.001, 10);
     s.param<double>("world_m", 12.0, "side of the square floor").range(1, 50);
@@ -76,8 +78,9 @@ class SyntheticFloor final : public kestrel::Node {
     speed_ = p.get<double>("speed_mps");
     auto offset = p.get<std::vector<double>>("start_offset_m");
     if (offset.size() != 2) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "start_offset_m takes [x, y], got " +
-                                                           std::to_string(offset.size()) + " values");
+      throw kestrel::Error(
+          kestrel::ErrorCode::kParam,
+          "start_offset_m takes [x, y], got " + std::to_string(offset.size()) + " values");
     }
     offset_ = {offset[0], offset[1]};
     noise_ = p.get<double>("noise_sigma");
@@ -88,16 +91,17 @@ class SyntheticFloor final : public kestrel::Node {
     patch_ = p.get<int>("patch_size");
     jitter_ = p.get<double>("patch_jitter_px");
     cap_fraction_ = p.get<double>("cap_fraction");
-    scene_.pixels_per_metre =
-        kestrel::vision::floor_pixels_per_metre(p.get<double>("altitude_m"), p.get<double>("hfov_deg"), size_.width);
+    scene_.pixels_per_metre = kestrel::vision::floor_pixels_per_metre(
+        p.get<double>("altitude_m"), p.get<double>("hfov_deg"), size_.width);
     scene_.world_m = p.get<double>("world_m");
     scene_.distractors_per_m2 = p.get<double>("distractors_per_m2");
     scene_.cap_diameter_m = p.get<double>("cap_diameter_m");
     scene_.seed = seed_;
     if (patches_ && scene_.cap_diameter_m * scene_.pixels_per_metre * 1.35 > patch_) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           "a cap of " + std::to_string(scene_.cap_diameter_m) +
-                               " m is wider than a patch of " + std::to_string(patch_) + " px here");
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "a cap of " +
+                                                           std::to_string(scene_.cap_diameter_m) +
+                                                           " m is wider than a patch of " +
+                                                           std::to_string(patch_) + " px here");
     }
   }
 
@@ -188,10 +192,12 @@ class SyntheticFloor final : public kestrel::Node {
     CapPose pose{centre, r.uniform(0, 2 * kPi)};
     if (cap) {
       // The object's offset from the patch centre: the window a grid check will see.
-      centre = pose.position + cv::Point2d(r.uniform(-jitter_m, jitter_m), r.uniform(-jitter_m, jitter_m));
+      centre = pose.position +
+               cv::Point2d(r.uniform(-jitter_m, jitter_m), r.uniform(-jitter_m, jitter_m));
     } else if (!world_->distractors().empty() && r.uniform() < 0.6) {
       const auto& d = world_->distractors()[r.below(world_->distractors().size())];
-      centre = d.position + cv::Point2d(r.uniform(-jitter_m, jitter_m), r.uniform(-jitter_m, jitter_m));
+      centre =
+          d.position + cv::Point2d(r.uniform(-jitter_m, jitter_m), r.uniform(-jitter_m, jitter_m));
     }
     double gain = 1.0 + drift_ * r.uniform(-1, 1);
     cv::Mat patch = world_->render(centre, size, cap ? &pose : nullptr, gain, noise_, noise);

@@ -36,12 +36,13 @@ class Video final : public kestrel::Node {
     mono_ = p.get<std::string>("encoding") == "mono8";
     int given = !file_.empty() + (device_ >= 0) + !pipeline_.empty();
     if (given != 1) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           "set exactly one of file, device and pipeline (" +
-                               std::to_string(given) + " set)");
+      throw kestrel::Error(
+          kestrel::ErrorCode::kParam,
+          "set exactly one of file, device and pipeline (" + std::to_string(given) + " set)");
     }
     if (!file_.empty() && !fs::is_regular_file(file_)) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "file '" + file_.string() + "' does not exist");
+      throw kestrel::Error(kestrel::ErrorCode::kParam,
+                           "file '" + file_.string() + "' does not exist");
     }
   }
   void start() override {
@@ -71,18 +72,18 @@ class Video final : public kestrel::Node {
           throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot reopen " + what_ + " to loop");
         }
       } else {
-        throw kestrel::Error(kestrel::ErrorCode::kIo,
-                             what_ + " stopped delivering frames after " +
-                                 std::to_string(frames_) + " (disconnected?)");
+        throw kestrel::Error(kestrel::ErrorCode::kIo, what_ + " stopped delivering frames after " +
+                                                          std::to_string(frames_) +
+                                                          " (disconnected?)");
       }
     }
     if ((expected_.width && frame.cols != expected_.width) ||
         (expected_.height && frame.rows != expected_.height)) {
-      throw kestrel::Error(kestrel::ErrorCode::kIo,
-                           what_ + ": frame " + std::to_string(frames_) + " is " +
-                               std::to_string(frame.cols) + "x" + std::to_string(frame.rows) +
-                               ", expected " + std::to_string(expected_.width) + "x" +
-                               std::to_string(expected_.height));
+      throw kestrel::Error(kestrel::ErrorCode::kIo, what_ + ": frame " + std::to_string(frames_) +
+                                                        " is " + std::to_string(frame.cols) + "x" +
+                                                        std::to_string(frame.rows) + ", expected " +
+                                                        std::to_string(expected_.width) + "x" +
+                                                        std::to_string(expected_.height));
     }
     ++frames_;
     if (frame.channels() == 1 && !mono_) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);

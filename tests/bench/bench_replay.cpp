@@ -1,4 +1,5 @@
 #include <kestrel/plugin.hpp>
+
 #include "cap_frames.hpp"
 
 namespace {

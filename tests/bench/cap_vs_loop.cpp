@@ -41,7 +41,9 @@ struct Loop {
     for (long i = 0; i < n; ++i) {
       cv::Rect r = grid[std::size_t(i)].box;
       auto blob = kv::ccd(mask(r), {35, 35}, int(d), kv::CcdNorm::kWindow, f.data(), false, true);
-      if (blob) shapes[std::size_t(i)] = cv::Rect2f(float(blob->box.x + r.x), float(blob->box.y + r.y), float(blob->box.width), float(blob->box.height));
+      if (blob)
+        shapes[std::size_t(i)] = cv::Rect2f(float(blob->box.x + r.x), float(blob->box.y + r.y),
+                                            float(blob->box.width), float(blob->box.height));
       x.col(i) = Eigen::Map<Eigen::VectorXf>(f.data(), d);
     }
     Eigen::MatrixXf z = model.project(x, model.components());
@@ -67,9 +69,12 @@ int main(int argc, char** argv) {
   std::string model_file = std::string(KESTREL_SOURCE_DIR) + "/graphs/models/cap_glvq.json";
   for (int i = 1; i + 1 < argc; i += 2) {
     std::string a = argv[i];
-    if (a == "--frames") n = std::atoi(argv[i + 1]);
-    else if (a == "--runs") runs = std::atoi(argv[i + 1]);
-    else if (a == "--model") model_file = argv[i + 1];
+    if (a == "--frames")
+      n = std::atoi(argv[i + 1]);
+    else if (a == "--runs")
+      runs = std::atoi(argv[i + 1]);
+    else if (a == "--model")
+      model_file = argv[i + 1];
     else {
       std::fprintf(stderr, "usage: cap_vs_loop [--frames N] [--runs R] [--model FILE]\n");
       return 2;
@@ -83,8 +88,9 @@ int main(int argc, char** argv) {
 
   const std::string graph = R"({"name": "cap_detector", "executor": {"kind": "sequential"},
     "nodes": [
-      {"id": "camera", "type": "bench_replay", "params": {"count": )" + std::to_string(n) +
-                            R"(, "distinct": )" + std::to_string(distinct) + R"(}},
+      {"id": "camera", "type": "bench_replay", "params": {"count": )" +
+                            std::to_string(n) + R"(, "distinct": )" + std::to_string(distinct) +
+                            R"(}},
       {"id": "gray", "type": "grayscale", "inputs": {"image": "camera.image"}},
       {"id": "slice", "type": "gray_slice", "inputs": {"image": "gray.image"}, "params": {"low": 0, "high": 90}},
       {"id": "grid", "type": "grid_check", "inputs": {"image": "slice.mask"}},
@@ -101,7 +107,8 @@ int main(int argc, char** argv) {
   std::vector<double> framework_us, loop_us;
   long framework_found = 0;
   for (int r = 0; r < runs; ++r) {
-    auto p = kestrel::Pipeline::from_decl(kestrel::parse_graph_text(graph, "cap_detector", "."), registry);
+    auto p = kestrel::Pipeline::from_decl(kestrel::parse_graph_text(graph, "cap_detector", "."),
+                                          registry);
     long found = 0;
     p->tap("glvq.detections", [&](const kestrel::Packet& pk) {
       found += !pk.as<kestrel::Detections>()->items.empty();
@@ -124,11 +131,13 @@ int main(int argc, char** argv) {
     loop_us.push_back(double(kestrel::now_ns() - t0) / 1e3 / n);
   }
   double fw = median(framework_us), lp = median(loop_us);
-  std::printf("cap detector, %d frames of 176x144, 19 windows, CCD 360, PCA %d, GLVQ %ld prototypes; "
-              "median of %d alternating runs\n",
-              n, loop.model.components(), long(loop.model.prototypes.rows()), runs);
+  std::printf(
+      "cap detector, %d frames of 176x144, 19 windows, CCD 360, PCA %d, GLVQ %ld prototypes; "
+      "median of %d alternating runs\n",
+      n, loop.model.components(), long(loop.model.prototypes.rows()), runs);
   std::printf("%-28s %12s %12s %10s\n", "", "us/frame", "us/window", "found");
-  std::printf("%-28s %12.1f %12.2f %9.1f%%\n", "hand-written loop", lp, lp / 19, 100.0 * loop.found / n);
+  std::printf("%-28s %12.1f %12.2f %9.1f%%\n", "hand-written loop", lp, lp / 19,
+              100.0 * loop.found / n);
   std::printf("%-28s %12.1f %12.2f %9.1f%%\n", "Kestrel sequential", fw, fw / 19,
               100.0 * framework_found / n);
   std::printf("ratio Kestrel / loop: %.3f (target <= 1.10)\n", fw / lp);

@@ -81,9 +81,9 @@ class ClosedLoop : public testing::TestWithParam<Flight> {};
 // under 10% of the frame width (17.6 px of 176).
 TEST_P(ClosedLoop, KeepsTheCapInViewAndNearTheCentre) {
   const Flight f = GetParam();
-  auto m = run_graph("cap_tracker_closed_loop.json",
-                     {std::string("camera.path=") + f.path, "camera.seed=" + std::to_string(f.seed)},
-                     "score");
+  auto m = run_graph(
+      "cap_tracker_closed_loop.json",
+      {std::string("camera.path=") + f.path, "camera.seed=" + std::to_string(f.seed)}, "score");
   EXPECT_EQ(m["frames"], 600);
   EXPECT_GE(m["in_view_fraction"].get<double>(), 0.95) << m.dump();
   EXPECT_LT(m["center_error_mean_px"].get<double>(), 17.6) << m.dump();

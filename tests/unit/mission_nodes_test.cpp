@@ -200,7 +200,9 @@ TEST(PcaAndGlvq, ProjectClassifyAndReportTheBestCapFirst) {
 
 TEST(GlvqTrain, WritesAModelTheClassifierLoads) {
   fs::path d = scratch("train");
-  Harness h("glvq_train", {{"pca_components", 2}, {"prototypes_per_class", 1}, {"epochs", 5},
+  Harness h("glvq_train", {{"pca_components", 2},
+                           {"prototypes_per_class", 1},
+                           {"epochs", 5},
                            {"out", (d / "m.json").string()}});
   for (int i = 0; i < 20; ++i) {
     float s = i % 2 ? -1.0f : 1.0f;
@@ -224,7 +226,8 @@ TEST(ClassifierEval, AccuracyAndConfusion) {
     c.items.push_back({name == "cap" ? 0 : 1, name, 1.0f, -0.5f, {}, {}});
     return c;
   };
-  const char* pairs[][2] = {{"cap", "cap"}, {"cap", "other"}, {"other", "other"}, {"other", "other"}};
+  const char* pairs[][2] = {
+      {"cap", "cap"}, {"cap", "other"}, {"other", "other"}, {"other", "other"}};
   for (auto& [truth, predicted] : pairs) {
     h.input("classes", verdict(predicted));
     h.input("label", kv::Label{0, truth});
@@ -256,8 +259,9 @@ TEST(VelocityP, PapersPixelToVelocityThenProportionalSmoothing) {
   EXPECT_NEAR(v->vy, 20 * m_per_px, 1e-9);
 
   // kp 0.5 from rest: half way each frame; lost for lost_frames: hover.
-  Harness s("velocity_p", {{"gain", 1.0}, {"kp", 0.5}, {"deadband_px", 0}, {"lost_frames", 2},
-                           {"max_speed_mps", 5}});
+  Harness s(
+      "velocity_p",
+      {{"gain", 1.0}, {"kp", 0.5}, {"deadband_px", 0}, {"lost_frames", 2}, {"max_speed_mps", 5}});
   for (int i = 0; i < 2; ++i) {
     s.input("detections", one({103, 57, 10, 10}));
     s.process();
@@ -271,7 +275,7 @@ TEST(VelocityP, PapersPixelToVelocityThenProportionalSmoothing) {
   EXPECT_NEAR(out[0]->vx, 0.5 * 10 * m_per_px, 1e-9);
   EXPECT_NEAR(out[1]->vx, 0.75 * 10 * m_per_px, 1e-9);
   EXPECT_NEAR(out[2]->vx, 0.875 * 10 * m_per_px, 1e-9);  // lost once: v_d held
-  EXPECT_EQ(out[3]->vx, 0.0);                               // lost twice: hover
+  EXPECT_EQ(out[3]->vx, 0.0);                            // lost twice: hover
   EXPECT_EQ(out[3]->vy, 0.0);
 
   // Speed limit and deadband.

@@ -64,8 +64,8 @@ TEST(SyntheticFloor, CircleMovesTheCapAtItsSpeed) {
 TEST(SyntheticFloor, VelocityCommandMovesTheCameraThroughTheLag) {
   // The cap stands still; a forward command moves the camera forward, so the cap slides down
   // the frame; after one time constant the vehicle has reached 63% of the commanded speed.
-  Harness h("synthetic_floor", {{"path", "still"}, {"response_s", 0.5}, {"world_m", 4},
-                                {"fps", 100}});
+  Harness h("synthetic_floor",
+            {{"path", "still"}, {"response_s", 0.5}, {"world_m", 4}, {"fps", 100}});
   h.process();
   for (int i = 0; i < 50; ++i) {
     h.input("velocity", kestrel::VelocitySetpoint{0.5, 0, 0, 0});
@@ -144,7 +144,8 @@ TEST(Video, ReadsBackWhatVideoWriterWrote) {
   {
     Harness w("video_writer", {{"file", file.string()}, {"fps", 30}});
     for (int i = 0; i < 25; ++i) {
-      w.input("image", kestrel::Image{cv::Mat(144, 176, CV_8UC3, cv::Scalar(10 * i, 100, 200)), "bgr8"});
+      w.input("image",
+              kestrel::Image{cv::Mat(144, 176, CV_8UC3, cv::Scalar(10 * i, 100, 200)), "bgr8"});
       w.process();
     }
     EXPECT_FALSE(fs::exists(file));  // not before the end: written beside, then moved
@@ -169,6 +170,25 @@ TEST(Video, ReadsBackWhatVideoWriterWrote) {
   EXPECT_THROW(Harness("video", {{"file", (d / "none.avi").string()}}), kestrel::Error);
   EXPECT_THROW(Harness("video", {}), kestrel::Error);  // none of file, device, pipeline
   fs::remove_all(d);
+}
+
+TEST(Video, ACameraThatStopsEndsTheRunWithAnError) {
+  // A GStreamer pipeline that delivers three frames and then nothing, like a camera that is
+  // unplugged: a live source's end is an error, not an end of stream.
+  Harness h("video", {{"pipeline",
+                       "videotestsrc num-buffers=3 ! video/x-raw,width=176,height=144 ! "
+                       "videoconvert ! video/x-raw,format=BGR ! appsink"},
+                      {"width", 176},
+                      {"height", 144}});
+  for (int i = 0; i < 3; ++i) h.process();
+  EXPECT_EQ(h.outputs<kestrel::Image>("image").size(), 3u);
+  try {
+    h.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("stopped delivering frames after 3 (disconnected?)"));
+  }
+  EXPECT_FALSE(h.ended());
 }
 
 }  // namespace

@@ -23,14 +23,15 @@ namespace {
 TEST(GridLayout, NineteenWindowsOnThePapersFrame) {
   auto w = kv::grid_layout({176, 144}, 70, 2);
   ASSERT_EQ(w.size(), 19u);
-  const int expected[19][3] = {{53, 37, 0},  {80, 37, 1}, {66, 19, 1}, {40, 19, 1}, {27, 37, 1},
-                               {40, 56, 1},  {66, 56, 1}, {106, 37, 2}, {93, 19, 2}, {80, 0, 2},
-                               {53, 0, 2},   {27, 0, 2},  {13, 19, 2}, {0, 37, 2},  {13, 56, 2},
-                               {27, 74, 2},  {53, 74, 2}, {80, 74, 2}, {93, 56, 2}};
+  const int expected[19][3] = {{53, 37, 0}, {80, 37, 1}, {66, 19, 1},  {40, 19, 1}, {27, 37, 1},
+                               {40, 56, 1}, {66, 56, 1}, {106, 37, 2}, {93, 19, 2}, {80, 0, 2},
+                               {53, 0, 2},  {27, 0, 2},  {13, 19, 2},  {0, 37, 2},  {13, 56, 2},
+                               {27, 74, 2}, {53, 74, 2}, {80, 74, 2},  {93, 56, 2}};
   for (int i = 0; i < 19; ++i) {
     EXPECT_EQ(w[i].box, cv::Rect(expected[i][0], expected[i][1], 70, 70)) << i;
     EXPECT_EQ(w[i].level, expected[i][2]) << i;
-    EXPECT_EQ(w[i].box & cv::Rect(0, 0, 176, 144), w[i].box) << "window " << i << " leaves the frame";
+    EXPECT_EQ(w[i].box & cv::Rect(0, 0, 176, 144), w[i].box)
+        << "window " << i << " leaves the frame";
   }
   EXPECT_EQ(kv::grid_layout({176, 144}, 70, 0).size(), 1u);
   EXPECT_EQ(kv::grid_layout({640, 480}, 70, 3).size(), 37u);  // 1 + 6 + 12 + 18
@@ -208,7 +209,8 @@ TEST(FloorScene, SameSeedSameFloorAndTheCapIsWhereItsBoxSays) {
   cv::Mat gray;
   cv::cvtColor(fa, gray, cv::COLOR_BGR2GRAY);
   EXPECT_LT(gray.at<std::uint8_t>(int(72 - 0.05 * s.pixels_per_metre) + 4,
-                                  int(88 + 0.1 * s.pixels_per_metre) + 4), 90);  // on the crown
+                                  int(88 + 0.1 * s.pixels_per_metre) + 4),
+            90);  // on the crown
 }
 
 }  // namespace

@@ -26,8 +26,8 @@ std::optional<Blob> main_blob(const cv::Mat& mask, std::optional<cv::Point2f> at
   return best;
 }
 
-std::optional<Blob> ccd(const cv::Mat& mask, cv::Point2f fixed, int bins, CcdNorm norm,
-                        float* out, bool from_centroid, bool align_max) {
+std::optional<Blob> ccd(const cv::Mat& mask, cv::Point2f fixed, int bins, CcdNorm norm, float* out,
+                        bool from_centroid, bool align_max) {
   std::fill(out, out + bins, 0.0f);
   std::optional<Blob> blob = main_blob(mask, fixed);
   if (!blob) return blob;

@@ -76,7 +76,9 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
   // which are like a crown without its visor), sizes overlapping the cap's.
   const double cap = s_.cap_diameter_m;
   const int count = int(std::lround(s_.distractors_per_m2 * s_.world_m * s_.world_m));
-  auto to_px = [&](cv::Point2d p) { return cv::Point2d((p.x + s_.world_m / 2) * ppm, (p.y + s_.world_m / 2) * ppm); };
+  auto to_px = [&](cv::Point2d p) {
+    return cv::Point2d((p.x + s_.world_m / 2) * ppm, (p.y + s_.world_m / 2) * ppm);
+  };
   for (int i = 0; i < count; ++i) {
     cv::Point2d c(rng.uniform(-s_.world_m / 2, s_.world_m / 2),
                   rng.uniform(-s_.world_m / 2, s_.world_m / 2));

@@ -97,8 +97,7 @@ std::vector<float> unpack(const fs::path& file, const json& j, const std::string
   long n = 1;
   for (long s : shape) n *= s;
   if (bytes.size() != std::size_t(n) * sizeof(float)) {
-    bad(file, where, std::to_string(bytes.size()) + " bytes for " + std::to_string(n) +
-                         " floats");
+    bad(file, where, std::to_string(bytes.size()) + " bytes for " + std::to_string(n) + " floats");
   }
   std::vector<float> out(static_cast<std::size_t>(n));
   std::memcpy(out.data(), bytes.data(), bytes.size());
@@ -164,8 +163,9 @@ GlvqModel GlvqModel::load(const fs::path& file) {
     bad(file, "/format", std::string("expected \"") + kFormat + "\"");
   }
   if (j.value("version", 0) != kVersion) {
-    bad(file, "/version", "version " + j.value("version", json()).dump() + ", this build reads " +
-                              std::to_string(kVersion));
+    bad(file, "/version",
+        "version " + j.value("version", json()).dump() + ", this build reads " +
+            std::to_string(kVersion));
   }
   GlvqModel m;
   m.classes = field<std::vector<std::string>>(file, j, "classes", "");
@@ -240,8 +240,8 @@ GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
   if (nc < 2) throw std::invalid_argument("at least two classes are needed");
   if (n < 2) throw std::invalid_argument("at least two samples are needed");
   if (s.components < 1 || s.components > d) {
-    throw std::invalid_argument("components " + std::to_string(s.components) +
-                                " is outside [1, " + std::to_string(d) + "], the feature size");
+    throw std::invalid_argument("components " + std::to_string(s.components) + " is outside [1, " +
+                                std::to_string(d) + "], the feature size");
   }
   std::vector<std::vector<long>> members(static_cast<std::size_t>(nc));
   for (long i = 0; i < n; ++i) {
@@ -319,9 +319,9 @@ GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
       }
       float sum = d1 + d2;
       if (sum <= 0) continue;
-      float mu = (d1 - d2) / sum;                            // eq. (2)
+      float mu = (d1 - d2) / sum;                              // eq. (2)
       float f = 1.0f / (1.0f + std::exp(-mu * float(epoch)));  // eq. (3), t = epoch
-      float g = f * (1.0f - f);                              // eq. (4)
+      float g = f * (1.0f - f);                                // eq. (4)
       Eigen::VectorXf to1 = xi - m.prototypes.row(w1).transpose();
       Eigen::VectorXf to2 = xi - m.prototypes.row(w2).transpose();
       m.prototypes.row(w1) += (alpha * g * d2 / (sum * sum)) * to1.transpose();  // eq. (5)
@@ -341,8 +341,8 @@ GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
                 {"learning_rate", s.learning_rate},
                 {"seed", s.seed},
                 {"train_accuracy", double(hits) / double(n)},
-                {"explained_variance", double(m.eigenvalues.sum()) /
-                                           std::max(1e-30, eig.eigenvalues().sum())}};
+                {"explained_variance",
+                 double(m.eigenvalues.sum()) / std::max(1e-30, eig.eigenvalues().sum())}};
   return m;
 }
 

@@ -36,7 +36,7 @@ enum class CcdNorm {
 /// blob's centroid (the blob is still the one holding `fixed`), so the features no longer
 /// move with the blob; with `align_max`, the bins are rotated so the farthest direction comes
 /// first, so they no longer turn with it either.
-std::optional<Blob> ccd(const cv::Mat& mask, cv::Point2f fixed, int bins, CcdNorm norm,
-                        float* out, bool from_centroid = false, bool align_max = false);
+std::optional<Blob> ccd(const cv::Mat& mask, cv::Point2f fixed, int bins, CcdNorm norm, float* out,
+                        bool from_centroid = false, bool align_max = false);
 
 }  // namespace kestrel::vision

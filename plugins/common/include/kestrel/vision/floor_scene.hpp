@@ -10,10 +10,10 @@
 namespace kestrel::vision {
 
 struct SceneSettings {
-  double pixels_per_metre = 140.8;   ///< on the floor, from altitude and field of view
-  double world_m = 12.0;             ///< side of the square floor, centred on the origin
-  double distractors_per_m2 = 1.0;   ///< dark non-cap objects baked into the floor
-  double cap_diameter_m = 0.2;       ///< crown diameter; the visor adds 0.35 of it in front
+  double pixels_per_metre = 140.8;  ///< on the floor, from altitude and field of view
+  double world_m = 12.0;            ///< side of the square floor, centred on the origin
+  double distractors_per_m2 = 1.0;  ///< dark non-cap objects baked into the floor
+  double cap_diameter_m = 0.2;      ///< crown diameter; the visor adds 0.35 of it in front
   std::uint64_t seed = 1;
 };
 

@@ -51,10 +51,10 @@ struct GlvqModel {
 
 /// GLVQ training settings (glvq_train's params).
 struct GlvqTraining {
-  int components = 200;           ///< PCA components kept (<= feature dim)
+  int components = 200;  ///< PCA components kept (<= feature dim)
   int prototypes_per_class = 4;
   int epochs = 50;
-  double learning_rate = 0.5;     ///< alpha of eq. (5)-(6)
+  double learning_rate = 0.5;  ///< alpha of eq. (5)-(6)
   std::uint64_t seed = 1;
 };
 

@@ -38,12 +38,12 @@ struct Label {
 
 /// A classifier's verdict on one feature vector.
 struct WindowClass {
-  int label = -1;        ///< index into the model's class names
-  std::string name;      ///< class name
-  float distance = 0;    ///< squared Euclidean distance to the winning prototype (d1)
-  float mu = 0;          ///< GLVQ relative distance (d1 - d2) / (d1 + d2), in [-1, 0]
-  cv::Rect roi;          ///< the window, in frame pixels
-  cv::Rect2f shape;      ///< the shape's box, in frame pixels (empty: none)
+  int label = -1;      ///< index into the model's class names
+  std::string name;    ///< class name
+  float distance = 0;  ///< squared Euclidean distance to the winning prototype (d1)
+  float mu = 0;        ///< GLVQ relative distance (d1 - d2) / (d1 + d2), in [-1, 0]
+  cv::Rect roi;        ///< the window, in frame pixels
+  cv::Rect2f shape;    ///< the shape's box, in frame pixels (empty: none)
 };
 
 /// Verdicts on every feature vector of one frame, in input order.
