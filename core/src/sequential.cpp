@@ -154,24 +154,27 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     }
     RtNode& src = g.nodes[sources[k]];
     SourceClock& clock = clocks[k];
-    std::int64_t now = now_ns();
+    // One cycle-counter read gives the tick's time (capture time, limits, pacing) and the
+    // start of the source's call: a steady_clock read costs twice as much.
+    std::uint64_t t0 = CycleClock::now();
+    std::int64_t now = steady.at(t0);
     if (control.stopping() || clock.limits_reached(now)) {
       close_source(k);
-      run_downstream(CycleClock::now());
+      run_downstream(t0);
       continue;
     }
     if (clock.period_ns > 0) {
       std::int64_t due = clock.take_due(now);
       if (due > now) {
         if (!control.sleep_until(due)) continue;
-        now = now_ns();
+        t0 = CycleClock::now();
+        now = steady.at(t0);
       }
     }
     ContextAccess::begin(*src.ctx, PacketHeader{clock.ticks, now});
     refresh_latest(src, latest[sources[k]], queues);
     ++clock.ticks;
     ++src.stats.calls;
-    std::uint64_t t0 = CycleClock::now();
     bool ok = call_process(src, control);
     std::uint64_t t1 = CycleClock::now();
     account_call(g, sources[k], thread, steady, t0, t1);

@@ -26,7 +26,8 @@ class SyntheticFloor final : public kestrel::Node {
         "labelled patch_size crops for data sets: `cap` (the cap within patch_jitter_px of the\n"
         "centre, any heading) or `other` (floor, or a distractor near the centre), with `label`.\n"
         "The simulation steps 1/fps per tick whatever the executor's pacing, so runs repeat.\n"
-        "World axes: x right, y down on screen; body frame: forward = up in the image.\n"
+        "World axes: x right, y down on screen; body frame: forward = up in the image. The\n"
+        "altitude and heading are fixed: a command's vz and yaw_rate are ignored.\n"
         "  {\"id\": \"camera\", \"type\": \"synthetic_floor\",\n"
         "   \"params\": {\"seed\": 7, \"path\": \"circle\", \"count\": 300},\n"
         "   \"inputs\": {\"velocity\": {\"from\": \"cmd.velocity\", \"back_edge\": true}}}");

@@ -19,13 +19,6 @@ namespace kv = kestrel::vision;
 
 namespace {
 
-fs::path scratch(const std::string& name) {
-  fs::path d = fs::temp_directory_path() / ("kestrel_mission_" + name);
-  fs::remove_all(d);
-  fs::create_directories(d);
-  return d;
-}
-
 kestrel::Image mono(int w, int h) { return {cv::Mat::zeros(h, w, CV_8UC1), "mono8"}; }
 
 TEST(GridCheck, EmitsTheLayoutAndExitsEarlyOnAConfidentCentreTarget) {
@@ -154,7 +147,7 @@ kv::FeatureSet features(std::vector<std::vector<float>> rows) {
 }
 
 TEST(PcaAndGlvq, ProjectClassifyAndReportTheBestCapFirst) {
-  fs::path d = scratch("glvq");
+  fs::path d = kestrel::test::scratch_dir("glvq");
   fs::path model = tiny_model(d);
   Harness pca("pca", {{"model", model.string()}});
   pca.input("features", features({{1.2f, 0, 0, 0}, {-1.1f, 0, 0, 0}, {1.0f, 0.05f, 0, 0}}));
@@ -199,7 +192,7 @@ TEST(PcaAndGlvq, ProjectClassifyAndReportTheBestCapFirst) {
 }
 
 TEST(GlvqTrain, WritesAModelTheClassifierLoads) {
-  fs::path d = scratch("train");
+  fs::path d = kestrel::test::scratch_dir("train");
   Harness h("glvq_train", {{"pca_components", 2},
                            {"prototypes_per_class", 1},
                            {"epochs", 5},
@@ -318,7 +311,7 @@ TEST(TrackScore, InViewErrorsPrecisionAndRecall) {
 }
 
 TEST(ImageWriter, ClassFoldersAsImageFolderReadsThem) {
-  fs::path d = scratch("writer");
+  fs::path d = kestrel::test::scratch_dir("writer");
   std::ofstream(d / "stale.png") << "old";
   Harness h("image_writer", {{"dir", d.string()}, {"mode", "classes"}, {"clear", true}});
   for (int i = 0; i < 3; ++i) {
@@ -349,7 +342,7 @@ TEST(ImageWriter, ClassFoldersAsImageFolderReadsThem) {
 }
 
 TEST(Jsonl, OneLinePerPacketOfAnyType) {
-  fs::path d = scratch("jsonl");
+  fs::path d = kestrel::test::scratch_dir("jsonl");
   {
     Harness h("jsonl", {{"file", (d / "log.jsonl").string()}});
     h.set_header({7, 123});

@@ -16,13 +16,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-fs::path scratch(const std::string& name) {
-  fs::path d = fs::temp_directory_path() / ("kestrel_sources_" + name);
-  fs::remove_all(d);
-  fs::create_directories(d);
-  return d;
-}
-
 cv::Point2f centre(const cv::Rect2f& b) { return {b.x + b.width / 2, b.y + b.height / 2}; }
 
 TEST(SyntheticFloor, RepeatsFromItsSeedAndEndsAfterCount) {
@@ -104,7 +97,7 @@ TEST(SyntheticFloor, PatchesModeLabelsCapsAndOthers) {
 }
 
 TEST(ImageFolder, ClassesFromFoldersAndCorruptFilesSkippedAndCounted) {
-  fs::path d = scratch("folder");
+  fs::path d = kestrel::test::scratch_dir("folder");
   fs::create_directories(d / "cap");
   fs::create_directories(d / "other");
   cv::imwrite((d / "cap" / "a.png").string(), cv::Mat(5, 5, CV_8UC3, cv::Scalar(1, 2, 3)));
@@ -139,7 +132,7 @@ TEST(ImageFolder, ClassesFromFoldersAndCorruptFilesSkippedAndCounted) {
 }
 
 TEST(Video, ReadsBackWhatVideoWriterWrote) {
-  fs::path d = scratch("video");
+  fs::path d = kestrel::test::scratch_dir("video");
   fs::path file = d / "clip.avi";
   {
     Harness w("video_writer", {{"file", file.string()}, {"fps", 30}});

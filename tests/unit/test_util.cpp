@@ -53,4 +53,11 @@ Command run_command(const std::string& command_line) {
   return c;
 }
 
+std::filesystem::path scratch_dir(const std::string& name) {
+  auto d = std::filesystem::temp_directory_path() / ("kestrel_test_" + name);
+  std::filesystem::remove_all(d);
+  std::filesystem::create_directories(d);
+  return d;
+}
+
 }  // namespace kestrel::test

@@ -3,6 +3,7 @@
 
 #include <gmock/gmock.h>
 
+#include <filesystem>
 #include <kestrel/graph.hpp>
 #include <kestrel/pipeline.hpp>
 #include <kestrel/registry.hpp>
@@ -44,5 +45,8 @@ struct Command {
   std::string out;
 };
 Command run_command(const std::string& command_line);
+
+/// An empty folder under the system's temporary folder, for one test's files.
+std::filesystem::path scratch_dir(const std::string& name);
 
 }  // namespace kestrel::test

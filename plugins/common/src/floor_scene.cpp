@@ -33,6 +33,25 @@ std::vector<cv::Point2d> ellipse_points(cv::Point2d c, double a, double b, doubl
   return pts;
 }
 
+// The corners of a w x h rectangle centred on the origin.
+std::vector<cv::Point2d> rectangle(double w, double h) {
+  std::vector<cv::Point2d> pts;
+  for (auto [sx, sy] : {std::pair{-1, -1}, {1, -1}, {1, 1}, {-1, 1}}) {
+    pts.emplace_back(sx * w / 2, sy * h / 2);
+  }
+  return pts;
+}
+
+// `pts` turned by `rot` about the origin and moved to `c`.
+std::vector<cv::Point2d> placed(cv::Point2d c, double rot, const std::vector<cv::Point2d>& pts) {
+  std::vector<cv::Point2d> out;
+  for (const auto& p : pts) {
+    out.emplace_back(c.x + p.x * std::cos(rot) - p.y * std::sin(rot),
+                     c.y + p.x * std::sin(rot) + p.y * std::cos(rot));
+  }
+  return out;
+}
+
 }  // namespace
 
 double floor_pixels_per_metre(double altitude_m, double hfov_deg, int width) {
@@ -96,21 +115,13 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
     switch (rng.below(5)) {
       case 0: {  // box or book
         double w = cap * rng.uniform(0.4, 1.5), h = cap * rng.uniform(0.3, 1.2);
-        for (auto [sx, sy] : {std::pair{-1, -1}, {1, -1}, {1, 1}, {-1, 1}}) {
-          double x = sx * w / 2, y = sy * h / 2;
-          poly.emplace_back(c.x + x * std::cos(rot) - y * std::sin(rot),
-                            c.y + x * std::sin(rot) + y * std::cos(rot));
-        }
+        poly = placed(c, rot, rectangle(w, h));
         radius = std::hypot(w, h) / 2;
         break;
       }
       case 1: {  // cable or stick
         double l = cap * rng.uniform(1.0, 2.5), w = cap * rng.uniform(0.06, 0.15);
-        for (auto [sx, sy] : {std::pair{-1, -1}, {1, -1}, {1, 1}, {-1, 1}}) {
-          double x = sx * l / 2, y = sy * w / 2;
-          poly.emplace_back(c.x + x * std::cos(rot) - y * std::sin(rot),
-                            c.y + x * std::sin(rot) + y * std::cos(rot));
-        }
+        poly = placed(c, rot, rectangle(l, w));
         radius = l / 2;
         break;
       }
@@ -131,12 +142,11 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
       }
       default: {  // L bracket
         double l = cap * rng.uniform(0.6, 1.2), w = cap * rng.uniform(0.15, 0.3);
-        std::pair<double, double> pts[] = {{0, 0}, {l, 0}, {l, w}, {w, w}, {w, l}, {0, l}};
-        for (auto [x0, y0] : pts) {
-          double x = x0 - l / 3, y = y0 - l / 3;
-          poly.emplace_back(c.x + x * std::cos(rot) - y * std::sin(rot),
-                            c.y + x * std::sin(rot) + y * std::cos(rot));
+        std::vector<cv::Point2d> pts;
+        for (auto [x0, y0] : {std::pair{0.0, 0.0}, {l, 0.0}, {l, w}, {w, w}, {w, l}, {0.0, l}}) {
+          pts.emplace_back(x0 - l / 3, y0 - l / 3);
         }
+        poly = placed(c, rot, pts);
         radius = l;
         break;
       }
