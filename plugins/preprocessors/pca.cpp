@@ -49,8 +49,16 @@ class Pca final : public kestrel::Node {
       x.col(i) = v;
     }
     Eigen::MatrixXf z = model_.project(x, k_);
-    kestrel::vision::FeatureSet out = *in;  // rois, labels and shapes stay
-    for (long i = 0; i < n; ++i) out.items[std::size_t(i)].values = z.col(i);
+    kestrel::vision::FeatureSet out;  // rois, labels and shapes stay; values are projected
+    out.frame_size = in->frame_size;
+    out.shapes = in->shapes;
+    out.items.resize(in->items.size());
+    for (long i = 0; i < n; ++i) {
+      auto& item = out.items[std::size_t(i)];
+      item.values = z.col(i);
+      item.roi = in->items[std::size_t(i)].roi;
+      item.label = in->items[std::size_t(i)].label;
+    }
     ctx.emit("features", std::move(out));
   }
 

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <fstream>
+#include <nlohmann/json.hpp>
 
 #include "test_util.hpp"
 
@@ -179,6 +180,30 @@ TEST(GraphLoad, DotShowsPortsAndBackEdges) {
   EXPECT_THAT(dot, HasSubstr("\"src\" -> \"x\" [label=\"value -> value (test.value)\"];"));
   EXPECT_THAT(dot, HasSubstr("\"x\" -> \"src\" [label=\"value -> feedback (test.value)\", "
                              "style=dashed, constraint=false];"));
+}
+
+}  // namespace
+
+namespace {
+
+// An input declared with Spec::input_any (jsonl's `in`) accepts every payload type, and the
+// packet keeps the producer's type name.
+TEST(GraphLoad, AnyTypeInputTakesEveryPayloadType) {
+  auto dir = kestrel::test::scratch_dir("any_type");
+  auto file = (dir / "log.jsonl").string();
+  auto p = kestrel::test::load(R"({"name": "any", "executor": {"kind": "sequential"}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 3}},
+    {"id": "log", "type": "jsonl", "inputs": {"in": "src.value"}, "params": {"file": ")" +
+                               file + R"("}},
+    {"id": "frames", "type": "jsonl", "inputs": {"in": "src.image"}}]})");
+  ASSERT_TRUE(p->run().ok);
+  std::ifstream in(file);
+  std::vector<nlohmann::json> lines;
+  for (std::string l; std::getline(in, l);) lines.push_back(nlohmann::json::parse(l));
+  ASSERT_EQ(lines.size(), 3u);
+  EXPECT_EQ(lines[2]["seq"], 2);
+  EXPECT_EQ(lines[2]["type"], "test.value");
+  EXPECT_TRUE(lines[2]["value"].is_null());  // a type jsonl does not know
 }
 
 }  // namespace
