@@ -40,7 +40,13 @@ function(kestrel_unit_test name)
   if(KESTREL_SANITIZE)
     target_compile_definitions(${name} PRIVATE KESTREL_SANITIZED)
   endif()
-  add_dependencies(${name} kestrel_testnodes kestrel_sources kestrel_preprocessors kestrel_classifiers kestrel_controllers kestrel_sinks wrong_abi duplicate_node not_a_plugin kestrel)
+  add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node not_a_plugin kestrel)
+  # The executor and accounting tests run on the test nodes alone, so the TSan build, which
+  # builds only them, skips the mission plugins.
+  if(NOT ARGV1 MATCHES "^(executor|accounting)$")
+    add_dependencies(${name} kestrel_sources kestrel_preprocessors kestrel_classifiers
+      kestrel_controllers kestrel_sinks)
+  endif()
   # CPU-share checks need the machine to themselves: a test beside them would take its cores.
   set(serial FALSE)
   if(ARGV1 STREQUAL "accounting")
@@ -83,6 +89,11 @@ foreach(graph ${KESTREL_SHIPPED_GRAPHS})
   add_test(NAME Graphs.${name} COMMAND kestrel run ${graph} --log-level warn)
   set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)
 endforeach()
+# Under sanitizers the training graph is left to CapMission.RetrainingFromTheGraphs..., which
+# runs the same training (Debug Eigen makes each run minutes long).
+if(KESTREL_SANITIZE)
+  set_tests_properties(Graphs.train_cap_glvq PROPERTIES DISABLED TRUE)
+endif()
 # The data-set graph writes data/cap, which the training and evaluation graphs read.
 set_tests_properties(Graphs.make_cap_dataset PROPERTIES FIXTURES_SETUP cap_dataset)
 set_tests_properties(Graphs.train_cap_glvq Graphs.eval_cap_glvq PROPERTIES FIXTURES_REQUIRED cap_dataset)

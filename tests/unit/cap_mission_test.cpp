@@ -45,8 +45,10 @@ TEST(CapMission, RetrainingFromTheGraphsGivesTheShippedModel) {
   };
   auto m = train(d / "model.json");
   EXPECT_EQ(m["samples"], 2000);
+#ifndef KESTREL_SANITIZED  // minutes under ASan; vision_test checks the same on small data
   train(d / "again.json");
   EXPECT_EQ(bytes(d / "model.json"), bytes(d / "again.json")) << "same data and seed, other bytes";
+#endif
 
   auto fresh = kv::GlvqModel::load(d / "model.json");
   auto shipped = kv::GlvqModel::load(kGraphs / "models" / "cap_glvq.json");
