@@ -237,21 +237,31 @@ SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& l
     return SetState::kReady;
   }
   for (;;) {
+    // Stage what every input has, not only up to the first empty one: a waiting worker wakes
+    // when any unstaged input has a packet, so each wake-up must take it, or the worker would
+    // spin while a later input's packet waits for an earlier input's.
+    bool missing = false;
     for (std::size_t i : n.match_inputs) {
       if (staged[i]) continue;
       auto e = static_cast<std::size_t>(n.input_edge[i]);
-      if (!q.pop(e, staged[i])) {
-        if (!q.finished(e)) return SetState::kWaiting;
-        for (std::size_t j : n.match_inputs) {
-          if (staged[j]) {
-            staged[j] = Packet{};
-            ++n.stats.inputs[j].dropped;
-          }
-        }
-        return SetState::kExhausted;
+      if (q.pop(e, staged[i])) {
+        ++n.stats.inputs[i].received;
+        continue;
       }
-      ++n.stats.inputs[i].received;
+      if (!q.finished(e)) {
+        missing = true;
+        continue;
+      }
+      // An input that will never deliver again: no set can be formed any more.
+      for (std::size_t j : n.match_inputs) {
+        if (staged[j]) {
+          staged[j] = Packet{};
+          ++n.stats.inputs[j].dropped;
+        }
+      }
+      return SetState::kExhausted;
     }
+    if (missing) return SetState::kWaiting;
     std::uint64_t newest = 0;
     for (std::size_t i : n.match_inputs) newest = std::max(newest, staged[i].header.seq);
     bool dropped = false;

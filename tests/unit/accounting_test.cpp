@@ -103,6 +103,19 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
   }
 }
 
+TEST_P(Accounting, ATwoInputNodeWaitingForItsSlowInputSleeps) {
+  // `sum` gets b at once and a 10 ms later, every 20 ms: waiting for a costs no CPU (a worker
+  // that spun whenever any input held a packet burned half a core here).
+  auto r = run(R"({"executor": {"max_fps": 50}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 25, "width": 4, "height": 4}},
+    {"id": "late", "type": "test_scale", "inputs": {"value": "src.value"}, "params": {"delay_us": 10000}},
+    {"id": "sum", "type": "test_add", "inputs": {"a": "late.value", "b": "src.value"}}]})");
+  const auto* s = r.find("sum");
+  EXPECT_EQ(s->calls, 25u);
+  if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
+  EXPECT_LT(s->cpu_share, 0.05);
+}
+
 TEST_P(Accounting, DropsUnderLatestPolicyAreExact) {
   auto r = run(R"({"executor": {"max_fps": 1000}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 200, "width": 4, "height": 4}},

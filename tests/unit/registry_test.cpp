@@ -89,7 +89,8 @@ TEST(Registry, NodesKeepTheirLibraryLoaded) {
   using Access = kestrel::detail::ContextAccess;
   kestrel::Spec spec = kestrel::test::registry()->find("test_scale")->spec;
   node->configure(
-      kestrel::Params("x", {{"factor", 3.0}, {"offset", 1}, {"mode", "round"}, {"negate", false}}));
+      kestrel::Params("x", {{"factor", 3.0}, {"offset", 1}, {"mode", "round"}, {"negate", false},
+                            {"delay_us", 0}}));
   kestrel::Context ctx("x", spec);
   Access::input(ctx, 0) =
       kestrel::Packet{{0, 0},

@@ -1,3 +1,6 @@
+#include <chrono>
+#include <thread>
+
 #include "test_value.hpp"
 
 namespace {
@@ -6,7 +9,7 @@ class TestScale final : public kestrel::Node {
  public:
   static void describe(kestrel::Spec& s) {
     s.doc(
-        "Test scaler: value = round(value * factor) + offset.\n"
+        "Test scaler: value = round(value * factor) + offset, after sleeping delay_us.\n"
         "  {\"id\": \"x2\", \"type\": \"test_scale\", \"inputs\": {\"value\": \"src.value\"},\n"
         "   \"params\": {\"factor\": 2}}");
     s.input<kestrel_test::Value>("value");
@@ -15,16 +18,19 @@ class TestScale final : public kestrel::Node {
     s.param<int>("offset", 0, "added after scaling").range(-1000000, 1000000);
     s.param("mode", "round", "how the product becomes an integer").choices({"round", "floor"});
     s.param<bool>("negate", false, "negate the result");
+    s.param<int>("delay_us", 0, "sleep before emitting (a slow branch)").range(0, 10000000);
   }
   void configure(const kestrel::Params& p) override {
     factor_ = p.get<double>("factor");
     offset_ = p.get<int>("offset");
     floor_ = p.get<std::string>("mode") == "floor";
     negate_ = p.get<bool>("negate");
+    delay_ = std::chrono::microseconds(p.get<int>("delay_us"));
   }
   void process(kestrel::Context& ctx) override {
     double x = double(ctx.input<kestrel_test::Value>("value")->v) * factor_;
     auto v = static_cast<std::int64_t>(floor_ ? std::floor(x) : std::round(x)) + offset_;
+    if (delay_.count()) std::this_thread::sleep_for(delay_);
     ctx.emit("value", kestrel_test::Value{negate_ ? -v : v});
   }
 
@@ -32,6 +38,7 @@ class TestScale final : public kestrel::Node {
   double factor_ = 1;
   int offset_ = 0;
   bool floor_ = false, negate_ = false;
+  std::chrono::microseconds delay_{0};
 };
 
 }  // namespace
