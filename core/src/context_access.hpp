@@ -18,8 +18,11 @@ struct ContextAccess {
     std::lock_guard lock(c.metrics_mu_);
     return {c.metrics_.begin(), c.metrics_.end()};
   }
+  // A slot whose payload was forwarded is empty already.
   static void clear_inputs(Context& c) {
-    for (auto& s : c.inputs_) s.packet = Packet{};
+    for (auto& s : c.inputs_) {
+      if (s.packet.payload) s.packet = Packet{};
+    }
   }
 };
 

@@ -91,7 +91,7 @@ Monitor::Snapshot Monitor::take() {
   read_cores(s.core_busy, s.core_total);
   for (auto& t : g_.threads) s.thread_cpu.push_back(t.cpu_ns());
   for (auto& n : g_.nodes) {
-    s.run_ns.push_back(n.stats.run_ns);
+    s.run_ns.push_back(n.stats.run_ns());
     s.calls.push_back(n.stats.calls);
     s.alloc_count.push_back(mem::read(n.mem_tag).alloc_count);
     s.latency.push_back(n.stats.latency_ns);

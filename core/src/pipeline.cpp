@@ -172,6 +172,7 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
                         "' is sync latest, so nothing would trigger it; match at least one"});
     }
   }
+  for (auto& n : g.nodes) detail::cache_single_input(n);
   g.order = topological_order(im.decl);
   return p;
 }
@@ -206,11 +207,11 @@ std::string Pipeline::prometheus() const {
   if (im.threads_ready.load(std::memory_order_acquire)) {
     for (auto& t : g.threads) {
       double run = 0;
-      for (std::size_t i : t.nodes) run += double(g.nodes[i].stats.run_ns);
+      for (std::size_t i : t.nodes) run += double(g.nodes[i].stats.run_ns());
       double c = double(t.cpu_ns());
       for (std::size_t i : t.nodes) {
         cpu[i] = t.nodes.size() == 1 ? c
-                 : run > 0           ? c * double(g.nodes[i].stats.run_ns) / run
+                 : run > 0           ? c * double(g.nodes[i].stats.run_ns()) / run
                                      : 0.0;
       }
     }
@@ -248,7 +249,7 @@ std::string Pipeline::prometheus() const {
     out += "kestrel_node_cpu_seconds_total{" + node_labels(n) + "} " + fmt_num(cpu[idx++] / 1e9) +
            "\n";
   each("kestrel_node_run_seconds_total", "counter", "wall time inside process",
-       [](auto& n) { return double(n.stats.run_ns) / 1e9; });
+       [](auto& n) { return double(n.stats.run_ns()) / 1e9; });
   each("kestrel_node_live_bytes", "gauge", "bytes allocated by the node and not yet freed",
        [](auto& n) { return double(detail::mem::read(n.mem_tag).live_bytes); });
   each("kestrel_node_peak_live_bytes", "gauge", "most live bytes at once",
@@ -367,7 +368,7 @@ RunResult Pipeline::run(const RunOptions& options) {
     }
     s.wall_ns = n.stats.wall_ns;
     s.latency_ns = n.stats.latency_ns;
-    s.run_s = double(n.stats.run_ns) / 1e9;
+    s.run_s = double(n.stats.run_ns()) / 1e9;
     s.wait_s = double(n.stats.wait_ns) / 1e9;
     s.blocked_s = double(n.stats.blocked_ns) / 1e9;
     s.cpu_s = monitor.node_cpu_ns[i] / 1e9;

@@ -271,7 +271,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       ++n.stats.calls;
       std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
+      account_call(g, n, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
       if (ok) deliver(n, control, emit);
       if (n.ctx->end_of_stream_requested()) break;
@@ -313,7 +313,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       ++n.stats.calls;
       std::uint64_t t0 = CycleClock::now();
       bool ok = call_process(n, control);
-      account_call(g, idx, g.threads[idx], steady, t0, CycleClock::now());
+      account_call(g, n, idx, g.threads[idx], steady, t0, CycleClock::now());
       ContextAccess::clear_inputs(*n.ctx);
       if (ok)
         deliver(n, control, emit);

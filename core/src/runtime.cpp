@@ -82,22 +82,23 @@ std::int64_t ThreadSlot::cpu_ns() {
   return last_cpu_ns - start_cpu_ns;
 }
 
-bool call_process(RtNode& n, RunControl& control) {
-  mem::TagScope tag(n.mem_tag);
-  try {
-    n.node->process(*n.ctx);
-    return true;
-  } catch (const std::exception& e) {
-    ++n.stats.errors;
-    ContextAccess::emitted(*n.ctx).clear();
-    std::string msg = "node '" + n.id + "' (type '" + n.type + "') failed in process at seq " +
-                      std::to_string(n.ctx->header().seq) + ": " + e.what();
-    if (n.on_error == OnError::kSkip) {
-      if (n.stats.errors <= 3) spdlog::warn("{} (on_error: skip, input set dropped)", msg);
-    } else {
-      control.fail(msg);
-    }
-    return false;
+void cache_single_input(RtNode& n) {
+  n.single.reset();
+  if (n.match_inputs.size() != 1 || !n.latest_inputs.empty()) return;
+  std::size_t port = n.match_inputs.front();
+  n.single = RtNode::SingleInput{port, static_cast<std::size_t>(n.input_edge[port]),
+                                 &ContextAccess::input(*n.ctx, port), &n.stats.inputs[port]};
+}
+
+void process_failed(RtNode& n, RunControl& control, const std::exception& e) {
+  ++n.stats.errors;
+  ContextAccess::emitted(*n.ctx).clear();
+  std::string msg = "node '" + n.id + "' (type '" + n.type + "') failed in process at seq " +
+                    std::to_string(n.ctx->header().seq) + ": " + e.what();
+  if (n.on_error == OnError::kSkip) {
+    if (n.stats.errors <= 3) spdlog::warn("{} (on_error: skip, input set dropped)", msg);
+  } else {
+    control.fail(msg);
   }
 }
 

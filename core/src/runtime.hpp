@@ -9,6 +9,7 @@
 #include <deque>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -20,6 +21,7 @@
 #include "kestrel/pipeline.hpp"
 #include "kestrel/registry.hpp"
 #include "kestrel/stats.hpp"
+#include "memory.hpp"
 
 namespace kestrel::detail {
 
@@ -55,9 +57,11 @@ struct LiveInput {
 /// What the executors count while a run goes on; NodeStats is made from it at the end.
 struct LiveStats {
   Counter calls, packets_out, errors;
-  Counter run_ns, wait_ns, blocked_ns;
+  Counter wait_ns, blocked_ns;
   std::deque<LiveInput> inputs;
   Histogram wall_ns, latency_ns;
+  /// Time spent in process calls: the sum of the wall times, not a counter of its own.
+  std::uint64_t run_ns() const { return wall_ns.sum(); }
 };
 
 /// Steady-clock nanoseconds from cycle-counter reads, re-anchored every 10 ms so that the
@@ -129,6 +133,14 @@ struct RtNode {
   std::vector<std::size_t> latest_inputs;           // wired ports read as their newest value
   std::vector<std::vector<std::size_t>> out_edges;  // per output port
   std::vector<std::vector<TapFn>> taps;             // per output port
+  /// The common case, resolved once wiring is done (see cache_single_input): one matched
+  /// input and no latest ones. Its port, edge, context slot and counters.
+  struct SingleInput {
+    std::size_t port = 0, edge = 0;
+    Packet* slot = nullptr;
+    LiveInput* stats = nullptr;
+  };
+  std::optional<SingleInput> single;
   bool source = false;
   double max_fps = 0;
   OnError on_error = OnError::kStop;
@@ -136,6 +148,9 @@ struct RtNode {
   std::uint32_t mem_tag = 0;
   LiveStats stats;
 };
+
+/// Fills RtNode::single where the node has exactly one matched input and no latest ones.
+void cache_single_input(RtNode& n);
 
 struct RtGraph {
   std::deque<RtNode> nodes;
@@ -179,16 +194,28 @@ struct SourceClock {
   std::int64_t take_due(std::int64_t now);
 };
 
+/// Reports what a failed process call threw (node id, type, seq) and honours on_error.
+void process_failed(RtNode& n, RunControl& control, const std::exception& e);
+
 /// Calls process, catching what it throws, with allocations debited to the node; false
-/// when the call failed.
-bool call_process(RtNode& n, RunControl& control);
+/// when the call failed. Inline: it runs on every hop.
+inline bool call_process(RtNode& n, RunControl& control) {
+  mem::TagScope tag(n.mem_tag);
+  try {
+    n.node->process(*n.ctx);
+    return true;
+  } catch (const std::exception& e) {
+    process_failed(n, control, e);
+    return false;
+  }
+}
 
 /// Calls the taps of output `port` of `n`; a tap that throws stops the run, naming it.
 void call_taps(RtNode& n, std::size_t port, const Packet& packet, RunControl& control);
 
 /// Hands what the node emitted to its taps and to `push(edge, packet)`.
 template <class Push>
-void deliver(RtNode& n, RunControl& control, Push&& push) {
+[[gnu::always_inline]] inline void deliver(RtNode& n, RunControl& control, Push&& push) {
   auto& emitted = ContextAccess::emitted(*n.ctx);
   for (auto& [port, packet] : emitted) {
     ++n.stats.packets_out;
@@ -204,18 +231,17 @@ void deliver(RtNode& n, RunControl& control, Push&& push) {
   emitted.clear();
 }
 
-/// What both executors record after a process call of node `index` that started at cycle
-/// `t0` and ended at `t1`: wall time always; with accounting the run time, latency from the
-/// capture time of the header it processed, and the trace event. No clock is read here.
-[[gnu::always_inline]] inline void account_call(RtGraph& g, std::size_t index, ThreadSlot& thread,
-                                                SteadyFromCycles& steady, std::uint64_t t0,
-                                                std::uint64_t t1) {
-  RtNode& n = g.nodes[index];
+/// What both executors record after a process call of node `n` (index `index`) that started
+/// at cycle `t0` and ended at `t1`: wall time (and with it run time) always; with accounting
+/// the latency from the capture time of the header it processed, and the trace event. No clock is
+/// read here.
+[[gnu::always_inline]] inline void account_call(const RtGraph& g, RtNode& n, std::size_t index,
+                                                ThreadSlot& thread, SteadyFromCycles& steady,
+                                                std::uint64_t t0, std::uint64_t t1) {
   std::uint64_t dt = CycleClock::to_ns(t1 - t0);
   n.stats.wall_ns.record(dt);
   if (!g.accounting) return;
   std::int64_t end = steady.at(t1);
-  n.stats.run_ns += dt;
   n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
   thread.trace(g.trace, static_cast<std::uint32_t>(index), end - std::int64_t(dt), dt);
 }
@@ -227,13 +253,12 @@ enum class SetState { kReady, kWaiting, kExhausted };
 /// their newest value. `q` provides pop(edge, Packet&) and finished(edge).
 template <class Queues>
 SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& latest, Queues& q) {
-  if (n.match_inputs.size() == 1 && n.latest_inputs.empty()) {  // the common case, direct
-    std::size_t i = n.match_inputs.front();
-    auto e = static_cast<std::size_t>(n.input_edge[i]);
-    Packet& slot = ContextAccess::input(*n.ctx, i);
-    if (!q.pop(e, slot)) return q.finished(e) ? SetState::kExhausted : SetState::kWaiting;
-    ++n.stats.inputs[i].received;
-    ContextAccess::begin(*n.ctx, slot.header);
+  if (n.single) {  // the common case, direct
+    const RtNode::SingleInput& in = *n.single;
+    if (!q.pop(in.edge, *in.slot))
+      return q.finished(in.edge) ? SetState::kExhausted : SetState::kWaiting;
+    ++in.stats->received;
+    ContextAccess::begin(*n.ctx, in.slot->header);
     return SetState::kReady;
   }
   for (;;) {

@@ -8,7 +8,6 @@ Histogram& Histogram::operator=(const Histogram& o) {
   if (this == &o) return *this;
   for (int i = 0; i < kBuckets; ++i)
     counts_[i].store(o.counts_[i].load(std::memory_order_relaxed), std::memory_order_relaxed);
-  count_.store(o.count_.load(std::memory_order_relaxed), std::memory_order_relaxed);
   sum_.store(o.sum_.load(std::memory_order_relaxed), std::memory_order_relaxed);
   max_.store(o.max_.load(std::memory_order_relaxed), std::memory_order_relaxed);
   return *this;
@@ -23,13 +22,18 @@ Histogram Histogram::since(const Histogram& earlier) const {
     d.counts_[i].store(n, std::memory_order_relaxed);
     if (n) top = i;
   }
-  d.count_.store(count() - earlier.count(), std::memory_order_relaxed);
   d.sum_.store(sum_.load(std::memory_order_relaxed) - earlier.sum_.load(std::memory_order_relaxed),
                std::memory_order_relaxed);
   // The interval's maximum is not kept; the top bucket's upper edge bounds it.
   std::uint64_t bound = top + 1 < kBuckets ? std::uint64_t(lower_bound(int(top) + 1)) : max();
   d.max_.store(d.count() ? std::min(bound, max()) : 0, std::memory_order_relaxed);
   return d;
+}
+
+std::uint64_t Histogram::count() const {
+  std::uint64_t n = 0;
+  for (const auto& c : counts_) n += c.load(std::memory_order_relaxed);
+  return n;
 }
 
 double Histogram::lower_bound(int i) {

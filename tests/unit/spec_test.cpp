@@ -116,4 +116,48 @@ TEST(Context, PortsAreCheckedByNameAndType) {
   EXPECT_EQ(out[1].second.as<kestrel::Image>(), nullptr);
 }
 
+// Port names are compared eight and four bytes at a time: every length from 1 to 17, and a
+// name that differs from a port in any single byte, must still be told apart.
+TEST(Context, PortNamesOfEveryLengthAreFoundExactly) {
+  const std::string all = "abcdefghijklmnopq";
+  kestrel::Spec spec;
+  spec.doc("ports");
+  for (std::size_t n = 1; n <= all.size(); ++n) spec.input<kestrel::Image>(all.substr(0, n));
+  kestrel::Context ctx("ports", spec);
+  using Access = kestrel::detail::ContextAccess;
+  auto img = std::make_shared<const kestrel::Image>();
+  for (std::size_t n = 1; n <= all.size(); ++n) {
+    std::string name = all.substr(0, n);
+    Access::input(ctx, n - 1) = kestrel::Packet{{n, 0}, img, kestrel::intern_type_name("image")};
+    EXPECT_EQ(ctx.packet(name).header.seq, n) << name;  // found at its own index
+    for (std::size_t i = 0; i < n; ++i) {
+      std::string near = name;
+      near[i] = 'X';
+      try {
+        ctx.has(near);
+        FAIL() << near << " matched a port";
+      } catch (const kestrel::Error& e) {
+        EXPECT_EQ(std::string(e.what()), "node 'ports': no input port '" + near + "'");
+      }
+    }
+  }
+}
+
+// The type check remembers the address of a type name it has matched; another type, asked for
+// after that, is still refused.
+TEST(Context, TypeChecksStayExactAfterTheFirstMatch) {
+  auto spec = sample_spec();
+  kestrel::Context ctx("slice", spec);
+  using Access = kestrel::detail::ContextAccess;
+  Access::input(ctx, 0) = kestrel::Packet{
+      {1, 0}, std::make_shared<const kestrel::Image>(), kestrel::intern_type_name("image")};
+  for (int round = 0; round < 2; ++round) {
+    EXPECT_NE(ctx.input<kestrel::Image>("image"), nullptr);
+    EXPECT_THROW(ctx.input<kestrel::Rois>("image"), kestrel::Error);
+    ctx.emit("rois", kestrel::Rois{});
+    EXPECT_THROW(ctx.emit("rois", kestrel::Image{}), kestrel::Error);
+  }
+  EXPECT_EQ(Access::emitted(ctx).size(), 2u);
+}
+
 }  // namespace

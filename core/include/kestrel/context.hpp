@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstdint>
+#include <cstring>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -36,7 +37,7 @@ class KESTREL_API Context {
   template <class T>
   std::shared_ptr<const T> input(std::string_view port) const {
     const InputSlot& s = inputs_[find_input(port)];
-    if (!same(s.type, type_name<T>())) {
+    if (!same_type(s.type, s.type_seen, type_name<T>())) {
       if (!same(s.type, kAnyType)) fail_port("input", port, type_name<T>());
       return s.packet.template as<T>();
     }
@@ -90,38 +91,68 @@ class KESTREL_API Context {
     std::string name;
     std::string_view type;  // interned: outlives every packet
     Packet packet;
+    mutable const char* type_seen = nullptr;  // see same_type
   };
   struct OutputSlot {
     std::string name;
     std::string_view type;
     bool connected = false;
+    mutable const char* type_seen = nullptr;
   };
 
-  // Port names are short and usually string literals; types are interned. A plain loop
-  // beats a call to memcmp at these lengths, and this runs on every call of every node.
+  // Port names are short and usually string literals, types are interned, and this runs on
+  // every call of every node: compare eight, then four bytes at a time, not byte by byte nor
+  // through a call to memcmp.
   static bool same(std::string_view a, std::string_view b) {
-    if (a.size() != b.size()) return false;
-    if (a.data() == b.data()) return true;
-    for (std::size_t i = 0; i < a.size(); ++i) {
-      if (a[i] != b[i]) return false;
+    std::size_t n = a.size();
+    if (n != b.size()) return false;
+    const char *p = a.data(), *q = b.data();
+    if (p == q) return true;
+    for (; n >= 8; n -= 8, p += 8, q += 8) {
+      if (load<std::uint64_t>(p) != load<std::uint64_t>(q)) return false;
+    }
+    if (n >= 4) {  // the first and the last four, overlapping
+      return load<std::uint32_t>(p) == load<std::uint32_t>(q) &&
+             load<std::uint32_t>(p + n - 4) == load<std::uint32_t>(q + n - 4);
+    }
+    for (; n > 0; --n, ++p, ++q) {
+      if (*p != *q) return false;
     }
     return true;
   }
+  template <class U>
+  static U load(const char* p) {
+    U v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+  }
+  // Type names come from TypeTraits (static storage in a library that outlives the node) or
+  // are interned, so a pointer once found equal in content stays so: after the first call a
+  // node's type check is one pointer compare, not a string compare. Port names may be
+  // temporaries and are always compared in full.
+  static bool same_type(std::string_view slot, const char*& seen, std::string_view t) {
+    if (t.data() == seen || t.data() == slot.data()) return t.size() == slot.size();
+    if (!same(slot, t)) return false;
+    seen = t.data();
+    return true;
+  }
+  // By pointer, not by index: vector::size() divides by the slot's size.
   std::size_t find_input(std::string_view port) const {
-    for (std::size_t i = 0; i < inputs_.size(); ++i) {
-      if (same(inputs_[i].name, port)) return i;
+    for (const InputSlot* s = inputs_.data(); s != inputs_.data() + inputs_.size(); ++s) {
+      if (same(s->name, port)) return static_cast<std::size_t>(s - inputs_.data());
     }
     fail_port("input", port, {});
   }
   std::size_t find_output(std::string_view port) const {
-    for (std::size_t i = 0; i < outputs_.size(); ++i) {
-      if (same(outputs_[i].name, port)) return i;
+    for (const OutputSlot* s = outputs_.data(); s != outputs_.data() + outputs_.size(); ++s) {
+      if (same(s->name, port)) return static_cast<std::size_t>(s - outputs_.data());
     }
     fail_port("output", port, {});
   }
   std::size_t output_index(std::string_view port, std::string_view type) const {
     std::size_t i = find_output(port);
-    if (!same(outputs_[i].type, type)) fail_port("output", port, type);
+    const OutputSlot& o = outputs_[i];
+    if (!same_type(o.type, o.type_seen, type)) fail_port("output", port, type);
     return i;
   }
   void emit_payload(std::size_t port, std::shared_ptr<const void> payload) {

@@ -45,7 +45,8 @@ inline constexpr std::string_view kAnyType = "any";
 KESTREL_API std::string_view intern_type_name(std::string_view name);
 
 /// One payload in flight. Fan-out shares the pointer; nothing is copied unless a node
-/// copies. `type` is the payload's registered name.
+/// copies. `type` is the payload's registered name, in static storage: a TypeTraits name or
+/// one returned by intern_type_name (Context compares such names by address once seen).
 struct Packet {
   PacketHeader header;
   std::shared_ptr<const void> payload;

@@ -28,13 +28,15 @@ class KESTREL_API Histogram {
 
   void record(std::uint64_t v) {
     bump(counts_[index(v)], 1);
-    bump(count_, 1);
     bump(sum_, v);
     if (v > max_.load(std::memory_order_relaxed)) max_.store(v, std::memory_order_relaxed);
   }
   /// The samples recorded since `earlier` (a copy of this histogram taken before).
   Histogram since(const Histogram& earlier) const;
-  std::uint64_t count() const { return count_.load(std::memory_order_relaxed); }
+  /// The number of samples: a sum over the buckets, so that record() keeps one counter less.
+  std::uint64_t count() const;
+  /// The sum of the samples.
+  std::uint64_t sum() const { return sum_.load(std::memory_order_relaxed); }
   std::uint64_t max() const { return max_.load(std::memory_order_relaxed); }
   double mean() const {
     return count() ? double(sum_.load(std::memory_order_relaxed)) / double(count()) : 0.0;
@@ -54,8 +56,8 @@ class KESTREL_API Histogram {
   }
   static double lower_bound(int i);
 
+  std::atomic<std::uint64_t> sum_{0}, max_{0};
   std::array<std::atomic<std::uint64_t>, kBuckets> counts_{};
-  std::atomic<std::uint64_t> count_{0}, sum_{0}, max_{0};
 };
 
 /// What an executor counted for one input port.
