@@ -73,8 +73,12 @@ for k in 1 10; do
   read -r lp50 lp99 < <("$bench" --executor pipelined --k $k --frames 3000 --latency |
     sed -E 's/.*p50_ns_per_hop=([0-9]+) p99_ns_per_hop=([0-9]+).*/\1 \2/')
   read -r gp50 gp99 < <(gst_latency $k)
-  printf '%-34s %12s %12s\n' "kestrel pipelined K=$k" "$lp50" "$lp99" "gstreamer queue K=$k" "$gp50" "$gp99"
-  t[lp50,$k]=$lp50; t[lp99,$k]=$lp99; t[gp50,$k]=$gp50
+  # The same chain with every thread on one core: a handoff then never wakes an idle core.
+  read -r cp50 cp99 < <(taskset -c 0 "$bench" --executor pipelined --k $k --frames 3000 --latency |
+    sed -E 's/.*p50_ns_per_hop=([0-9]+) p99_ns_per_hop=([0-9]+).*/\1 \2/')
+  printf '%-34s %12s %12s\n' "kestrel pipelined K=$k" "$lp50" "$lp99" \
+    "kestrel pipelined K=$k, one core" "$cp50" "$cp99" "gstreamer queue K=$k" "$gp50" "$gp99"
+  t[lp50,$k]=$lp50; t[lp99,$k]=$lp99; t[gp50,$k]=$gp50; t[cp50,$k]=$cp50; t[cp99,$k]=$cp99
 done
 
 ratio() { awk -v a="$1" -v b="$2" 'BEGIN {printf "%.2f", a / b}'; }
@@ -85,4 +89,5 @@ echo "  pipelined throughput vs gst queue, >= 3x:         $(ratio "${t[gq,1]}" "
 echo "                                                    $(ratio "${t[gq,1]}" "${t[pipe16,1]}")x / $(ratio "${t[gq,10]}" "${t[pipe16,10]}")x (queue 16, the default)"
 echo "  pipelined p50 latency / gst queue p50, <= 0.5:    $(ratio "${t[lp50,1]}" "${t[gp50,1]}") / $(ratio "${t[lp50,10]}" "${t[gp50,10]}")"
 echo "  pipelined p99 / p50, <= 5:                        $(ratio "${t[lp99,1]}" "${t[lp50,1]}") / $(ratio "${t[lp99,10]}" "${t[lp50,10]}")"
+echo "                                                    $(ratio "${t[cp99,1]}" "${t[cp50,1]}") / $(ratio "${t[cp99,10]}" "${t[cp50,10]}") (one core: taskset -c 0)"
 echo "  sequential vs gst identity chain:                 $(ratio "${t[seq,1]}" "${t[gid,1]}")x / $(ratio "${t[seq,10]}" "${t[gid,10]}")x"

@@ -27,9 +27,10 @@ class TestCounter final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto seq = static_cast<std::int64_t>(ctx.header().seq);
     if (count_ > 0 && seq >= count_) return ctx.end_of_stream();
-    auto fb = ctx.input<kestrel_test::Value>("feedback");
     ctx.emit("image", frame_);
-    if (ctx.connected("value")) ctx.emit("value", kestrel_test::Value{seq + (fb ? fb->v : 0)});
+    if (!ctx.connected("value")) return;  // the feedback only changes the value
+    auto fb = ctx.input<kestrel_test::Value>("feedback");
+    ctx.emit("value", kestrel_test::Value{seq + (fb ? fb->v : 0)});
   }
 
  private:
