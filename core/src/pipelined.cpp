@@ -81,9 +81,13 @@ class Doorbell {
 
 // Bounded SPSC ring. `block`: the producer waits for space. `latest`: a full queue drops its
 // oldest packet; since that moves the consumer's index, both sides take a small lock then.
+// Each side keeps the last index it read of the other's and reads the shared one again only
+// when its copy says full (producer) or empty (consumer): the index cache lines then move
+// between cores once per batch, not on every packet.
 class EdgeQueue {
  public:
-  EdgeQueue(std::size_t capacity, Policy policy) : cap_(capacity), policy_(policy) {
+  EdgeQueue(std::size_t capacity, Policy policy, Counter& depth)
+      : cap_(capacity), policy_(policy), depth_(depth) {
     std::size_t n = 1;
     while (n < capacity) n <<= 1;
     slots_.resize(n);
@@ -102,36 +106,38 @@ class EdgeQueue {
       std::uint64_t t = tail_.load(std::memory_order_relaxed);
       std::uint64_t h = head_.load(std::memory_order_relaxed);
       if (t - h >= cap_) {
-        slots_[h & mask_] = Packet{};
-        head_.store(h + 1, std::memory_order_seq_cst);
+        slots_[h & mask_].p = Packet{};
+        head_.store(++h, std::memory_order_seq_cst);
         overwritten_.fetch_add(1, std::memory_order_relaxed);
       }
-      slots_[t & mask_] = std::move(p);
+      slots_[t & mask_].p = std::move(p);
       tail_.store(t + 1, std::memory_order_seq_cst);
-      note_depth(t + 1 - head_.load(std::memory_order_relaxed));
+      note_depth(t + 1 - h);
       return true;
     }
     std::uint64_t t = tail_.load(std::memory_order_relaxed);
-    std::uint64_t h = head_.load(std::memory_order_acquire);
-    if (t - h >= cap_) return false;
-    slots_[t & mask_] = std::move(p);
+    if (t - head_seen_ >= cap_) {
+      head_seen_ = head_.load(std::memory_order_acquire);
+      if (t - head_seen_ >= cap_) {
+        depth_ = cap_;  // the consumer publishes depth as it pops; a stalled one cannot
+        return false;
+      }
+    }
+    slots_[t & mask_].p = std::move(p);
     tail_.store(t + 1, std::memory_order_seq_cst);
-    note_depth(t + 1 - h);
     return true;
   }
-  // Consumer side.
-  bool try_pop(Packet& out) {
+  // Consumer side. `left` is what the consumer knows is still queued after this packet (at
+  // least that many are).
+  bool try_pop(Packet& out, std::uint64_t& left) {
     if (policy_ == Policy::kLatest) {
       std::lock_guard lock(mu_);
-      return pop_unlocked(out);
+      return pop_unlocked(out, left);
     }
-    return pop_unlocked(out);
+    return pop_unlocked(out, left);
   }
   bool empty() const {
     return head_.load(std::memory_order_seq_cst) == tail_.load(std::memory_order_seq_cst);
-  }
-  std::uint64_t size() const {
-    return tail_.load(std::memory_order_seq_cst) - head_.load(std::memory_order_seq_cst);
   }
   std::size_t capacity() const { return cap_; }
   bool full() const {
@@ -151,23 +157,38 @@ class EdgeQueue {
   Doorbell* consumer = nullptr;
 
  private:
-  bool pop_unlocked(Packet& out) {
+  bool pop_unlocked(Packet& out, std::uint64_t& left) {
     std::uint64_t h = head_.load(std::memory_order_relaxed);
-    if (h == tail_.load(std::memory_order_acquire)) return false;
-    out = std::move(slots_[h & mask_]);
+    if (h >= tail_seen_) {
+      // The depth is exact here, and this is where it peaks: the consumer comes back to
+      // what piled up while it was busy.
+      tail_seen_ = tail_.load(std::memory_order_acquire);
+      note_depth(tail_seen_ - h);
+      if (h == tail_seen_) return false;
+    }
+    out = std::move(slots_[h & mask_].p);
     head_.store(h + 1, std::memory_order_seq_cst);
+    left = tail_seen_ - (h + 1);
     return true;
   }
+  // The consumer's (under `latest`, either side's under the lock).
   void note_depth(std::uint64_t d) {
-    if (d > max_depth_) max_depth_ = d;  // producer-only field
+    depth_ = d;
+    if (d > max_depth_) max_depth_ = d;
   }
 
-  std::vector<Packet> slots_;
+  // One cache line per slot: a packet handed between cores moves one line, not two.
+  struct alignas(64) Slot {
+    Packet p;
+  };
+  std::vector<Slot> slots_;
   std::size_t mask_ = 0, cap_;
   Policy policy_;
+  Counter& depth_;  // the consuming input's gauge
   alignas(64) std::atomic<std::uint64_t> head_{0};
   alignas(64) std::atomic<std::uint64_t> tail_{0};
-  std::uint64_t max_depth_ = 0, discarded_ = 0;  // producer-only
+  alignas(64) std::uint64_t head_seen_ = 0, discarded_ = 0;  // producer-only
+  alignas(64) std::uint64_t tail_seen_ = 0, max_depth_ = 0;  // consumer-only
   alignas(64) std::atomic<bool> closed_{false}, consumer_gone_{false};
   std::atomic<std::uint64_t> overwritten_{0};
   std::mutex mu_;
@@ -183,11 +204,11 @@ struct Queues {
   std::vector<LiveInput*>& stats;
   bool pop(std::size_t e, Packet& p) {
     EdgeQueue& queue = *q[e];
-    if (!queue.try_pop(p)) return false;
-    stats[e]->depth = queue.size();
+    std::uint64_t left = 0;
+    if (!queue.try_pop(p, left)) return false;
     // A producer waiting for space is woken once the queue is half empty, not at the first
     // free slot: it then refills a batch instead of ping-ponging one packet per wake-up.
-    if (queue.size() <= queue.capacity() / 2) queue.producer->ring();
+    if (left <= queue.capacity() / 2) queue.producer->ring();
     return true;
   }
   bool finished(std::size_t e) const { return q[e]->closed() && q[e]->empty(); }
@@ -205,7 +226,8 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     workers.push_back(std::move(w));
   }
   for (const auto& e : g.edges) {
-    auto q = std::make_unique<EdgeQueue>(e.capacity, e.policy);
+    auto q = std::make_unique<EdgeQueue>(e.capacity, e.policy,
+                                         g.nodes[e.to].stats.inputs[e.to_port].depth);
     q->producer = &workers[e.from]->bell;
     q->consumer = &workers[e.to]->bell;
     edges.push_back(std::move(q));
@@ -224,7 +246,6 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       }
       n.stats.blocked_ns += CycleClock::to_ns(CycleClock::now() - c0);
     }
-    edge_stats[e]->depth = q.size();
     q.consumer->ring();
   };
 

@@ -131,6 +131,26 @@ TEST_P(Executors, LatestInputTakesNewestValue) {
   }
 }
 
+// A blocking queue in front of a slow consumer: nothing is lost, and the report says how deep
+// it got (the pipelined source runs ahead until the queue is full; the sequential executor
+// never holds more than the tick's one packet).
+TEST_P(Executors, BlockingQueueFillsToCapacityAndLosesNothing) {
+  auto p = load(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 30}},
+    {"id": "slow", "type": "test_slow", "params": {"micros": 1000},
+     "inputs": {"image": {"from": "src.image", "queue": 4}}}]})");
+  Collector seen;
+  p->tap("slow.image", seen.fn());
+  auto r = p->run(opts());
+  ASSERT_TRUE(r.ok) << r.error;
+  const auto& in = r.find("slow")->inputs[0];
+  EXPECT_EQ(r.find("slow")->calls, 30u);
+  EXPECT_EQ(in.received, 30u);
+  EXPECT_EQ(in.dropped, 0u);
+  EXPECT_EQ(in.max_depth, GetParam() == "sequential" ? 1u : 4u);
+  EXPECT_EQ(seen.seqs().size(), 30u);
+}
+
 TEST_P(Executors, LatestPolicyDropsOldestUnderASlowConsumer) {
   auto p = load(R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 40}},
