@@ -201,7 +201,6 @@ struct Worker {
 
 struct Queues {
   std::vector<std::unique_ptr<EdgeQueue>>& q;
-  std::vector<LiveInput*>& stats;
   bool pop(std::size_t e, Packet& p) {
     EdgeQueue& queue = *q[e];
     std::uint64_t left = 0;
@@ -270,7 +269,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
     g.threads[idx].enter();
-    Queues qs{edges, edge_stats};
+    Queues qs{edges};
     SourceClock clock(n.max_fps > 0 ? n.max_fps : g.executor.max_fps, options, t_start);
     SteadyFromCycles steady;
     auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
@@ -306,7 +305,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
     g.threads[idx].enter();
-    Queues qs{edges, edge_stats};
+    Queues qs{edges};
     SteadyFromCycles steady;
     auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
     auto ready = [&] {

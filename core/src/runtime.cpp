@@ -86,7 +86,7 @@ void cache_single_input(RtNode& n) {
   n.single.reset();
   if (n.match_inputs.size() != 1 || !n.latest_inputs.empty()) return;
   std::size_t port = n.match_inputs.front();
-  n.single = RtNode::SingleInput{port, static_cast<std::size_t>(n.input_edge[port]),
+  n.single = RtNode::SingleInput{static_cast<std::size_t>(n.input_edge[port]),
                                  &ContextAccess::input(*n.ctx, port), &n.stats.inputs[port]};
 }
 

@@ -134,9 +134,9 @@ struct RtNode {
   std::vector<std::vector<std::size_t>> out_edges;  // per output port
   std::vector<std::vector<TapFn>> taps;             // per output port
   /// The common case, resolved once wiring is done (see cache_single_input): one matched
-  /// input and no latest ones. Its port, edge, context slot and counters.
+  /// input and no latest ones. Its edge, context slot and counters.
   struct SingleInput {
-    std::size_t port = 0, edge = 0;
+    std::size_t edge = 0;
     Packet* slot = nullptr;
     LiveInput* stats = nullptr;
   };
@@ -233,8 +233,8 @@ template <class Push>
 
 /// What both executors record after a process call of node `n` (index `index`) that started
 /// at cycle `t0` and ended at `t1`: wall time (and with it run time) always; with accounting
-/// the latency from the capture time of the header it processed, and the trace event. No clock is
-/// read here.
+/// the latency from the capture time of the header it processed, and the trace event. No
+/// clock is read here.
 [[gnu::always_inline]] inline void account_call(const RtGraph& g, RtNode& n, std::size_t index,
                                                 ThreadSlot& thread, SteadyFromCycles& steady,
                                                 std::uint64_t t0, std::uint64_t t1) {

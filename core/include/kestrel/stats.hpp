@@ -39,7 +39,8 @@ class KESTREL_API Histogram {
   std::uint64_t sum() const { return sum_.load(std::memory_order_relaxed); }
   std::uint64_t max() const { return max_.load(std::memory_order_relaxed); }
   double mean() const {
-    return count() ? double(sum_.load(std::memory_order_relaxed)) / double(count()) : 0.0;
+    std::uint64_t n = count();
+    return n ? double(sum()) / double(n) : 0.0;
   }
   /// The value below which `q` (0..1) of the samples lie; 0 when empty.
   double quantile(double q) const;
