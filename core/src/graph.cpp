@@ -208,7 +208,8 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
     if (!e.is_object()) {
       p.add("/executor", std::string("expected an object, got ") + json_kind(e));
     } else {
-      p.unknown_keys(e, "/executor", {"kind", "max_fps", "on_error", "spin_us"}, "executor");
+      p.unknown_keys(e, "/executor", {"kind", "max_fps", "on_error", "spin_us", "anticipate_us"},
+                     "executor");
       if (e.contains("kind")) {
         if (e["kind"] == "sequential" || e["kind"] == "pipelined") {
           g.executor.kind = e["kind"];
@@ -226,6 +227,10 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
       }
       if (e.contains("spin_us") && positive_number(e["spin_us"], "/executor/spin_us", p, true)) {
         g.executor.spin_us = e["spin_us"];
+      }
+      if (e.contains("anticipate_us") &&
+          positive_number(e["anticipate_us"], "/executor/anticipate_us", p, true)) {
+        g.executor.anticipate_us = e["anticipate_us"];
       }
     }
   }

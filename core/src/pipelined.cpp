@@ -2,16 +2,25 @@
 // single-consumer queue per edge, so stages overlap across cores.
 //
 // Handoff: waking a sleeping thread costs microseconds (a futex round trip ~1 us on the
-// 2-core development VM, the wake-up latency of an idle core 4-8 us; tests/bench/micro_bench
+// 2-core development VM, the wake-up latency of an idle core 4-30 us; tests/bench/micro_bench
 // and passthrough.sh), a spinning round trip ~460 ns. So an idle worker spins briefly and then
-// yields for `spin_us` before it sleeps on its doorbell (a futex through std::atomic::wait), a
+// yields for `spin_us` before it sleeps on its doorbell (a futex), or, fed by paced sources,
+// sleeps at once and wakes just before its next packet is due (see anticipation below); a
 // producer rings a consumer's doorbell only when that consumer sleeps, a consumer wakes a
 // blocked producer only once its queue is half empty, and a woken worker drains everything
 // queued before it waits again.
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <thread>
+
+#if defined(__linux__)
+#include <linux/futex.h>
+#include <sys/prctl.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+#endif
 
 #include "cycle_clock.hpp"
 #include "kestrel/clock.hpp"
@@ -30,6 +39,34 @@ namespace kestrel::detail {
 
 namespace {
 
+// Sleeping on a 32-bit word until it changes from `expected`, and waking its sleeper: a
+// futex on Linux, so that a sleep can end at a steady-clock deadline (libstdc++'s atomic wait
+// has none, and skips the wake-up call for waiters it did not count). False when the
+// deadline passed.
+bool futex_wait(std::atomic<std::uint32_t>& word, std::uint32_t expected,
+                std::int64_t deadline_ns) {
+#if defined(__linux__)
+  timespec ts{static_cast<time_t>(deadline_ns / 1'000'000'000),
+              static_cast<long>(deadline_ns % 1'000'000'000)};
+  long r = syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(&word), FUTEX_WAIT_BITSET_PRIVATE,
+                   expected, deadline_ns > 0 ? &ts : nullptr, nullptr, FUTEX_BITSET_MATCH_ANY);
+  return !(r != 0 && errno == ETIMEDOUT);
+#else
+  (void)deadline_ns;  // no deadlines here: anticipation is off
+  word.wait(expected, std::memory_order_seq_cst);
+  return true;
+#endif
+}
+
+void futex_wake(std::atomic<std::uint32_t>& word) {
+#if defined(__linux__)
+  syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(&word), FUTEX_WAKE_PRIVATE, 1, nullptr,
+          nullptr, 0);
+#else
+  word.notify_one();
+#endif
+}
+
 // A worker's wake-up primitive. Anyone who may have made the worker's wait condition true
 // rings it; ringing costs one load unless the worker sleeps. seq_cst on `sleeping_` and on
 // the queue indices orders "publish, then check sleeping" against "announce sleep, then check
@@ -40,41 +77,52 @@ class Doorbell {
   void ring() {
     if (sleeping_.load(std::memory_order_seq_cst)) {
       epoch_.fetch_add(1, std::memory_order_seq_cst);
-      epoch_.notify_one();
+      futex_wake(epoch_);
     }
   }
+  // Spins for `spin_ns`, then sleeps until rung. With `wake_at_ns` (steady clock, > 0) the
+  // sleep ends there at the latest, and the worker spins up to `then_spin_ns` for what it
+  // waits for before it sleeps again: a paced packet is met awake.
   template <class Ready>
-  void wait(Ready ready, std::int64_t spin_ns) {
-    if (spin_ns > 0) {
-      // A short pause-spin catches a handoff already under way; then yield, so that with
-      // more workers than cores the thread about to produce gets this core, until the
-      // spin budget is spent and the worker sleeps.
-      for (int i = 0; i < 64; ++i) {
-        if (ready()) return;
-        KESTREL_CPU_RELAX();
-      }
-      // The budget counts yields as well as time: with more workers than cores a yield
-      // lasts as long as the others run, and a worker that slept after a few of them would
-      // need a futex wake-up (microseconds) for its next packet.
-      std::int64_t until = now_ns() + spin_ns;
-      for (int yields = 0;; ++yields) {
-        if (ready()) return;
-        std::this_thread::yield();
-        if (yields >= kMinYields && now_ns() >= until) break;
-      }
-    }
+  void wait(Ready ready, std::int64_t spin_ns, std::int64_t wake_at_ns = 0,
+            std::int64_t then_spin_ns = 0) {
+    if (spin(ready, spin_ns)) return;
     for (;;) {
       std::uint32_t e = epoch_.load(std::memory_order_seq_cst);
       sleeping_.store(true, std::memory_order_seq_cst);
       if (ready()) break;
-      epoch_.wait(e, std::memory_order_seq_cst);
+      bool rung = futex_wait(epoch_, e, wake_at_ns);
       sleeping_.store(false, std::memory_order_seq_cst);
       if (ready()) return;
+      if (!rung) {
+        wake_at_ns = 0;
+        if (spin(ready, then_spin_ns)) return;
+      }
     }
     sleeping_.store(false, std::memory_order_seq_cst);
   }
 
  private:
+  // A short pause-spin catches a handoff already under way; then yield, so that with more
+  // workers than cores the thread about to produce gets this core, until the budget is
+  // spent. The budget counts yields as well as time: with more workers than cores a yield
+  // lasts as long as the others run, and a worker that slept after a few of them would need
+  // a futex wake-up (microseconds) for its next packet.
+  template <class Ready>
+  static bool spin(Ready& ready, std::int64_t spin_ns) {
+    if (spin_ns <= 0) return false;
+    for (int i = 0; i < 64; ++i) {
+      if (ready()) return true;
+      KESTREL_CPU_RELAX();
+    }
+    std::int64_t until = now_ns() + spin_ns;
+    for (int yields = 0;; ++yields) {
+      if (ready()) return true;
+      std::this_thread::yield();
+      if (yields >= kMinYields && now_ns() >= until) return false;
+    }
+  }
+
   alignas(64) std::atomic<std::uint32_t> epoch_{0};
   std::atomic<bool> sleeping_{false};
 };
@@ -265,6 +313,46 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     }
   };
 
+  // Anticipation. A worker whose sets all come from paced sources of one period knows when
+  // its next packet is due: one period after its last. Rather than spin after each packet
+  // and then sleep until a producer's futex wakes it (which costs 4-30 us on an idle core),
+  // it sleeps at once and wakes `anticipate_us` before the packet is due, then spins for it
+  // (up to twice that). Only where such workers are no more than the cores: more, and their
+  // spinning would take the cores from the threads they wait for.
+  std::vector<std::int64_t> period(g.nodes.size(), 0);
+  std::size_t paced_workers = 0;
+  for (std::size_t i : g.order) {
+    RtNode& n = g.nodes[i];
+    if (n.source) {
+      double fps = n.max_fps > 0 ? n.max_fps : g.executor.max_fps;
+      period[i] = fps > 0 ? static_cast<std::int64_t>(1e9 / fps) : 0;
+      continue;
+    }
+    std::int64_t p = -1;
+    for (std::size_t port : n.match_inputs) {
+      const RtEdge& e = g.edges[static_cast<std::size_t>(n.input_edge[port])];
+      if (!e.back_edge) p = (p < 0 || p == period[e.from]) ? period[e.from] : 0;
+    }
+    period[i] = std::max<std::int64_t>(p, 0);
+    if (period[i] > 0) ++paced_workers;
+  }
+  const std::int64_t lead_ns = static_cast<std::int64_t>(g.executor.anticipate_us * 1000);
+#if defined(__linux__)
+  const bool anticipation =
+      lead_ns > 0 && paced_workers > 0 && paced_workers <= std::thread::hardware_concurrency();
+#else
+  const bool anticipation = false;  // futex_wait has no deadline there
+#endif
+  // A paced thread's timed sleeps end within a microsecond of their deadline, not up to the
+  // default 50 us late.
+  auto punctual = [&](std::size_t idx) {
+#if defined(__linux__)
+    if (anticipation && period[idx] > 0) prctl(PR_SET_TIMERSLACK, 1000UL, 0UL, 0UL, 0UL);
+#else
+    (void)idx;
+#endif
+  };
+
   auto run_source = [&](std::size_t idx) {
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
@@ -272,6 +360,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     Queues qs{edges};
     SourceClock clock(n.max_fps > 0 ? n.max_fps : g.executor.max_fps, options, t_start);
     SteadyFromCycles steady;
+    punctual(idx);
     auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
     for (;;) {
       std::int64_t now = now_ns();
@@ -317,13 +406,23 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       return false;
     };
     bool failed = false;
+    const bool anticipate = anticipation && period[idx] > 0;
+    punctual(idx);
+    std::int64_t last_arrival = 0;  // when a wait last ended with something to do
     for (;;) {
       SetState st = form_set(n, w.staged, w.latest, qs);
       if (st == SetState::kExhausted) break;
       if (st == SetState::kWaiting) {
         std::uint64_t c0 = CycleClock::now();
-        w.bell.wait(ready, spin_ns);
-        n.stats.wait_ns += CycleClock::to_ns(CycleClock::now() - c0);
+        std::int64_t wake_at =
+            anticipate && last_arrival > 0 ? last_arrival + period[idx] - lead_ns : 0;
+        if (wake_at > steady.at(c0))
+          w.bell.wait(ready, 0, wake_at, 2 * lead_ns);
+        else
+          w.bell.wait(ready, spin_ns);
+        std::uint64_t c1 = CycleClock::now();
+        n.stats.wait_ns += CycleClock::to_ns(c1 - c0);
+        if (anticipate) last_arrival = steady.at(c1);
         continue;
       }
       if (failed) {  // after a stopping error: drain without processing

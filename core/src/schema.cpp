@@ -142,7 +142,8 @@ json graph_schema(const Registry& registry) {
                {{"kind", {{"enum", {"sequential", "pipelined"}}}},
                 {"max_fps", {{"type", "number"}, {"minimum", 0}}},
                 {"on_error", {{"enum", {"stop", "skip"}}}},
-                {"spin_us", {{"type", "number"}, {"minimum", 0}}}}}}},
+                {"spin_us", {{"type", "number"}, {"minimum", 0}}},
+                {"anticipate_us", {{"type", "number"}, {"minimum", 0}}}}}}},
             {"nodes",
              {{"type", "array"}, {"minItems", 1}, {"items", {{"$ref", "#/definitions/node"}}}}}}},
           {"definitions", defs}};

@@ -2,7 +2,8 @@
 // shared 640x480x3 frame. Prints one line of figures for tests/bench/passthrough.sh.
 //
 //   chain_bench --executor sequential|pipelined --k K --frames N [--latency]
-//               [--spin-us US] [--queue CAPACITY] [--no-accounting] [--image]
+//               [--spin-us US] [--anticipate-us US] [--queue CAPACITY] [--no-accounting]
+//               [--image]
 //
 // Throughput: unpaced, ns per hop = run wall time / (N * (K + 1)), K + 1 edges a frame.
 // Latency (--latency): source paced at 1 kHz, one frame in flight; capture-to-last-stage
@@ -20,7 +21,7 @@ int main(int argc, char** argv) {
   int k = 1;
   long frames = 100000;
   bool latency = false;
-  std::string spin = "20", queue = "16";
+  std::string spin = "20", queue = "16", anticipate = "50";
   bool accounting = true, image = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
@@ -34,6 +35,8 @@ int main(int argc, char** argv) {
       latency = true;
     else if (a == "--spin-us" && i + 1 < argc)
       spin = argv[++i];
+    else if (a == "--anticipate-us" && i + 1 < argc)
+      anticipate = argv[++i];
     else if (a == "--queue" && i + 1 < argc)
       queue = argv[++i];
     else if (a == "--no-accounting")
@@ -46,7 +49,8 @@ int main(int argc, char** argv) {
     }
   }
   std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "spin_us": )" +
-                  spin + R"(, "max_fps": )" + (latency ? "1000" : "0") + R"(}, "nodes": [
+                  spin + R"(, "anticipate_us": )" + anticipate + R"(, "max_fps": )" +
+                  (latency ? "1000" : "0") + R"(}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": )" +
                   std::to_string(frames) + "}}";
   std::string prev = "src";

@@ -244,6 +244,26 @@ TEST_P(Executors, FramesLimitAndPacing) {
   EXPECT_GE(r.wall_ns, 90'000'000);  // 10 ticks 10 ms apart: the source slept, it did not spin
 }
 
+// A paced chain with its workers anticipating each packet (the default where the paced
+// workers are no more than the cores) and without: the same packets, in order, either way;
+// and a source that stops mid-period still ends the run.
+TEST_P(Executors, PacedChainDeliversEverythingWithAndWithoutAnticipation) {
+  for (const char* anticipate : {"50", "0"}) {
+    auto p = load(std::string(R"({"executor": {"max_fps": 500, "anticipate_us": )") + anticipate +
+                  R"(}, "nodes": [
+      {"id": "src", "type": "test_counter", "params": {"count": 40}},
+      {"id": "p1", "type": "test_pass", "inputs": {"image": "src.image"}}]})");
+    Collector seen;
+    p->tap("p1.image", seen.fn());
+    auto r = p->run(opts());
+    ASSERT_TRUE(r.ok) << r.error;
+    auto s = seen.seqs();
+    ASSERT_EQ(s.size(), 40u) << anticipate;
+    for (std::size_t i = 0; i < s.size(); ++i) EXPECT_EQ(s[i], i) << anticipate;
+    EXPECT_GE(r.wall_ns, 39 * 2'000'000) << anticipate;  // paced: 2 ms a tick
+  }
+}
+
 TEST_P(Executors, StopRequestDrainsWithoutLoss) {
   auto p = load(R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 0}},

@@ -122,6 +122,10 @@ TEST(GraphLoad, ShapeErrors) {
   EXPECT_THAT(
       graph_error(R"({"executor": {"kind": "parallel"}, "nodes": []})"),
       HasSubstr("/executor/kind: expected \"sequential\" or \"pipelined\", got \"parallel\""));
+  EXPECT_THAT(graph_error(R"({"executor": {"anticipate_us": -5}, "nodes": []})"),
+              HasSubstr("/executor/anticipate_us: expected a number >= 0, got -5"));
+  EXPECT_THAT(graph_error(R"({"executor": {"anticipate": 5}, "nodes": []})"),
+              HasSubstr("did you mean 'anticipate_us'?"));
   EXPECT_THAT(graph_error(R"([1, 2])"), HasSubstr("a graph file holds an object, got an array"));
   EXPECT_THAT(graph_error(R"({"nodes": [{"id": "2x", "type": "test_counter"}]})"),
               HasSubstr("node id '2x' must match"));

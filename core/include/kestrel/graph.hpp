@@ -56,6 +56,9 @@ struct ExecutorDecl {
   double max_fps = 0;               ///< 0: unpaced
   OnError on_error = OnError::kStop;
   double spin_us = 20;  ///< pipelined: how long an idle worker spins before it sleeps
+  /// pipelined: how long before a paced packet is due its worker wakes to meet it spinning
+  /// (0: off); only where the paced workers are no more than the cores.
+  double anticipate_us = 50;
 };
 
 /// Byte offsets of every value of a JSON text, by JSON pointer, to put line numbers on errors.
