@@ -17,6 +17,7 @@
 
 #if defined(__linux__)
 #include <linux/futex.h>
+#include <sched.h>
 #include <sys/prctl.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -338,8 +339,13 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   }
   const std::int64_t lead_ns = static_cast<std::int64_t>(g.executor.anticipate_us * 1000);
 #if defined(__linux__)
-  const bool anticipation =
-      lead_ns > 0 && paced_workers > 0 && paced_workers <= std::thread::hardware_concurrency();
+  // The cores this process may run on (taskset, cgroups), not the machine's.
+  cpu_set_t cpus;
+  CPU_ZERO(&cpus);
+  std::size_t cores = sched_getaffinity(0, sizeof cpus, &cpus) == 0
+                          ? static_cast<std::size_t>(CPU_COUNT(&cpus))
+                          : std::thread::hardware_concurrency();
+  const bool anticipation = lead_ns > 0 && paced_workers > 0 && paced_workers <= cores;
 #else
   const bool anticipation = false;  // futex_wait has no deadline there
 #endif
