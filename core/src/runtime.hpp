@@ -51,7 +51,7 @@ struct Counter {
 
 struct LiveInput {
   Counter received, dropped, max_depth;
-  Counter depth;  // now; kept by whoever changes the queue last (the monitor reads it)
+  Counter depth;  // now, as the executor last published it (the monitor reads it)
 };
 
 /// What the executors count while a run goes on; NodeStats is made from it at the end.

@@ -21,7 +21,7 @@ int main(int argc, char** argv) {
   int k = 1;
   long frames = 100000;
   bool latency = false;
-  std::string spin = "20", queue = "16", anticipate = "50";
+  std::string spin, queue = "16", anticipate;  // unset: the executor's defaults
   bool accounting = true, image = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
@@ -48,9 +48,10 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + R"(", "spin_us": )" +
-                  spin + R"(, "anticipate_us": )" + anticipate + R"(, "max_fps": )" +
-                  (latency ? "1000" : "0") + R"(}, "nodes": [
+  std::string tuning = (spin.empty() ? "" : R"(, "spin_us": )" + spin) +
+                       (anticipate.empty() ? "" : R"(, "anticipate_us": )" + anticipate);
+  std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + "\"" + tuning +
+                  R"(, "max_fps": )" + (latency ? "1000" : "0") + R"(}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": )" +
                   std::to_string(frames) + "}}";
   std::string prev = "src";
