@@ -7,6 +7,7 @@ kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
   plugins/testnodes/test_hold.cpp
   plugins/testnodes/test_counter.cpp
   plugins/testnodes/test_cv.cpp
+  plugins/testnodes/test_gate.cpp
   plugins/testnodes/test_pass.cpp
   plugins/testnodes/test_scale.cpp
   plugins/testnodes/test_sink.cpp
@@ -20,6 +21,8 @@ kestrel_add_plugin(wrong_abi NO_INSTALL SOURCES plugins/bad/wrong_abi.cpp
   OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/wrong_abi)
 kestrel_add_plugin(duplicate_node NO_INSTALL SOURCES plugins/bad/duplicate_node.cpp
   OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/duplicate_node)
+kestrel_add_plugin(no_nodes NO_INSTALL SOURCES plugins/bad/no_nodes.cpp
+  OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/no_nodes)
 add_library(not_a_plugin MODULE plugins/bad/not_a_plugin.cpp)
 set_target_properties(not_a_plugin PROPERTIES PREFIX ""
   LIBRARY_OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/not_a_plugin)
@@ -28,6 +31,9 @@ set(KESTREL_TEST_DEFINES
   KESTREL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
   KESTREL_BAD_PLUGIN_DIR="${KESTREL_BAD_PLUGIN_DIR}"
   KESTREL_RUNNER="$<TARGET_FILE:kestrel>")
+
+# Seconds a single test may take before ctest kills it.
+set(KESTREL_TEST_TIMEOUT 180)
 
 function(kestrel_unit_test name)
   set(src unit/${name}.cpp)
@@ -40,7 +46,7 @@ function(kestrel_unit_test name)
   if(KESTREL_SANITIZE)
     target_compile_definitions(${name} PRIVATE KESTREL_SANITIZED)
   endif()
-  add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node not_a_plugin kestrel)
+  add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node no_nodes not_a_plugin kestrel)
   # The executor and accounting tests run on the test nodes alone, so the TSan build, which
   # builds only them, skips the mission plugins.
   if(NOT ARGV1 MATCHES "^(executor|accounting)$")
@@ -52,7 +58,14 @@ function(kestrel_unit_test name)
   if(ARGV1 STREQUAL "accounting")
     set(serial TRUE)
   endif()
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 30 PROPERTIES LABELS ${ARGV1} RUN_SERIAL ${serial})
+  # A hang fails in minutes, not at CI's limit. The mission tests train models, minutes long
+  # in the Debug sanitizer build.
+  set(timeout ${KESTREL_TEST_TIMEOUT})
+  if(ARGV1 STREQUAL "mission")
+    set(timeout 900)
+  endif()
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
+    PROPERTIES LABELS ${ARGV1} RUN_SERIAL ${serial} TIMEOUT ${timeout})
 endfunction()
 include(GoogleTest)
 
@@ -121,3 +134,12 @@ add_subdirectory(${PROJECT_SOURCE_DIR}/examples/embed ${PROJECT_BINARY_DIR}/exam
 add_test(NAME Examples.Embed COMMAND embed ${PROJECT_SOURCE_DIR}/examples/embed/embed.json camera.image)
 set_tests_properties(Examples.Embed PROPERTIES LABELS examples
   PASS_REGULAR_EXPRESSION "tapped camera.image: 25 frames, mean gray 127.50")
+
+# Every script test without its own TIMEOUT gets the default one.
+get_property(kestrel_script_tests DIRECTORY PROPERTY TESTS)
+foreach(t ${kestrel_script_tests})
+  get_test_property(${t} TIMEOUT has_timeout)
+  if(NOT has_timeout)
+    set_tests_properties(${t} PROPERTIES TIMEOUT ${KESTREL_TEST_TIMEOUT})
+  endif()
+endforeach()

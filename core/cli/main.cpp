@@ -1,13 +1,21 @@
 // The `kestrel` runner: parse arguments, call the core API, print.
+#include <fcntl.h>
 #include <signal.h>
 #include <spdlog/sinks/basic_file_sink.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
+#include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
+#include <cerrno>
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
+#include <functional>
 #include <iostream>
 #include <kestrel/graph.hpp>
 #include <kestrel/metrics_server.hpp>
@@ -16,6 +24,7 @@
 #include <kestrel/report.hpp>
 #include <kestrel/skeleton.hpp>
 #include <map>
+#include <mutex>
 #include <optional>
 #include <string>
 #include <thread>
@@ -43,34 +52,55 @@ Common options:
   --log-level LEVEL   trace, debug, info (default), warn, error, off
   --log-file PATH     also write the log to PATH
 
-Exit status: 0 ok, 1 the run failed (a node threw, start failed), 2 bad usage or invalid graph.
+Exit status: 0 ok, 1 the run failed (a node threw, start failed, an output not written),
+2 bad usage or invalid graph, 130/143 a run stopped at once by a second SIGINT/SIGTERM.
 `kestrel <command> --help` describes one command.
 )";
 
 const std::map<std::string, std::string> kCommandHelp = {
     {"run", R"(usage: kestrel run GRAPH [options]
-  --set NODE.PARAM=VALUE   override a param (VALUE is JSON, else a string); repeatable
+  --set NODE.PARAM=VALUE   override a param (VALUE is JSON, else a string); repeatable.
+                           NODE.max_fps and NODE.on_error set those node keys;
+                           executor.KEY sets an executor key (kind, max_fps, on_error,
+                           spin_us, anticipate_us), e.g. --set executor.max_fps=10
   --frames N               stop each source after N ticks
   --duration SECONDS       stop sources after this long
   --executor KIND          sequential or pipelined (overrides the graph file)
-  --stats-interval SECONDS time-series sample and log line period (default 5; 0: none)
+  --stats-interval SECONDS time-series sample and log line period, 0.05 to 3600
+                           (default 5; 0: none)
   --report FILE            write the run report (schemas/report.schema.json)
   --trace FILE             write every node call as a Chrome trace (opens in Perfetto)
   --html FILE              write a self-contained HTML page with plots over time
   --metrics [HOST:]PORT    serve Prometheus metrics at /metrics (loopback unless HOST given)
   --no-accounting          skip per-node CPU, memory and latency (for overhead benchmarks)
   --plugin-path DIR, --log-level LEVEL, --log-file PATH
+The folders of --report, --trace and --html are created, and each file is checked
+writable, before the graph loads (exit 2 if one is not); after the run one that cannot be
+written does not keep the others from being written (each failure reported, exit 1). A file
+is replaced whole or not at all.
 Prints a per-node summary at the end. SIGINT or SIGTERM stops the sources; queued packets
-drain and every node is closed. Exit status: 0 ok, 1 run failed, 2 invalid graph or usage.
+drain, every node is closed and the outputs are written. A second SIGINT or SIGTERM stops at
+once: queued packets are discarded (counted as dropped), every started node is still
+stopped, the summary and outputs are still written, and the exit status is 130 (SIGINT) or
+143 (SIGTERM). Before the graph has loaded, one signal ends the runner at once (130/143).
+Exit status: 0 ok (also when stopped by one signal), 1 run failed or an output not written,
+2 invalid graph, usage or output path, 130/143 stopped at once by a second signal.
 )"},
     {"validate", R"(usage: kestrel validate GRAPH... [--set NODE.PARAM=VALUE]... [--plugin-path DIR]
-Checks each graph file (JSON, node types, ports, port types, params, wiring, cycles) without
-constructing any node. Prints "GRAPH: ok" or every problem with file:line:col and JSON path.
+Checks each graph file as `run` does before its first frame, without starting anything: the
+JSON (nesting at most 256 levels, no repeated keys), node types, ports, port types, params
+(type, range, choices, required ones set, the files and folders that input params name
+exist), wiring, sync, cycles; then constructs and configures every node, so that what a
+node's configure refuses (gray_slice low > high, say) is reported at its /nodes/N/params.
+No node is started: nothing is opened or written. `--set` as for run (executor.KEY too).
+Prints "GRAPH: ok" or every problem with file:line:col and JSON path.
 Exit status: 0 all valid, 2 any invalid.
 )"},
-    {"plugins", R"(usage: kestrel plugins [--json] [--plugin-path DIR]
-Lists every node type found: plugin file, doc, ports with types, params with type, default,
-range and doc. --json prints the same as JSON.
+    {"plugins", R"(usage: kestrel plugins [TYPE...] [--json] [--plugin-path DIR]
+Without TYPE: every node type found, one line each (name, plugin, first line of its doc).
+With TYPE...: those types in full: plugin file, doc, ports with types, params with type,
+default, range and doc. --json prints every type in full as JSON. Plugin files that could
+not be loaded are warned about on stderr (file and reason); the rest are listed.
 )"},
     {"schema", R"(usage: kestrel schema [--plugin-path DIR]
 Prints the JSON Schema (draft-07) for graph files, with a branch per node type so that an
@@ -116,14 +146,33 @@ std::uint64_t parse_count(const std::string& flag, const std::string& v) {
   throw UsageError(flag + " expects a non-negative integer, got '" + v + "'");
 }
 
-double parse_seconds(const std::string& flag, const std::string& v) {
+// A finite number, or nullopt.
+std::optional<double> parse_number(const std::string& v) {
   try {
     std::size_t used = 0;
     double d = std::stod(v, &used);
-    if (used == v.size() && d > 0) return d;
+    if (used == v.size() && std::isfinite(d)) return d;
   } catch (const std::exception&) {
   }
-  throw UsageError(flag + " expects a positive number of seconds, got '" + v + "'");
+  return std::nullopt;
+}
+
+// At most ~31 years: the end of a run in steady-clock nanoseconds stays within 64 bits.
+constexpr double kMaxSeconds = 1e9;
+
+double parse_seconds(const std::string& flag, const std::string& v) {
+  auto d = parse_number(v);
+  if (d && *d > 0 && *d <= kMaxSeconds) return *d;
+  throw UsageError(flag + " expects a positive number of seconds (at most 1e9), got '" + v + "'");
+}
+
+// 0: no samples. Otherwise bounded below, since every interval samples every node and logs
+// a line (1e-9 s gave thousands of lines a second and a growing series), and above by an
+// hour, beyond which most runs' series would hold their end sample alone.
+double parse_stats_interval(const std::string& flag, const std::string& v) {
+  auto d = parse_number(v);
+  if (d && (*d == 0 || (*d >= 0.05 && *d <= 3600))) return *d;
+  throw UsageError(flag + " expects 0 (no samples) or seconds in [0.05, 3600], got '" + v + "'");
 }
 
 // Options that take one string value, stored as given.
@@ -164,10 +213,9 @@ Args parse_args(int argc, char** argv) {
       a.json = true;
     else if (s == "--no-accounting")
       a.accounting = false;
-    else if (s == "--stats-interval") {
-      std::string v = value();
-      a.stats_interval = v == "0" ? 0 : parse_seconds(s, v);
-    } else if (s.rfind("--", 0) == 0)
+    else if (s == "--stats-interval")
+      a.stats_interval = parse_stats_interval(s, value());
+    else if (s.rfind("--", 0) == 0)
       throw UsageError("unknown option '" + s + "'");
     else
       a.positional.push_back(s);
@@ -214,19 +262,171 @@ void print_summary(const kestrel::RunResult& r) {
       std::printf("  %s.%s = %s\n", n.id.c_str(), k.c_str(),
                   v.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   }
+  // start() and stop() run outside the process calls above: a model loaded or fitted there.
+  std::printf("%-16s %10s %10s %10s %10s %10s %10s\n", "node", "start ms", "cpu ms", "alloc kB",
+              "stop ms", "cpu ms", "alloc kB");
+  for (const auto& n : r.nodes) {
+    std::printf("%-16s %10.1f %10.1f %10.1f %10.1f %10.1f %10.1f\n", n.id.c_str(),
+                n.start.wall_s * 1e3, n.start.cpu_s * 1e3, double(n.start.alloc_bytes) / 1e3,
+                n.stop.wall_s * 1e3, n.stop.cpu_s * 1e3, double(n.stop.alloc_bytes) / 1e3);
+  }
   const auto& p = r.process;
-  std::printf("process: cpu %.1f%% of a core, fps %.1f", p.cpu_share * 100, p.achieved_fps);
+  std::printf("process: wall %.2f s, cpu %.2f s (%.1f%% of a core) since it started, fps %.1f",
+              p.wall_s, p.cpu_s, p.cpu_share * 100, p.achieved_fps);
   if (p.target_fps > 0) std::printf(" (target %g)", p.target_fps);
   std::printf(", rss %.1f MB (peak %.1f MB)\n", double(p.rss_bytes) / 1e6,
               double(p.peak_rss_bytes) / 1e6);
+  std::printf(
+      "phases: start %.3f s (cpu %.3f s), run %.3f s (cpu %.3f s), stop %.3f s (cpu %.3f s)\n",
+      p.start.wall_s, p.start.cpu_s, p.run.wall_s, p.run.cpu_s, p.stop.wall_s, p.stop.cpu_s);
   std::printf("executor %s, wall %.3f s%s\n", r.executor.c_str(), double(r.wall_ns) / 1e9,
-              r.stopped ? ", stopped by signal" : "");
+              r.aborted   ? ", stopped at once by signal (queued packets dropped)"
+              : r.stopped ? ", stopped by signal"
+                          : "");
+}
+
+// SIGINT and SIGTERM, which the runner takes as requests to stop.
+sigset_t stop_signals() {
+  sigset_t set;
+  sigemptyset(&set);
+  sigaddset(&set, SIGINT);
+  sigaddset(&set, SIGTERM);
+  return set;
+}
+
+const char* signal_name(int sig) { return sig == SIGINT ? "SIGINT" : "SIGTERM"; }
+
+// Makes SIGINT and SIGTERM the runner's own, first thing in main, before any thread starts,
+// so that every thread (spdlog's, the metrics server's, a plugin's, the executor's) inherits
+// them blocked and only SignalWatcher takes them. Blocked first, then reset to their default
+// action: a runner started in the background by a shell (`sh -c 'kestrel run g.json &'`)
+// inherits SIGINT ignored, and an ignored signal that comes before it is blocked (while the
+// plugins load, say) is discarded; POSIX leaves open whether a blocked ignored one is kept.
+void own_stop_signals() {
+  sigset_t set = stop_signals();
+  pthread_sigmask(SIG_BLOCK, &set, nullptr);
+  struct sigaction dfl {};
+  dfl.sa_handler = SIG_DFL;
+  sigemptyset(&dfl.sa_mask);
+  sigaction(SIGINT, &dfl, nullptr);
+  sigaction(SIGTERM, &dfl, nullptr);
+}
+
+// Takes the stop signals on its own thread. While the graph loads, a signal ends the runner
+// at once (nothing has run, nothing is to be written). Once a pipeline is attached, the first
+// signal asks it to stop and drain, the second to stop at once (request_abort); the run then
+// ends as usual, with its summary and outputs. After detach, signals are left pending: the
+// outputs are being written.
+class SignalWatcher {
+ public:
+  SignalWatcher() : thread_([this] { loop(); }) {}
+  ~SignalWatcher() {
+    done_ = true;
+    thread_.join();
+  }
+  void attach(kestrel::Pipeline& p) {
+    std::lock_guard lock(mu_);
+    pipeline_ = &p;
+  }
+  void detach() {
+    std::lock_guard lock(mu_);
+    pipeline_ = nullptr;
+    detached_ = true;
+  }
+  // The signal that stopped the run at once; 0 if none did.
+  int abort_signal() const {
+    std::lock_guard lock(mu_);
+    return abort_signal_;
+  }
+
+ private:
+  void loop() {
+    sigset_t set = stop_signals();
+    timespec slice{0, 100 * 1000 * 1000};  // how soon the destructor's join returns
+    while (!done_.load()) {
+      int sig = sigtimedwait(&set, nullptr, &slice);
+      if (sig == SIGINT || sig == SIGTERM) take(sig);
+    }
+  }
+  void take(int sig) {
+    std::lock_guard lock(mu_);
+    if (detached_) return;
+    if (!pipeline_) {
+      spdlog::warn("{} received before the run started: exiting", signal_name(sig));
+      spdlog::default_logger()->flush();
+      std::_Exit(128 + sig);
+    }
+    if (++count_ == 1) {
+      spdlog::info("{} received: stopping sources and draining (a second signal stops at once)",
+                   signal_name(sig));
+      pipeline_->request_stop();
+    } else if (count_ == 2) {
+      spdlog::warn("{} received again: stopping at once, queued packets are discarded",
+                   signal_name(sig));
+      abort_signal_ = sig;
+      pipeline_->request_abort();
+    }
+  }
+
+  mutable std::mutex mu_;
+  kestrel::Pipeline* pipeline_ = nullptr;
+  bool detached_ = false;
+  int count_ = 0, abort_signal_ = 0;
+  std::atomic<bool> done_{false};
+  std::thread thread_;  // last: starts once the members above exist
+};
+
+// An output file of `run` and the flag that named it.
+struct Output {
+  const char* flag;
+  std::filesystem::path path;
+};
+
+// Before anything loads: creates the folder of each output, as the node writers do, and
+// checks that a file can be made beside each target (write_file writes a temporary file
+// there and renames it). A path that fails is a usage error naming the flag and the path.
+void check_outputs(const std::vector<Output>& outputs) {
+  namespace fs = std::filesystem;
+  auto fail = [](const Output& o, const std::string& why) {
+    throw kestrel::Error(kestrel::ErrorCode::kUsage,
+                         std::string(o.flag) + ": cannot write '" + o.path.string() + "': " + why);
+  };
+  for (std::size_t i = 0; i < outputs.size(); ++i) {
+    const Output& o = outputs[i];
+    fs::path abs = fs::absolute(o.path).lexically_normal();
+    for (std::size_t k = 0; k < i; ++k) {
+      if (fs::absolute(outputs[k].path).lexically_normal() == abs) {
+        fail(o, std::string("also named by ") + outputs[k].flag);
+      }
+    }
+    if (!abs.has_filename()) fail(o, "not a file name");
+    std::error_code ec;
+    fs::create_directories(abs.parent_path(), ec);
+    if (ec) fail(o, "cannot create folder '" + abs.parent_path().string() + "': " + ec.message());
+    if (fs::is_directory(abs, ec)) fail(o, "it is a folder");
+    fs::path probe = abs;
+    probe += ".probe." + std::to_string(getpid());
+    int fd = ::open(probe.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+    if (fd < 0) fail(o, std::strerror(errno));
+    ::close(fd);
+    ::unlink(probe.c_str());
+  }
 }
 
 int cmd_run(const Args& a) {
   if (a.positional.size() != 1) throw UsageError("run takes exactly one GRAPH");
+  std::vector<Output> outputs;
+  if (a.report) outputs.push_back({"--report", *a.report});
+  if (a.trace) outputs.push_back({"--trace", *a.trace});
+  if (a.html) outputs.push_back({"--html", *a.html});
+  check_outputs(outputs);
+
+  // Declared before the pipeline, so that the watcher's thread is joined, and no signal can
+  // reach the pipeline, before the pipeline goes.
+  std::unique_ptr<kestrel::Pipeline> pipeline;
+  SignalWatcher signals;
   auto registry = load_registry(a);
-  auto pipeline = kestrel::Pipeline::load(a.positional[0], registry, a.sets);
+  pipeline = kestrel::Pipeline::load(a.positional[0], registry, a.sets);
   kestrel::RunOptions opts;
   opts.executor = a.executor;
   opts.frames = a.frames;
@@ -241,49 +441,46 @@ int cmd_run(const Args& a) {
     spdlog::info("metrics at http://{}:{}/metrics", metrics->host(), metrics->port());
   }
 
-  // Signals are taken by one watcher thread (blocked everywhere else), which asks the
-  // pipeline to stop: the run drains and the summary is still printed.
-  sigset_t set;
-  sigemptyset(&set);
-  sigaddset(&set, SIGINT);
-  sigaddset(&set, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &set, nullptr);
-  std::atomic<bool> done{false};
-  std::thread watcher([&] {
-    timespec slice{0, 100 * 1000 * 1000};
-    while (!done.load()) {
-      int sig = sigtimedwait(&set, nullptr, &slice);
-      if (sig == SIGINT || sig == SIGTERM) {
-        spdlog::info("{} received: stopping sources and draining", strsignal(sig));
-        pipeline->request_stop();
-      }
-    }
-  });
+  signals.attach(*pipeline);
   kestrel::RunResult r;
   try {
     r = pipeline->run(opts);
   } catch (...) {
-    done = true;
-    watcher.join();
+    signals.detach();
     throw;
   }
-  done = true;
-  watcher.join();
+  signals.detach();
   print_summary(r);
-  if (a.report || a.html) {
-    nlohmann::json report = kestrel::report_json(r, pipeline->decl());
-    if (a.report)
-      kestrel::write_file(
-          *a.report, report.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
-    if (a.html) kestrel::write_file(*a.html, kestrel::report_html(report));
-  }
-  if (a.trace)
-    kestrel::write_file(
-        *a.trace, r.trace.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
+
+  // Each output on its own: one that fails is reported and the others are still written.
+  bool outputs_ok = true;
+  auto write = [&](const Output& o, const std::function<std::string()>& content) {
+    try {
+      kestrel::write_file(o.path, content());
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "kestrel: %s: %s\n", o.flag, e.what());
+      outputs_ok = false;
+    }
+  };
+  std::optional<nlohmann::json> report;
+  auto report_of = [&]() -> const nlohmann::json& {
+    if (!report) report = kestrel::report_json(r, pipeline->decl());
+    return *report;
+  };
+  auto dump = [](const nlohmann::json& j, int indent) {
+    return j.dump(indent, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
+  };
+  const std::map<std::string, std::function<std::string()>> content = {
+      {"--report", [&] { return dump(report_of(), 1); }},
+      {"--trace", [&] { return dump(r.trace, -1); }},
+      {"--html", [&] { return kestrel::report_html(report_of()); }}};
+  for (const Output& o : outputs) write(o, content.at(o.flag));
   if (!r.ok) {
     std::fprintf(stderr, "kestrel: run failed: %s\n", r.error.c_str());
     return kRunFailed;
   }
+  if (!outputs_ok) return kRunFailed;
+  if (int sig = signals.abort_signal()) return 128 + sig;
   return kOk;
 }
 
@@ -338,7 +535,36 @@ int cmd_plugins(const Args& a) {
     std::printf("%s\n", all.dump(2).c_str());
     return kOk;
   }
-  for (const auto& t : all) {
+  // Without names: one line per node type, so that the list fits a terminal (and `head`).
+  if (a.positional.empty()) {
+    int width = 4;
+    for (const auto& t : all) width = std::max(width, int(t["name"].get<std::string>().size()));
+    for (const auto& t : all) {
+      std::string doc = t["doc"].get<std::string>();
+      doc = doc.substr(0, doc.find('\n'));
+      std::string plugin =
+          t["plugin"].get<std::string>() + " " + t["plugin_version"].get<std::string>();
+      std::printf("%-*s  %-24s %s\n", width, t["name"].get<std::string>().c_str(),
+                  plugin.c_str(), doc.c_str());
+    }
+    std::printf("\n%zu node types; `kestrel plugins TYPE...` shows their ports and params.\n",
+                all.size());
+    return kOk;
+  }
+  nlohmann::json chosen = nlohmann::json::array();
+  std::vector<std::string> names;
+  for (const auto& t : all) names.push_back(t["name"].get<std::string>());
+  for (const auto& want : a.positional) {
+    auto it = std::find(names.begin(), names.end(), want);
+    if (it == names.end()) {
+      std::string near = kestrel::nearest(want, names);
+      throw UsageError("no node type '" + want + "'" +
+                       (near.empty() ? "" : " (did you mean '" + near + "'?)") +
+                       registry->failures_note());
+    }
+    chosen.push_back(all[std::size_t(it - names.begin())]);
+  }
+  for (const auto& t : chosen) {
     std::printf("%s  (plugin %s %s, %s)\n", t["name"].get<std::string>().c_str(),
                 t["plugin"].get<std::string>().c_str(),
                 t["plugin_version"].get<std::string>().c_str(),
@@ -361,8 +587,10 @@ int cmd_plugins(const Args& a) {
                 (p.contains("max") ? p["max"].dump() : "inf") + "]";
       }
       if (p.contains("choices")) range += " one of " + p["choices"].dump();
-      std::printf("  param %-12s %s = %s%s  %s\n", p["name"].get<std::string>().c_str(),
-                  p["type"].get<std::string>().c_str(), p["default"].dump().c_str(), range.c_str(),
+      if (p.contains("exists")) range += " (an existing " + p["exists"].get<std::string>() + ")";
+      std::string value = p.contains("default") ? "= " + p["default"].dump() : "required";
+      std::printf("  param %-12s %s %s%s  %s\n", p["name"].get<std::string>().c_str(),
+                  p["type"].get<std::string>().c_str(), value.c_str(), range.c_str(),
                   p["doc"].get<std::string>().c_str());
     }
     std::printf("\n");
@@ -389,6 +617,8 @@ int cmd_dot(const Args& a) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // Before anything else, and before any thread exists: see own_stop_signals.
+  if (argc >= 2 && std::strcmp(argv[1], "run") == 0) own_stop_signals();
   Args args;
   try {
     args = parse_args(argc, argv);

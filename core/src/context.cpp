@@ -4,6 +4,7 @@
 #include <set>
 
 #include "kestrel/error.hpp"
+#include "kestrel/graph.hpp"
 #include "kestrel/spec.hpp"
 
 namespace kestrel {
@@ -23,10 +24,23 @@ Context::Context(std::string node_id, const Spec& spec) : node_id_(std::move(nod
   emitted_.reserve(outputs_.size() * 2);
 }
 
+// The cold path of every port lookup: only here are names listed and compared loosely.
 void Context::fail_port(const char* what, std::string_view port, std::string_view type) const {
   std::string msg = "node '" + node_id_ + "': ";
   if (type.empty()) {
+    const bool input = std::string_view(what) == "input";
+    std::vector<std::string> names;
+    if (input) {
+      for (const auto& s : inputs_) names.push_back(s.name);
+    } else {
+      for (const auto& s : outputs_) names.push_back(s.name);
+    }
     msg += std::string("no ") + what + " port '" + std::string(port) + "'";
+    if (std::string near = nearest(std::string(port), names); !near.empty())
+      msg += " (did you mean '" + near + "'?)";
+    msg += std::string("; ") + what + "s: ";
+    for (std::size_t i = 0; i < names.size(); ++i) msg += (i ? ", " : "") + names[i];
+    if (names.empty()) msg += "none";
   } else {
     msg += std::string(what) + " port '" + std::string(port) + "' carries another type than '" +
            std::string(type) + "'";

@@ -7,6 +7,7 @@
 #include <set>
 #include <sstream>
 
+#include "kestrel/params.hpp"
 #include "kestrel/registry.hpp"
 
 namespace fs = std::filesystem;
@@ -76,7 +77,6 @@ const char* json_kind(const json& v) {
       return "a boolean";
     case json::value_t::number_integer:
     case json::value_t::number_unsigned:
-      return "an integer";
     case json::value_t::number_float:
       return "a number";
     case json::value_t::string:
@@ -108,18 +108,55 @@ struct Problems {
   }
 };
 
-std::optional<OnError> parse_on_error(const json& v, const std::string& ptr, Problems& p) {
-  if (v == "stop") return OnError::kStop;
-  if (v == "skip") return OnError::kSkip;
-  p.add(ptr, std::string("expected \"stop\" or \"skip\", got ") + show(v));
-  return std::nullopt;
+// What a value of the wrong kind was expected to be, or "" once `out` is set. Graph files and
+// --set share these, so both say the same.
+std::string on_error_from(const json& v, OnError& out) {
+  if (v == "stop" || v == "skip") {
+    out = v == "stop" ? OnError::kStop : OnError::kSkip;
+    return "";
+  }
+  return "expected \"stop\" or \"skip\", got " + show(v);
 }
 
-bool positive_number(const json& v, const std::string& ptr, Problems& p, bool allow_zero) {
-  if (v.is_number() && (v.get<double>() > 0 || (allow_zero && v.get<double>() == 0))) return true;
-  p.add(ptr,
-        std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v));
-  return false;
+std::string number_from(const json& v, bool allow_zero, double& out) {
+  if (v.is_number() && (v.get<double>() > 0 || (allow_zero && v.get<double>() == 0))) {
+    out = v.get<double>();
+    return "";
+  }
+  return std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v);
+}
+
+const std::vector<std::string> kExecutorKeys = {"kind", "max_fps", "on_error", "spin_us",
+                                                "anticipate_us"};
+// Node keys that are not params; --set NODE.KEY sets them too.
+const std::vector<std::string> kNodeSettableKeys = {"max_fps", "on_error"};
+
+// Sets executor key `key` (one of kExecutorKeys) from `v`.
+std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json& v) {
+  if (key == "kind") {
+    if (v == "sequential" || v == "pipelined") {
+      e.kind = v.get<std::string>();
+      return "";
+    }
+    return "expected \"sequential\" or \"pipelined\", got " + show(v);
+  }
+  if (key == "on_error") return on_error_from(v, e.on_error);
+  double& field = key == "max_fps" ? e.max_fps : key == "spin_us" ? e.spin_us : e.anticipate_us;
+  return number_from(v, true, field);
+}
+
+// Sets node key `key` (one of kNodeSettableKeys) from `v`.
+std::string set_node_key(NodeDecl& n, const std::string& key, const json& v) {
+  if (key == "on_error") {
+    OnError oe{};
+    std::string why = on_error_from(v, oe);
+    if (why.empty()) n.on_error = oe;
+    return why;
+  }
+  double fps = 0;
+  std::string why = number_from(v, false, fps);
+  if (why.empty()) n.max_fps = fps;
+  return why;
 }
 
 void parse_input(const std::string& port, const json& v, const std::string& ptr, NodeDecl& node,
@@ -132,8 +169,12 @@ void parse_input(const std::string& port, const json& v, const std::string& ptr,
     from = v.get<std::string>();
   } else if (v.is_object()) {
     p.unknown_keys(v, ptr, {"from", "queue", "policy", "back_edge", "sync"}, "input");
-    if (!v.contains("from") || !v["from"].is_string()) {
+    if (!v.contains("from")) {
       p.add(ptr, "an input object needs \"from\": \"node.port\"");
+      return;
+    }
+    if (!v["from"].is_string()) {
+      p.add(ptr + "/from", std::string("expected \"node.port\", got ") + json_kind(v["from"]));
       return;
     }
     from = v["from"].get<std::string>();
@@ -203,40 +244,31 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
       p.add("/name", std::string("expected a string, got ") + json_kind(root["name"]));
   }
   if (g.name.empty()) g.name = fs::path(g.file).stem().string();
+  for (const char* key : {"$schema", "description"}) {
+    if (root.contains(key) && !root[key].is_string()) {
+      p.add(std::string("/") + key, std::string("expected a string, got ") + json_kind(root[key]));
+    }
+  }
   if (root.contains("executor")) {
     const json& e = root["executor"];
     if (!e.is_object()) {
       p.add("/executor", std::string("expected an object, got ") + json_kind(e));
     } else {
-      p.unknown_keys(e, "/executor", {"kind", "max_fps", "on_error", "spin_us", "anticipate_us"},
-                     "executor");
-      if (e.contains("kind")) {
-        if (e["kind"] == "sequential" || e["kind"] == "pipelined") {
-          g.executor.kind = e["kind"];
-        } else {
-          p.add("/executor/kind",
-                "expected \"sequential\" or \"pipelined\", got " + show(e["kind"]));
-        }
-      }
-      if (e.contains("max_fps") && positive_number(e["max_fps"], "/executor/max_fps", p, true)) {
-        g.executor.max_fps = e["max_fps"];
-      }
-      if (e.contains("on_error")) {
-        if (auto oe = parse_on_error(e["on_error"], "/executor/on_error", p))
-          g.executor.on_error = *oe;
-      }
-      if (e.contains("spin_us") && positive_number(e["spin_us"], "/executor/spin_us", p, true)) {
-        g.executor.spin_us = e["spin_us"];
-      }
-      if (e.contains("anticipate_us") &&
-          positive_number(e["anticipate_us"], "/executor/anticipate_us", p, true)) {
-        g.executor.anticipate_us = e["anticipate_us"];
+      p.unknown_keys(e, "/executor", kExecutorKeys, "executor");
+      for (const auto& key : kExecutorKeys) {
+        if (!e.contains(key)) continue;
+        if (std::string why = set_executor_key(g.executor, key, e[key]); !why.empty())
+          p.add("/executor/" + key, why);
       }
     }
   }
-  if (!root.contains("nodes") || !root["nodes"].is_array()) {
-    p.add(root.contains("nodes") ? "/nodes" : "",
-          "a graph needs \"nodes\": an array of node objects");
+  if (!root.contains("nodes")) {
+    p.add("", "a graph needs \"nodes\": an array of node objects");
+    return;
+  }
+  if (!root["nodes"].is_array()) {
+    p.add("/nodes",
+          std::string("expected an array of node objects, got ") + json_kind(root["nodes"]));
     return;
   }
   static const std::regex id_re("[A-Za-z_][A-Za-z0-9_]*");
@@ -252,19 +284,30 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
                    "node");
     NodeDecl d;
     d.json_path = ptr;
-    if (!n.contains("id") || !n["id"].is_string()) {
+    // A member of the wrong kind is reported where it is, not as missing from its node.
+    if (!n.contains("id")) {
       p.add(ptr, "a node needs \"id\": a string");
+    } else if (!n["id"].is_string()) {
+      p.add(ptr + "/id", std::string("expected a string, got ") + json_kind(n["id"]));
     } else {
       d.id = n["id"];
       if (!std::regex_match(d.id, id_re)) {
         p.add(ptr + "/id", "node id '" + d.id + "' must match [A-Za-z_][A-Za-z0-9_]*");
+      } else if (d.id == "executor") {
+        p.add(ptr + "/id",
+              "node id 'executor' is reserved: --set executor.KEY sets the graph's executor; "
+              "rename the node");
       }
     }
-    if (!n.contains("type") || !n["type"].is_string()) {
+    if (!n.contains("type")) {
       p.add(ptr, "a node needs \"type\": a node type name (see `kestrel plugins`)");
+    } else if (!n["type"].is_string()) {
+      p.add(ptr + "/type", std::string("expected a string, got ") + json_kind(n["type"]));
     } else {
       d.type = n["type"];
     }
+    if (n.contains("doc") && !n["doc"].is_string())
+      p.add(ptr + "/doc", std::string("expected a string, got ") + json_kind(n["doc"]));
     if (n.contains("params")) {
       if (n["params"].is_object())
         d.params = n["params"];
@@ -280,10 +323,10 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
         }
       }
     }
-    if (n.contains("max_fps") && positive_number(n["max_fps"], ptr + "/max_fps", p, false)) {
-      d.max_fps = n["max_fps"].get<double>();
+    for (const auto& key : kNodeSettableKeys) {
+      if (!n.contains(key)) continue;
+      if (std::string why = set_node_key(d, key, n[key]); !why.empty()) p.add(ptr + "/" + key, why);
     }
-    if (n.contains("on_error")) d.on_error = parse_on_error(n["on_error"], ptr + "/on_error", p);
     g.nodes.push_back(std::move(d));
   }
 }
@@ -308,6 +351,12 @@ GraphDecl parse_graph_text(const std::string& text, const std::string& file,
   GraphDecl g;
   g.file = file;
   g.base_dir = base_dir;
+  // Scanned before parsing: deep nesting is refused before anything recursive sees it.
+  g.source = SourceMap(text);
+  if (auto deep = g.source.too_deep()) {
+    throw GraphError({g.source.at_offset(file, *deep) + ": nesting deeper than " +
+                      std::to_string(kMaxNesting) + " levels"});
+  }
   json root;
   try {
     root = json::parse(text);
@@ -336,15 +385,18 @@ GraphDecl parse_graph_text(const std::string& text, const std::string& file,
     if (q != std::string::npos) {
       std::string literal = msg.substr(q + 1, msg.rfind('\'') - q - 1);
       if (auto at = text.find(literal); !literal.empty() && at != std::string::npos) {
-        SourceMap lines(text.substr(0, at));
-        auto [line, col] = lines.line_col(at);
-        where += ":" + std::to_string(line) + ":" + std::to_string(col);
+        where = g.source.at_offset(file, at);
       }
     }
     throw GraphError({where + ": malformed JSON: " + msg.substr(msg.find(']') + 2)});
   }
-  g.source = SourceMap(text);
   Problems p{g, {}};
+  // The parser keeps the last of a repeated key; the file's author may have meant the first.
+  for (const auto& d : g.source.duplicates()) {
+    p.list.push_back(g.source.at_offset(file, d.second) + ": " + d.pointer + ": duplicate key '" +
+                     d.key + "' (first at " + g.source.at_offset(file, d.first) +
+                     "); an object takes each key once");
+  }
   parse_shape(root, g, p);
   if (!p.list.empty()) throw GraphError(std::move(p.list));
   return g;
@@ -367,25 +419,49 @@ void apply_sets(GraphDecl& g, const std::vector<std::string>& sets) {
   std::vector<std::string> ids;
   for (const auto& n : g.nodes) ids.push_back(n.id);
   for (const auto& s : sets) {
+    // A value may be long (a whole array): messages quote its start.
+    const std::string where = "--set '" + (s.size() > 80 ? s.substr(0, 60) + "..." : s) + "': ";
     auto eq = s.find('=');
     auto dot = s.find('.');
     if (eq == std::string::npos || dot == std::string::npos || dot > eq || dot == 0 ||
         dot + 1 == eq) {
-      problems.push_back("--set '" + s + "': expected node.param=value");
+      problems.push_back(where + "expected node.param=value");
       continue;
     }
     std::string id = s.substr(0, dot), param = s.substr(dot + 1, eq - dot - 1);
     std::string text = s.substr(eq + 1);
-    auto it = std::find_if(g.nodes.begin(), g.nodes.end(), [&](auto& n) { return n.id == id; });
-    if (it == g.nodes.end()) {
-      problems.push_back("--set '" + s + "': no node '" + id + "' in " + g.file +
-                         did_you_mean(id, ids));
+    if (SourceMap(text).too_deep()) {
+      problems.push_back(where + "the value nests deeper than " + std::to_string(kMaxNesting) +
+                         " levels");
       continue;
     }
     json value = json::parse(text, nullptr, false);
     if (value.is_discarded()) value = text;  // a bare word is a string
-    it->params[param] = value;
+    // No node is called "executor" (parse refuses the id), so this cannot shadow one.
+    if (id == "executor") {
+      if (std::find(kExecutorKeys.begin(), kExecutorKeys.end(), param) == kExecutorKeys.end()) {
+        problems.push_back(where + "no executor key '" + param + "'" +
+                           did_you_mean(param, kExecutorKeys) +
+                           "; executor keys: " + list_names(kExecutorKeys));
+      } else if (std::string why = set_executor_key(g.executor, param, value); !why.empty()) {
+        problems.push_back(where + why);
+      }
+      continue;
+    }
+    auto it = std::find_if(g.nodes.begin(), g.nodes.end(), [&](auto& n) { return n.id == id; });
+    if (it == g.nodes.end()) {
+      problems.push_back(where + "no node '" + id + "' in " + g.file + did_you_mean(id, ids));
+      continue;
+    }
     it->overridden.insert(param);
+    // max_fps and on_error are the node's own keys, never params (Spec refuses those names).
+    if (std::find(kNodeSettableKeys.begin(), kNodeSettableKeys.end(), param) !=
+        kNodeSettableKeys.end()) {
+      if (std::string why = set_node_key(*it, param, value); !why.empty())
+        problems.push_back(where + why);
+      continue;
+    }
+    it->params[param] = value;
   }
   if (!problems.empty()) throw GraphError(std::move(problems));
 }
@@ -421,7 +497,26 @@ std::vector<std::size_t> topological_order(const GraphDecl& g) {
 
 namespace {
 
-// The shared param check of graphs and the single-node harness: per bad key, what is wrong.
+// Why the resolved path `v` of a path param of kind `kind` cannot be what the node reads, or "".
+std::string path_problem(const fs::path& v, PathKind kind) {
+  std::error_code ec;
+  fs::file_status st = fs::status(v, ec);
+  const char* want = kind == PathKind::kFile ? "a file" : "a folder";
+  if (ec && ec != std::errc::no_such_file_or_directory)
+    return "'" + v.string() + "' cannot be checked: " + ec.message();
+  if (!fs::exists(st)) return "'" + v.string() + "' is not " + want + ": it does not exist";
+  if (kind == PathKind::kFile && !fs::is_regular_file(st)) {
+    return "'" + v.string() + "' is not a file: it is " +
+           (fs::is_directory(st) ? "a folder" : "a special file");
+  }
+  if (kind == PathKind::kDir && !fs::is_directory(st))
+    return "'" + v.string() + "' is not a folder: it is a file";
+  return "";
+}
+
+// The shared param check of graphs and the single-node harness: per bad key, what is wrong
+// (key "" for the params as a whole). Messages that start "no param" or "needs param" are
+// about the node, the others about the value.
 nlohmann::json check_params(const Spec& spec, const json& given, const fs::path& base_dir,
                             std::vector<std::pair<std::string, std::string>>& problems) {
   std::vector<std::string> names;
@@ -439,17 +534,39 @@ nlohmann::json check_params(const Spec& spec, const json& given, const fs::path&
       problems.push_back({k, "expected " + expected + ", got " + show(v)});
       continue;
     }
+    if (ps->is_required && ps->type == ParamType::kPath && v.get<std::string>().empty()) {
+      problems.push_back({k, "expected a path, got \"\" (the param is required)"});
+      continue;
+    }
     filled[k] = v;
   }
   for (const auto& ps : spec.params()) {
-    if (!filled.contains(ps.name)) filled[ps.name] = ps.default_value;
+    if (!filled.contains(ps.name)) {
+      if (given.contains(ps.name)) continue;  // refused above
+      if (ps.is_required) {
+        problems.push_back({"", "needs param '" + ps.name + "' (" + ps.expectation() + ": " +
+                                    ps.doc + "); it has no default"});
+        continue;
+      }
+      filled[ps.name] = ps.default_value;
+    }
     if (ps.type == ParamType::kPath) {
       fs::path v = filled[ps.name].get<std::string>();
-      if (!v.empty() && v.is_relative())
-        filled[ps.name] = (base_dir / v).lexically_normal().string();
+      if (!v.empty() && v.is_relative()) {
+        v = (base_dir / v).lexically_normal();
+        filled[ps.name] = v.string();
+      }
+      if (!v.empty() && ps.path_kind != PathKind::kAny) {
+        if (std::string why = path_problem(v, ps.path_kind); !why.empty())
+          problems.push_back({ps.name, why});
+      }
     }
   }
   return filled;
+}
+
+bool about_node(const std::string& why) {
+  return why.rfind("no param", 0) == 0 || why.rfind("needs param", 0) == 0;
 }
 
 void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problems& p) {
@@ -457,9 +574,10 @@ void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problem
   json filled = check_params(t.spec, n.params, g.base_dir, bad);
   for (const auto& [k, why] : bad) {
     std::string from_cli = n.overridden.count(k) ? " (from --set " + n.id + "." + k + ")" : "";
-    p.add(n.json_path + "/params/" + k,
-          (why.rfind("no param", 0) == 0 ? "node '" + n.id + "' (type '" + n.type + "') has " + why
-                                         : why + " (node '" + n.id + "', type '" + n.type + "')") +
+    p.add(n.json_path + "/params" + (k.empty() ? "" : "/" + k),
+          (about_node(why) ? "node '" + n.id + "' (type '" + n.type + "') " +
+                                 (why.rfind("no", 0) == 0 ? "has " : "") + why
+                           : why + " (node '" + n.id + "', type '" + n.type + "')") +
               from_cli);
   }
   n.params = std::move(filled);
@@ -504,12 +622,19 @@ json resolve_params(const Spec& spec, const json& given, const std::string& node
   json filled = check_params(spec, given, base_dir, bad);
   std::vector<std::string> problems;
   for (const auto& [k, why] : bad)
-    problems.push_back("node '" + node_id + "': param '" + k + "': " + why);
+    problems.push_back("node '" + node_id + "': " + (k.empty() ? "" : "param '" + k + "': ") + why);
   if (!problems.empty()) throw GraphError(std::move(problems));
   return filled;
 }
 
 void validate(GraphDecl& g, const Registry& registry) {
+  // Made, configured and dropped: whatever configure refuses, validate refuses.
+  validate(g, registry, [&](std::size_t i, const NodeType& t) {
+    registry.create(t)->configure(Params(g.nodes[i].id, g.nodes[i].params));
+  });
+}
+
+void validate(GraphDecl& g, const Registry& registry, const ConfigureFn& configure) {
   Problems p{g, {}};
   std::vector<std::string> type_names, ids;
   for (const auto* t : registry.types()) type_names.push_back(t->name);
@@ -525,16 +650,19 @@ void validate(GraphDecl& g, const Registry& registry) {
     }
   }
   std::vector<const NodeType*> types(g.nodes.size(), nullptr);
+  std::vector<bool> params_ok(g.nodes.size(), false);
   for (std::size_t i = 0; i < g.nodes.size(); ++i) {
     auto& n = g.nodes[i];
     types[i] = registry.find(n.type);
     if (!types[i]) {
-      p.add(n.json_path + "/type", "unknown node type '" + n.type + "'" +
-                                       did_you_mean(n.type, type_names) +
-                                       "; `kestrel plugins` lists the known types");
+      p.add(n.json_path + "/type",
+            "unknown node type '" + n.type + "'" + did_you_mean(n.type, type_names) +
+                "; `kestrel plugins` lists the known types" + registry.failures_note());
       continue;
     }
+    const std::size_t before = p.list.size();
     validate_params(n, *types[i], g, p);
+    params_ok[i] = p.list.size() == before;
   }
   for (std::size_t i = 0; i < g.nodes.size(); ++i) {
     auto& n = g.nodes[i];
@@ -586,9 +714,38 @@ void validate(GraphDecl& g, const Registry& registry) {
                                "' (type '" + n.type + "') is not wired");
       }
     }
+    // Only a matched input triggers a set; latest inputs and back edges just join it.
+    bool any_match = std::any_of(n.inputs.begin(), n.inputs.end(), [](const InputDecl& in) {
+      return in.sync == Sync::kMatch && !in.back_edge;
+    });
+    if (forward_input && !any_match) {
+      p.add(n.json_path + "/inputs", "every wired input of node '" + n.id +
+                                         "' is sync latest, so nothing would trigger it; match "
+                                         "at least one");
+    }
     if (n.max_fps && forward_input) {
-      p.add(n.json_path + "/max_fps", "max_fps paces sources only, and node '" + n.id +
-                                          "' has wired inputs; set it on its source");
+      p.add(n.json_path + "/max_fps",
+            "max_fps paces sources only, and node '" + n.id +
+                "' has wired inputs; set it on its source" +
+                (n.overridden.count("max_fps") ? " (from --set " + n.id + ".max_fps)" : ""));
+    }
+  }
+  // What each node checks of its params itself (low <= high, one of three sources set, ...),
+  // in file order; only with params that passed the declared checks.
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    if (!types[i] || !params_ok[i]) continue;
+    const auto& n = g.nodes[i];
+    std::string why;
+    try {
+      configure(i, *types[i]);
+    } catch (const std::exception& e) {
+      why = e.what();
+    } catch (...) {
+      why = "an exception that is not a std::exception";
+    }
+    if (!why.empty()) {
+      p.add(n.json_path + "/params",
+            "node '" + n.id + "' (type '" + n.type + "') failed to configure: " + why);
     }
   }
   if (g.nodes.empty()) p.add("/nodes", "a graph needs at least one node");

@@ -60,6 +60,52 @@ std::int64_t process_cpu_ns() {
 
 namespace {
 
+std::int64_t clock_ns(clockid_t c) {
+  timespec ts{};
+  clock_gettime(c, &ts);
+  return std::int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
+}
+
+// When libkestrel was loaded, the fallback where /proc cannot be read: a few milliseconds
+// after the exec.
+const std::int64_t g_loaded_ns = now_ns();
+
+// The process's start in ticks since boot: field 22 of /proc/self/stat, counted after the
+// command name, which may hold spaces and parentheses itself.
+std::int64_t start_ticks() {
+  std::ifstream in("/proc/self/stat");
+  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  auto close = stat.rfind(')');
+  if (close == std::string::npos) return -1;
+  std::istringstream fields(stat.substr(close + 1));
+  std::string f;
+  for (int field = 3; fields >> f; ++field) {
+    if (field == 22) return std::stoll(f);
+  }
+  return -1;
+}
+
+}  // namespace
+
+std::int64_t process_start_ns() {
+  static const std::int64_t start = [] {
+    std::int64_t ticks = -1;
+    try {
+      ticks = start_ticks();
+    } catch (const std::exception&) {  // a malformed number: use the fallback
+    }
+    long hz = sysconf(_SC_CLK_TCK);
+    if (ticks < 0 || hz <= 0) return g_loaded_ns;
+    // The kernel counts the start on the boot-time clock; carry it onto the steady clock.
+    std::int64_t since_start = clock_ns(CLOCK_BOOTTIME) - ticks * (1'000'000'000 / hz);
+    std::int64_t start_ns = now_ns() - since_start;
+    return start_ns < g_loaded_ns ? start_ns : g_loaded_ns;
+  }();
+  return start;
+}
+
+namespace {
+
 std::vector<double> shares(const std::vector<std::uint64_t>& b0,
                            const std::vector<std::uint64_t>& t0,
                            const std::vector<std::uint64_t>& b1,
@@ -96,12 +142,12 @@ Monitor::Snapshot Monitor::take() {
     s.alloc_count.push_back(mem::read(n.mem_tag).alloc_count);
     s.latency.push_back(n.stats.latency_ns);
   }
+  g_.lifecycle.cpu_ns(g_.nodes, s.lifecycle_cpu);
   return s;
 }
 
 void Monitor::start() {
   first_ = last_ = take();
-  history_.push_back(first_);
   if (interval_s_ <= 0) return;
   thread_ = std::thread([this] {
     std::unique_lock lock(mu_);
@@ -114,6 +160,23 @@ void Monitor::start() {
   });
 }
 
+void Monitor::begin_run() {
+  Snapshot s = take();
+  s.latency.clear();
+  std::lock_guard lock(mu_);
+  run_begin_ = std::move(s);
+  ran_ = true;
+  phase_.store(kRun, std::memory_order_relaxed);
+}
+
+void Monitor::end_run() {
+  Snapshot s = take();
+  s.latency.clear();
+  std::lock_guard lock(mu_);
+  run_end_ = std::move(s);
+  phase_.store(kStop, std::memory_order_relaxed);
+}
+
 void Monitor::sample(bool log) {
   Snapshot now = take();
   const Snapshot& was = last_;
@@ -121,6 +184,9 @@ void Monitor::sample(bool log) {
   if (dt_ns <= 0) return;
   Sample s;
   s.t_s = double(now.t_ns - first_.t_ns) / 1e9;
+  static constexpr const char* kPhases[] = {"start", "run", "stop"};
+  const int phase = phase_.load(std::memory_order_relaxed);
+  s.phase = kPhases[phase];
   s.cpu_share = double(now.process_cpu_ns - was.process_cpu_ns) / dt_ns;
   s.core_busy = shares(was.core_busy, was.core_total, now.core_busy, now.core_total);
   s.rss_bytes = process_rss_bytes();
@@ -142,8 +208,11 @@ void Monitor::sample(bool log) {
   for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
     auto& n = g_.nodes[i];
     auto& ns = s.nodes[i];
+    // start() and stop() run on the caller's thread, measured apart (not in node_cpu_ns).
+    ns.cpu_share += double(now.lifecycle_cpu[i] - was.lifecycle_cpu[i]) / dt_ns;
     ns.calls = now.calls[i] - was.calls[i];
     ns.live_bytes = mem::read(n.mem_tag).live_bytes;
+    ns.metrics = ContextAccess::metrics(*n.ctx);
     Histogram lat = now.latency[i].since(was.latency[i]);
     ns.latency_p50_ns = lat.quantile(0.5);
     ns.latency_p99_ns = lat.quantile(0.99);
@@ -172,9 +241,11 @@ void Monitor::sample(bool log) {
   {
     std::lock_guard lock(mu_);
     series.push_back(std::move(s));
-    Snapshot light = now;
-    light.latency.clear();
-    history_.push_back(std::move(light));
+    if (phase == kRun) {  // the steady state is the run phase's
+      Snapshot light = now;
+      light.latency.clear();
+      history_.push_back(std::move(light));
+    }
     last_ = std::move(now);
   }
 }
@@ -188,28 +259,43 @@ void Monitor::finish() {
   if (thread_.joinable()) thread_.join();
   sample(false);  // the summary follows; no log line for the last partial interval
   const Snapshot& end = last_;
-  double wall_ns = double(end.t_ns - first_.t_ns);
-  process.wall_s = wall_ns / 1e9;
-  process.cpu_s = double(end.process_cpu_ns - first_.process_cpu_ns) / 1e9;
-  process.cpu_share = wall_ns > 0 ? process.cpu_s * 1e9 / wall_ns : 0;
+  if (!ran_) {  // a start() failed: no run phase, everything after it is the stop phase
+    run_begin_ = run_end_ = end;
+    run_begin_.latency.clear();
+    run_end_.latency.clear();
+  }
+  auto phase = [](const Snapshot& a, const Snapshot& b) {
+    return PhaseTimes{double(b.t_ns - a.t_ns) / 1e9,
+                      double(b.process_cpu_ns - a.process_cpu_ns) / 1e9};
+  };
+  process.start = phase(first_, run_begin_);
+  process.run = phase(run_begin_, run_end_);
+  process.stop = phase(run_end_, end);
+  process.wall_s = double(end.t_ns - process_start_ns()) / 1e9;
+  process.cpu_s = double(end.process_cpu_ns) / 1e9;
+  process.cpu_share = process.wall_s > 0 ? process.cpu_s / process.wall_s : 0;
   process.core_busy = shares(first_.core_busy, first_.core_total, end.core_busy, end.core_total);
   process.rss_bytes = process_rss_bytes();
   process.peak_rss_bytes = read_status_kb("VmHWM:");
   process.target_fps = g_.executor.max_fps;
+  const double run_ns = double(run_end_.t_ns - run_begin_.t_ns);
   for (std::size_t src : sources_) {
     // The tick that said end of stream produced no frame.
     double frames =
         double(end.calls[src]) - (g_.nodes[src].ctx->end_of_stream_requested() ? 1.0 : 0.0);
-    process.achieved_fps = std::max(process.achieved_fps, wall_ns > 0 ? frames * 1e9 / wall_ns : 0);
+    process.achieved_fps = std::max(process.achieved_fps, run_ns > 0 ? frames * 1e9 / run_ns : 0);
     if (g_.nodes[src].max_fps > 0) process.target_fps = g_.nodes[src].max_fps;
   }
-  // Steady state: from the sample nearest the middle of the run to its end.
-  const Snapshot& mid =
-      history_[history_.size() / 2 < history_.size() - 1 ? history_.size() / 2 : 0];
+  // Steady state: from the run-phase sample nearest the middle of the run to its end.
+  std::vector<const Snapshot*> run{&run_begin_};
+  for (const auto& h : history_) {
+    if (h.t_ns < run_end_.t_ns) run.push_back(&h);
+  }
+  const Snapshot& mid = *run[run.size() / 2 < run.size() - 1 ? run.size() / 2 : 0];
   for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
-    std::uint64_t calls = end.calls[i] - mid.calls[i];
+    std::uint64_t calls = run_end_.calls[i] - mid.calls[i];
     node_allocs_per_call[i] =
-        calls ? double(end.alloc_count[i] - mid.alloc_count[i]) / double(calls) : 0.0;
+        calls ? double(run_end_.alloc_count[i] - mid.alloc_count[i]) / double(calls) : 0.0;
   }
 }
 

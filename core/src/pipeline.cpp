@@ -48,6 +48,30 @@ nlohmann::json trace_json(const detail::RtGraph& g, const RunResult& r, std::int
                         {"tid", k}});
     }
   }
+  // start() and stop() calls, on a track of their own (the thread that called run()).
+  const std::size_t lifecycle_tid = g.threads.size();
+  events.push_back({{"name", "thread_name"},
+                    {"ph", "M"},
+                    {"pid", 1},
+                    {"tid", lifecycle_tid},
+                    {"args", {{"name", "start/stop"}}}});
+  for (const auto& n : g.nodes) {
+    const std::pair<const char*, const detail::LivePhase*> phases[] = {{"start", &n.start_phase},
+                                                                       {"stop", &n.stop_phase}};
+    for (const auto& [phase, p] : phases) {
+      if (p->begin_ns == 0) continue;  // never called
+      events.push_back({{"name", n.id + " " + phase},
+                        {"cat", phase},
+                        {"ph", "X"},
+                        {"ts", double(p->begin_ns - t0) / 1e3},
+                        {"dur", double(p->wall_ns) / 1e3},
+                        {"pid", 1},
+                        {"tid", lifecycle_tid},
+                        {"args",
+                         {{"cpu_ms", double(p->cpu_ns) / 1e6},
+                          {"alloc_bytes", std::uint64_t(p->alloc_bytes)}}}});
+    }
+  }
   for (const auto& s : r.series) {
     double ts = s.t_s * 1e6;
     events.push_back(
@@ -91,7 +115,12 @@ Pipeline::~Pipeline() {
       n.taps.clear();
       n.ctx.reset();
     }
+    std::vector<std::uint32_t> tags;
+    for (const auto& n : impl_->graph.nodes) tags.push_back(n.mem_tag);
     impl_->graph.nodes.clear();
+    // Once the nodes are gone their tags are free for other nodes; a block of theirs freed
+    // later (a tapped packet, a cache) is then ignored, not credited to the tag's next node.
+    for (std::uint32_t t : tags) detail::mem::release_tag(t);
   }
 }
 
@@ -107,24 +136,21 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
                                               std::shared_ptr<const Registry> registry,
                                               const std::vector<std::string>& sets) {
   apply_sets(decl, sets);
-  validate(decl, *registry);
   std::unique_ptr<Pipeline> p(new Pipeline());
   Impl& im = *p->impl_;
   im.registry = std::move(registry);
-  im.decl = std::move(decl);
   auto& g = im.graph;
-  g.executor = im.decl.executor;
-  std::map<std::string, std::size_t> index;
-  for (std::size_t i = 0; i < im.decl.nodes.size(); ++i) index[im.decl.nodes[i].id] = i;
 
-  // Everything was checked above; construct and configure in file order. What a node
-  // allocates from its construction on is debited to it.
-  detail::mem::install_mat_allocator();
-  for (std::size_t i = 0; i < im.decl.nodes.size(); ++i) {
-    const NodeDecl& d = im.decl.nodes[i];
-    const NodeType* t = im.registry->find(d.type);
+  // validate() constructs and configures in file order, once the declared checks passed;
+  // these are the nodes that run (its failures are the graph's problems, exit status 2).
+  // What a node allocates from its construction on is debited to it.
+  // When validation passes every node was configured, so g.nodes[i] is node i.
+  detail::mem::ensure_room(decl.nodes.size(), decl.name);
+  validate(decl, *im.registry, [&](std::size_t i, const NodeType& type) {
+    const NodeType* t = &type;
+    const NodeDecl& d = decl.nodes[i];
     detail::RtNode& n = g.nodes.emplace_back();
-    n.mem_tag = detail::mem::new_tag();
+    n.mem_tag = detail::mem::new_tag(d.id);
     n.id = d.id;
     n.type = d.type;
     n.ctx = std::make_unique<Context>(d.id, t->spec);
@@ -132,17 +158,16 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.out_edges.resize(t->spec.outputs().size());
     n.taps.resize(t->spec.outputs().size());
     n.max_fps = d.max_fps.value_or(0);
-    n.on_error = d.on_error.value_or(im.decl.executor.on_error);
+    n.on_error = d.on_error.value_or(decl.executor.on_error);
     for (std::size_t k = 0; k < t->spec.inputs().size(); ++k) n.stats.inputs.emplace_back();
     detail::mem::TagScope tag(n.mem_tag);
-    try {
-      n.node = im.registry->create(*t);
-      n.node->configure(Params(d.id, d.params));
-    } catch (const std::exception& e) {
-      throw Error(ErrorCode::kNode, im.decl.at(d.json_path) + "node '" + d.id + "' (type '" +
-                                        d.type + "') failed to configure: " + e.what());
-    }
-  }
+    n.node = im.registry->create(*t);
+    n.node->configure(Params(d.id, d.params));
+  });
+  im.decl = std::move(decl);
+  g.executor = im.decl.executor;
+  std::map<std::string, std::size_t> index;
+  for (std::size_t i = 0; i < im.decl.nodes.size(); ++i) index[im.decl.nodes[i].id] = i;
   for (std::size_t i = 0; i < im.decl.nodes.size(); ++i) {
     const NodeDecl& d = im.decl.nodes[i];
     const Spec& to_spec = im.registry->find(d.type)->spec;
@@ -166,11 +191,7 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
       g.edges.push_back(e);
       forward = forward || !in.back_edge;
     }
-    g.nodes[i].source = !forward;
-    if (forward && g.nodes[i].match_inputs.empty()) {
-      throw GraphError({im.decl.at(d.json_path + "/inputs") + "every wired input of node '" + d.id +
-                        "' is sync latest, so nothing would trigger it; match at least one"});
-    }
+    g.nodes[i].source = !forward;  // validate() saw that a node with inputs has a matched one
   }
   for (auto& n : g.nodes) detail::cache_single_input(n);
   g.order = topological_order(im.decl);
@@ -302,6 +323,11 @@ void Pipeline::request_stop() {
   impl_->control.request_stop();
 }
 
+void Pipeline::request_abort() {
+  impl_->control.mark_requested();
+  impl_->control.request_abort();
+}
+
 RunResult Pipeline::run(const RunOptions& options) {
   Impl& im = *impl_;
   if (im.ran) throw Error(ErrorCode::kUsage, "a pipeline runs once; load it again to rerun");
@@ -333,25 +359,32 @@ RunResult Pipeline::run(const RunOptions& options) {
   for (std::size_t i = 0; i < g.nodes.size(); ++i) {
     if (g.nodes[i].source) sources.push_back(i);
   }
+  // The monitor covers start() and stop() too: a node that loads a model in start() or fits
+  // one in stop() shows its CPU time and memory there.
   detail::Monitor monitor(g, options.accounting ? options.stats_interval_s : 0, sources);
-  std::int64_t monitor_start_ns = 0;
+  monitor.start();
   RunResult r;
   if (detail::start_nodes(g, im.control)) {
-    monitor_start_ns = now_ns();
-    monitor.start();
+    monitor.begin_run();
     r = kind == "pipelined" ? detail::run_pipelined(g, im.control, options)
                             : detail::run_sequential(g, im.control, options);
-    monitor.finish();
+    monitor.end_run();
     detail::stop_nodes(g, im.control);
   }
+  monitor.finish();
   r.executor = kind;
   r.error = im.control.error();
   r.ok = r.error.empty();
   r.stopped = im.control.requested();
+  r.aborted = im.control.aborting();
   r.process = monitor.process;
   r.series = std::move(monitor.series);
   r.memory_attributed = detail::mem::active();
-  double wall_s = r.process.wall_s > 0 ? r.process.wall_s : double(r.wall_ns) / 1e9;
+  double wall_s = r.process.run.wall_s > 0 ? r.process.run.wall_s : double(r.wall_ns) / 1e9;
+  auto lifecycle = [](const detail::LivePhase& p) {
+    return LifecycleStats{double(p.wall_ns) / 1e9, double(p.cpu_ns) / 1e9, p.alloc_bytes,
+                          p.alloc_count};
+  };
   for (std::size_t i = 0; i < g.nodes.size(); ++i) {
     const auto& n = g.nodes[i];
     const Spec& spec = im.registry->find(n.type)->spec;
@@ -373,6 +406,8 @@ RunResult Pipeline::run(const RunOptions& options) {
     s.blocked_s = double(n.stats.blocked_ns) / 1e9;
     s.cpu_s = monitor.node_cpu_ns[i] / 1e9;
     s.cpu_share = wall_s > 0 ? s.cpu_s / wall_s : 0;
+    s.start = lifecycle(n.start_phase);
+    s.stop = lifecycle(n.stop_phase);
     auto mem = detail::mem::read(n.mem_tag);
     s.alloc_bytes = mem.alloc_bytes;
     s.alloc_count = mem.alloc_count;
@@ -382,7 +417,7 @@ RunResult Pipeline::run(const RunOptions& options) {
     s.metrics = detail::ContextAccess::metrics(*n.ctx);
     r.nodes.push_back(std::move(s));
   }
-  if (g.trace) r.trace = trace_json(g, r, monitor_start_ns);
+  if (g.trace) r.trace = trace_json(g, r, monitor.t0_ns());
   return r;
 }
 

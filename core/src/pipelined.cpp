@@ -13,6 +13,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <system_error>
 #include <thread>
 
 #if defined(__linux__)
@@ -196,6 +197,11 @@ class EdgeQueue {
   bool closed() const { return closed_.load(std::memory_order_seq_cst); }
   void consumer_gone() { consumer_gone_.store(true, std::memory_order_seq_cst); }
   bool is_consumer_gone() const { return consumer_gone_.load(std::memory_order_seq_cst); }
+  // Producer side: a packet that will never be queued (an abort came while it waited).
+  void discard(Packet& p) {
+    p = Packet{};
+    ++discarded_;
+  }
   // After the run: packets lost to `latest`, to a finished consumer, or left queued.
   std::uint64_t overwritten() const { return overwritten_.load(std::memory_order_relaxed); }
   std::uint64_t discarded() const { return discarded_; }
@@ -285,12 +291,20 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   std::vector<LiveInput*> edge_stats;
   for (const auto& e : g.edges) edge_stats.push_back(&g.nodes[e.to].stats.inputs[e.to_port]);
 
+  // A push that finds its queue full waits for room, unless an abort comes first: then the
+  // packet is discarded (counted as dropped at the consumer's input).
   auto push = [&](Worker& self, RtNode& n, std::size_t e, Packet&& p) {
     EdgeQueue& q = *edges[e];
     if (!q.try_push(p)) {
       std::uint64_t c0 = CycleClock::now();
       while (!q.try_push(p)) {
-        self.bell.wait([&] { return !q.full() || q.is_consumer_gone(); }, spin_ns);
+        if (control.aborting()) {
+          q.discard(p);
+          break;
+        }
+        self.bell.wait(
+            [&] { return !q.full() || q.is_consumer_gone() || control.aborting_seq_cst(); },
+            spin_ns);
       }
       n.stats.blocked_ns += CycleClock::to_ns(CycleClock::now() - c0);
     }
@@ -404,6 +418,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     SteadyFromCycles steady;
     auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
     auto ready = [&] {
+      if (control.aborting_seq_cst()) return true;
       for (std::size_t i : n.match_inputs) {
         if (w.staged[i]) continue;
         EdgeQueue& q = *edges[static_cast<std::size_t>(n.input_edge[i])];
@@ -416,6 +431,9 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     punctual(idx);
     std::int64_t last_arrival = 0;  // when a wait last ended with something to do
     for (;;) {
+      // An abort: stop taking sets; what is queued stays there and is counted as dropped.
+      if (control.aborting()) [[unlikely]]
+        break;
       SetState st = form_set(n, w.staged, w.latest, qs);
       if (st == SetState::kExhausted) break;
       if (st == SetState::kWaiting) {
@@ -450,21 +468,50 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     g.threads[idx].leave();
   };
 
+  // An abort wakes every worker that sleeps, waiting for input or for room.
+  control.set_abort_hook([&] {
+    for (auto& w : workers) w->bell.ring();
+  });
   std::vector<std::thread> threads;
   threads.reserve(g.nodes.size());
-  for (std::size_t i : g.order) {
-    if (g.nodes[i].source)
-      threads.emplace_back(run_source, i);
-    else
-      threads.emplace_back(run_node, i);
+  std::size_t started = 0;
+  try {
+    for (std::size_t i : g.order) {
+      if (g.nodes[i].source)
+        threads.emplace_back(run_source, i);
+      else
+        threads.emplace_back(run_node, i);
+      ++started;
+    }
+    spdlog::info("running {} nodes with the pipelined executor", g.nodes.size());
+  } catch (const std::system_error& e) {
+    // No thread (a process or memory limit): a run error, not std::terminate. The nodes
+    // without one are treated as finished at once, so that the started threads neither wait
+    // for their packets nor block on their queues: they stop and drain, and are joined.
+    const RtNode& n = g.nodes[g.order[started]];
+    control.fail("cannot start worker thread for node '" + n.id + "' (type '" + n.type +
+                 "'): " + e.what());
+    for (std::size_t k = started; k < g.order.size(); ++k) {
+      release_inputs(g.nodes[g.order[k]]);
+      close_outputs(g.nodes[g.order[k]]);
+    }
   }
   for (auto& t : threads) t.join();
+  control.set_abort_hook({});
 
   for (std::size_t e = 0; e < g.edges.size(); ++e) {
     LiveInput& in = *edge_stats[e];
     in.dropped += edges[e]->overwritten() + edges[e]->discarded() + edges[e]->left();
     if (edges[e]->max_depth() > in.max_depth) in.max_depth = edges[e]->max_depth();
     in.depth = 0;
+  }
+  // Part of a set staged when an abort came: received, never processed.
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    for (std::size_t k = 0; k < workers[i]->staged.size(); ++k) {
+      if (!workers[i]->staged[k]) continue;
+      workers[i]->staged[k] = Packet{};
+      ++g.nodes[i].stats.inputs[k].dropped;
+    }
   }
   RunResult r;
   r.wall_ns = now_ns() - t_start;

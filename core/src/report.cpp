@@ -1,8 +1,11 @@
 #include "kestrel/report.hpp"
 
+#include <fcntl.h>
 #include <unistd.h>
 
-#include <fstream>
+#include <atomic>
+#include <cerrno>
+#include <cstring>
 #include <set>
 
 #include "kestrel/error.hpp"
@@ -12,6 +15,15 @@ using nlohmann::json;
 namespace kestrel {
 
 namespace {
+
+json lifecycle_json(const LifecycleStats& l) {
+  return {{"wall_s", l.wall_s},
+          {"cpu_s", l.cpu_s},
+          {"alloc_bytes", l.alloc_bytes},
+          {"alloc_count", l.alloc_count}};
+}
+
+json phase_json(const PhaseTimes& p) { return {{"wall_s", p.wall_s}, {"cpu_s", p.cpu_s}}; }
 
 json histogram_json(const Histogram& h) {
   return {{"count", h.count()},      {"mean", h.mean()},        {"p50", h.quantile(0.5)},
@@ -74,6 +86,8 @@ json report_json(const RunResult& r, const GraphDecl& g) {
                    {"blocked_s", n.blocked_s},
                    {"cpu_s", n.cpu_s},
                    {"cpu_share", n.cpu_share},
+                   {"start", lifecycle_json(n.start)},
+                   {"stop", lifecycle_json(n.stop)},
                    {"alloc_bytes", n.alloc_bytes},
                    {"alloc_count", n.alloc_count},
                    {"live_bytes", n.live_bytes},
@@ -90,12 +104,18 @@ json report_json(const RunResult& r, const GraphDecl& g) {
     json sn = json::object();
     for (std::size_t i = 0; i < s.nodes.size() && i < r.nodes.size(); ++i) {
       const auto& x = s.nodes[i];
-      sn[r.nodes[i].id] = {
-          {"cpu_share", x.cpu_share},           {"calls", x.calls},
-          {"live_bytes", x.live_bytes},         {"latency_p50_ns", x.latency_p50_ns},
-          {"latency_p99_ns", x.latency_p99_ns}, {"queue_depth", x.queue_depth}};
+      json metrics = json::object();
+      for (const auto& [k, v] : x.metrics) metrics[k] = v;
+      sn[r.nodes[i].id] = {{"cpu_share", x.cpu_share},
+                           {"calls", x.calls},
+                           {"live_bytes", x.live_bytes},
+                           {"latency_p50_ns", x.latency_p50_ns},
+                           {"latency_p99_ns", x.latency_p99_ns},
+                           {"queue_depth", x.queue_depth},
+                           {"metrics", metrics}};
     }
     series.push_back({{"t_s", s.t_s},
+                      {"phase", s.phase},
                       {"cpu_share", s.cpu_share},
                       {"core_busy", s.core_busy},
                       {"rss_bytes", s.rss_bytes},
@@ -111,6 +131,10 @@ json report_json(const RunResult& r, const GraphDecl& g) {
             {"wall_s", p.wall_s},
             {"cpu_s", p.cpu_s},
             {"cpu_share", p.cpu_share},
+            {"phases",
+             {{"start", phase_json(p.start)},
+              {"run", phase_json(p.run)},
+              {"stop", phase_json(p.stop)}}},
             {"core_busy", p.core_busy},
             {"rss_bytes", p.rss_bytes},
             {"peak_rss_bytes", p.peak_rss_bytes},
@@ -123,23 +147,50 @@ json report_json(const RunResult& r, const GraphDecl& g) {
 }
 
 void write_file(const std::filesystem::path& path, const std::string& content) {
+  // A temporary file beside the target (same file system, so the rename is atomic), written
+  // in full and flushed to the disk before it is renamed over the target, then the folder
+  // flushed so that the rename itself lasts: after a full disk, a crash or a power cut the
+  // target is the old file or the new one, never part of one.
+  static std::atomic<unsigned> serial{0};
   std::filesystem::path tmp = path;
-  tmp += ".tmp." + std::to_string(getpid());
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    out << content;
-    out.flush();
-    if (!out) {
-      std::error_code ec;
-      std::filesystem::remove(tmp, ec);
-      throw Error(ErrorCode::kIo, "cannot write '" + path.string() + "'");
-    }
+  tmp += ".tmp." + std::to_string(getpid()) + "." + std::to_string(serial++);
+  auto fail = [&](int err, bool remove_tmp) {
+    if (remove_tmp) ::unlink(tmp.c_str());
+    throw Error(ErrorCode::kIo, "cannot write '" + path.string() + "': " + std::strerror(err));
+  };
+  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+  if (fd < 0 && errno == EEXIST) {  // left by a process of the same pid that died writing
+    ::unlink(tmp.c_str());
+    fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
   }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp, ec);
-    throw Error(ErrorCode::kIo, "cannot write '" + path.string() + "': " + ec.message());
+  if (fd < 0) fail(errno, false);
+  const char* p = content.data();
+  std::size_t left = content.size();
+  while (left > 0) {
+    ssize_t n = ::write(fd, p, left);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      int err = n < 0 ? errno : EIO;
+      ::close(fd);
+      fail(err, true);
+    }
+    p += n;
+    left -= static_cast<std::size_t>(n);
+  }
+  if (::fsync(fd) != 0) {
+    int err = errno;
+    ::close(fd);
+    fail(err, true);
+  }
+  if (::close(fd) != 0) fail(errno, true);
+  if (::rename(tmp.c_str(), path.c_str()) != 0) fail(errno, true);
+  std::filesystem::path dir = path.parent_path();
+  int dfd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dfd >= 0) {
+    // Some file systems cannot flush a folder (EINVAL): the file is in place all the same.
+    int r = ::fsync(dfd), err = errno;
+    ::close(dfd);
+    if (r != 0 && err != EINVAL) fail(err, false);
   }
 }
 

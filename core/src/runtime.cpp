@@ -3,6 +3,8 @@
 #include <pthread.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
+
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
 #include "memory.hpp"
@@ -15,6 +17,21 @@ void RunControl::request_stop() {
     stop_.store(true, std::memory_order_release);
   }
   cv_.notify_all();
+}
+
+void RunControl::request_abort() {
+  {
+    std::lock_guard lock(mu_);
+    abort_.store(true, std::memory_order_seq_cst);
+    stop_.store(true, std::memory_order_release);
+    if (abort_hook_) abort_hook_();
+  }
+  cv_.notify_all();
+}
+
+void RunControl::set_abort_hook(std::function<void()> hook) {
+  std::lock_guard lock(mu_);
+  abort_hook_ = std::move(hook);
 }
 
 bool RunControl::sleep_until(std::int64_t deadline_ns) {
@@ -112,15 +129,77 @@ void call_taps(RtNode& n, std::size_t port, const Packet& packet, RunControl& co
   }
 }
 
+void LifecycleThread::begin(std::size_t index) {
+  std::lock_guard lock(mu_);
+  pthread_getcpuclockid(pthread_self(), &clock_);
+  cpu0_ = read_cpu(clock_);
+  node_ = static_cast<long>(index);
+}
+
+void LifecycleThread::end(LivePhase& phase, std::int64_t wall_ns, std::uint64_t alloc_bytes,
+                          std::uint64_t alloc_count) {
+  std::lock_guard lock(mu_);
+  phase.cpu_ns += static_cast<std::uint64_t>(std::max<std::int64_t>(read_cpu(clock_) - cpu0_, 0));
+  phase.wall_ns += static_cast<std::uint64_t>(wall_ns);
+  phase.alloc_bytes += alloc_bytes;
+  phase.alloc_count += alloc_count;
+  node_ = -1;
+}
+
+void LifecycleThread::cpu_ns(const std::deque<RtNode>& nodes, std::vector<std::int64_t>& out) {
+  std::lock_guard lock(mu_);
+  out.clear();
+  for (const auto& n : nodes)
+    out.push_back(std::int64_t(n.start_phase.cpu_ns) + std::int64_t(n.stop_phase.cpu_ns));
+  if (node_ >= 0) {
+    std::int64_t now = read_cpu(clock_);
+    if (now > cpu0_) out[static_cast<std::size_t>(node_)] += now - cpu0_;
+  }
+}
+
+namespace {
+
+// Measures one start() or stop() call, whether it returns or throws.
+class PhaseCall {
+ public:
+  PhaseCall(RtGraph& g, std::size_t index, LivePhase& phase)
+      : g_(g), tag_(g.nodes[index].mem_tag), phase_(phase), before_(mem::read(tag_)) {
+    phase_.begin_ns = t0_ = now_ns();
+    g_.lifecycle.begin(index);
+  }
+  ~PhaseCall() {
+    mem::TagTotals after = mem::read(tag_);
+    g_.lifecycle.end(phase_, now_ns() - t0_, after.alloc_bytes - before_.alloc_bytes,
+                     after.alloc_count - before_.alloc_count);
+  }
+  PhaseCall(const PhaseCall&) = delete;
+  PhaseCall& operator=(const PhaseCall&) = delete;
+
+ private:
+  RtGraph& g_;
+  std::uint32_t tag_;
+  LivePhase& phase_;
+  mem::TagTotals before_;
+  std::int64_t t0_ = 0;
+};
+
+}  // namespace
+
 bool start_nodes(RtGraph& g, RunControl& control) {
   for (std::size_t i : g.order) {
     RtNode& n = g.nodes[i];
-    mem::TagScope tag(n.mem_tag);
-    try {
-      n.node->start();
-      n.started = true;
-    } catch (const std::exception& e) {
-      control.fail("node '" + n.id + "' (type '" + n.type + "') failed to start: " + e.what());
+    {
+      mem::TagScope tag(n.mem_tag);
+      PhaseCall measured(g, i, n.start_phase);
+      try {
+        NodeAccess::bind(*n.node, *n.ctx);
+        n.node->start();
+        n.started = true;
+      } catch (const std::exception& e) {
+        control.fail("node '" + n.id + "' (type '" + n.type + "') failed to start: " + e.what());
+      }
+    }
+    if (!n.started) {  // once its start() is measured: the stops are measured on their own
       stop_nodes(g, control);
       return false;
     }
@@ -134,6 +213,9 @@ void stop_nodes(RtGraph& g, RunControl& control) {
     if (!n.started) continue;
     n.started = false;
     mem::TagScope tag(n.mem_tag);
+    // A writer reads this to discard rather than commit (Context::run_failed).
+    ContextAccess::set_run_failed(*n.ctx, !control.error().empty());
+    PhaseCall measured(g, i, n.stop_phase);
     try {
       n.node->stop();
     } catch (const std::exception& e) {

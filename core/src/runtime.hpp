@@ -7,6 +7,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -124,6 +125,14 @@ struct ThreadSlot {
   std::int64_t cpu_ns();
 };
 
+/// What one start() or stop() call of a node cost: wall and CPU time of the thread that made
+/// it (its CPU clock is read once each side: these run once a run) and what the node
+/// allocated meanwhile. Written once the call returns.
+struct LivePhase {
+  Counter wall_ns, cpu_ns, alloc_bytes, alloc_count;
+  std::int64_t begin_ns = 0;  // steady clock, for the trace; 0: not called
+};
+
 struct RtNode {
   std::string id, type;
   std::shared_ptr<Node> node;
@@ -147,6 +156,26 @@ struct RtNode {
   bool started = false;
   std::uint32_t mem_tag = 0;
   LiveStats stats;
+  LivePhase start_phase, stop_phase;
+};
+
+/// The thread that calls start() and stop() (Pipeline::run's caller): the node in a call now
+/// and the CPU time the call has taken so far, so that the monitor attributes a long stop()
+/// (a model fitted at the end of the run) while it runs, not only once it returned.
+class LifecycleThread {
+ public:
+  /// On the calling thread, around a call of node `index` measured into `phase`.
+  void begin(std::size_t index);
+  void end(LivePhase& phase, std::int64_t wall_ns, std::uint64_t alloc_bytes,
+           std::uint64_t alloc_count);
+  /// Each node's start() + stop() CPU time so far, a call under way included; any thread.
+  void cpu_ns(const std::deque<RtNode>& nodes, std::vector<std::int64_t>& out);
+
+ private:
+  std::mutex mu_;
+  clockid_t clock_{};
+  long node_ = -1;
+  std::int64_t cpu0_ = 0;
 };
 
 /// Fills RtNode::single where the node has exactly one matched input and no latest ones.
@@ -160,13 +189,29 @@ struct RtGraph {
   std::deque<ThreadSlot> threads;  // filled before the executor's threads start
   bool accounting = true;
   bool trace = false;
+  LifecycleThread lifecycle;
 };
 
 /// Stop requests, paced sleeps and the first error, shared by every thread of a run.
+///
+/// Two ways to stop: request_stop() stops the sources and lets what is queued drain;
+/// request_abort() (a second signal) also makes every node stop taking input sets, so that
+/// queued packets are discarded and counted as dropped. Either way every started node is
+/// still stopped, and the run returns.
 class RunControl {
  public:
   bool stopping() const { return stop_.load(std::memory_order_acquire); }
   void request_stop();
+  /// Stops now: implies request_stop, and calls the executor's wake-up hook.
+  void request_abort();
+  /// Relaxed: checked once per hop, where a late answer costs one more call at most.
+  bool aborting() const { return abort_.load(std::memory_order_relaxed); }
+  /// Sequentially consistent, for the ready condition of a worker that may go to sleep: with
+  /// the store in request_abort and the sleeper's announcement, no wake-up is lost.
+  bool aborting_seq_cst() const { return abort_.load(std::memory_order_seq_cst); }
+  /// Called (under a lock, from the aborting thread) by request_abort, to wake the executor's
+  /// sleeping threads; cleared with an empty function before what it touches goes away.
+  void set_abort_hook(std::function<void()> hook);
   /// Sleeps until `deadline_ns` (steady clock); false when a stop came first.
   bool sleep_until(std::int64_t deadline_ns);
   /// Records a failure (the first one wins) and stops the run.
@@ -176,10 +221,11 @@ class RunControl {
   void mark_requested() { requested_.store(true, std::memory_order_release); }
 
  private:
-  std::atomic<bool> stop_{false}, requested_{false};
+  std::atomic<bool> stop_{false}, requested_{false}, abort_{false};
   mutable std::mutex mu_;
   std::condition_variable cv_;
   std::string error_;
+  std::function<void()> abort_hook_;
 };
 
 /// Source ticks: when the next one is due, and whether limits end the stream.

@@ -1,5 +1,7 @@
 // The graph JSON Schema, `kestrel plugins --json` and the DOT drawing, all read from the
 // node contracts in the registry.
+#include <cmath>
+#include <cstdint>
 #include <sstream>
 
 #include "kestrel/graph.hpp"
@@ -11,11 +13,17 @@ namespace kestrel {
 
 namespace {
 
+// A bound as JSON: an integer param's bounds are integers (255, not 255.0).
+json bound(const ParamSpec& p, double v) {
+  if (p.type == ParamType::kInt && std::fabs(v) < 9.2e18) return static_cast<std::int64_t>(v);
+  return v;
+}
+
 json param_schema(const ParamSpec& p) {
   json s;
   json bounds;
-  if (p.min) bounds["minimum"] = *p.min;
-  if (p.max) bounds["maximum"] = *p.max;
+  if (p.min) bounds["minimum"] = bound(p, *p.min);
+  if (p.max) bounds["maximum"] = bound(p, *p.max);
   switch (p.type) {
     case ParamType::kBool:
       s["type"] = "boolean";
@@ -43,8 +51,10 @@ json param_schema(const ParamSpec& p) {
       break;
   }
   if (!p.allowed.empty()) s["enum"] = p.allowed;
-  s["default"] = p.default_value;
+  if (!p.is_required) s["default"] = p.default_value;
   s["description"] = p.doc;
+  // An empty path is "unset", never a value the graph may give a required param.
+  if (p.is_required && p.type == ParamType::kPath) s["minLength"] = 1;
   return s;
 }
 
@@ -92,7 +102,12 @@ json graph_schema(const Registry& registry) {
     types.push_back(t->name);
     json params = {
         {"type", "object"}, {"additionalProperties", false}, {"properties", json::object()}};
-    for (const auto& p : t->spec.params()) params["properties"][p.name] = param_schema(p);
+    json required_params = json::array();
+    for (const auto& p : t->spec.params()) {
+      params["properties"][p.name] = param_schema(p);
+      if (p.is_required) required_params.push_back(p.name);
+    }
+    if (!required_params.empty()) params["required"] = required_params;
     json inputs = {
         {"type", "object"}, {"additionalProperties", false}, {"properties", json::object()}};
     json required = json::array();
@@ -106,7 +121,10 @@ json graph_schema(const Registry& registry) {
     json then = {{"properties",
                   {{"params", {{"$ref", "#/definitions/params." + t->name}}},
                    {"inputs", {{"$ref", "#/definitions/inputs." + t->name}}}}}};
-    if (!required.empty()) then["required"] = {"inputs"};
+    json node_required = json::array();
+    if (!required.empty()) node_required.push_back("inputs");
+    if (!required_params.empty()) node_required.push_back("params");
+    if (!node_required.empty()) then["required"] = node_required;
     branches.push_back(
         {{"if", {{"properties", {{"type", {{"const", t->name}}}}}, {"required", {"type"}}}},
          {"then", then}});
@@ -159,12 +177,15 @@ json describe_plugins(const Registry& registry) {
     for (const auto& p : t->spec.inputs()) j["inputs"].push_back(port_json(p, true));
     for (const auto& p : t->spec.outputs()) j["outputs"].push_back(port_json(p, false));
     for (const auto& p : t->spec.params()) {
-      json pj{{"name", p.name},
-              {"type", to_string(p.type)},
-              {"default", p.default_value},
-              {"doc", p.doc}};
-      if (p.min) pj["min"] = *p.min;
-      if (p.max) pj["max"] = *p.max;
+      json pj{{"name", p.name}, {"type", to_string(p.type)}, {"doc", p.doc}};
+      if (p.is_required)
+        pj["required"] = true;
+      else
+        pj["default"] = p.default_value;
+      if (p.path_kind != PathKind::kAny)
+        pj["exists"] = p.path_kind == PathKind::kFile ? "file" : "folder";
+      if (p.min) pj["min"] = bound(p, *p.min);
+      if (p.max) pj["max"] = bound(p, *p.max);
       if (!p.allowed.empty()) pj["choices"] = p.allowed;
       j["params"].push_back(pj);
     }

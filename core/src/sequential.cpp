@@ -1,6 +1,10 @@
 // The sequential executor: one thread, topological order, every source tick runs to the end
-// of the graph before the next. Deterministic; the reference for tests and single-core boards.
+// of the graph before the next (as far as full queues let it: see Queues). Unpaced sources
+// take turns. Deterministic; the reference for tests and single-core boards.
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
+#include <atomic>
 
 #include "cycle_clock.hpp"
 #include "kestrel/clock.hpp"
@@ -10,22 +14,22 @@ namespace kestrel::detail {
 
 namespace {
 
-// A growable ring of packets; one per edge.
+// What a push did besides queueing the packet.
+enum class Pushed { kQueued, kDropped, kFull };
+
+// A growable ring of packets; one per edge. A `latest` queue at capacity drops its oldest
+// packet; a `block` queue that reaches its capacity reports it, and the executor then holds
+// back whatever would push into it (see Queues). A queue whose consumer has finished
+// discards what it is given. The common push is one compare.
 class LocalQueue {
  public:
   LocalQueue(std::size_t capacity, Policy policy)
       : cap_(capacity), latest_(policy == Policy::kLatest), ring_(4), mask_(3) {}
-  // Returns how many packets the `latest` policy overwrote (0 or 1).
-  int push(Packet&& p) {
-    int dropped = 0;
-    if (latest_ && size_ == cap_) {
-      pop_front();
-      dropped = 1;
-    }
-    if (size_ > mask_) grow();
-    ring_[(head_ + size_) & mask_] = std::move(p);
-    if (++size_ > max_size_) max_size_ = size_;
-    return dropped;
+  Pushed push(Packet&& p) {
+    if (size_ + 1 >= cap_) [[unlikely]]
+      return push_at_capacity(std::move(p));
+    append(std::move(p));
+    return Pushed::kQueued;
   }
   // The slot is left empty by the move: nothing to reset.
   bool pop(Packet& out) {
@@ -37,8 +41,39 @@ class LocalQueue {
   }
   std::size_t size() const { return size_; }
   std::size_t max_size() const { return max_size_; }
+  // A `block` queue at (or, after a call that emitted more than there was room for, over)
+  // its capacity.
+  bool full() const { return !latest_ && !gone_ && size_ >= cap_; }
+  // The consumer will never pop again: returns how many packets were queued, now discarded,
+  // and every later push is discarded too.
+  std::size_t consumer_gone() {
+    std::size_t n = size_;
+    while (size_ > 0) pop_front();
+    gone_ = true;
+    cap_ = 0;  // every push takes the slow path, which discards
+    return n;
+  }
 
  private:
+  Pushed push_at_capacity(Packet&& p) {
+    if (gone_) return Pushed::kDropped;  // the caller's packet goes with the emitted list
+    if (!latest_) {
+      append(std::move(p));
+      return Pushed::kFull;
+    }
+    Pushed r = Pushed::kQueued;
+    if (size_ >= cap_) {
+      pop_front();
+      r = Pushed::kDropped;
+    }
+    append(std::move(p));
+    return r;
+  }
+  void append(Packet&& p) {
+    if (size_ > mask_) grow();
+    ring_[(head_ + size_) & mask_] = std::move(p);
+    if (++size_ > max_size_) max_size_ = size_;
+  }
   void pop_front() {
     ring_[head_] = Packet{};
     head_ = (head_ + 1) & mask_;
@@ -52,7 +87,7 @@ class LocalQueue {
     head_ = 0;
   }
   std::size_t cap_;
-  bool latest_;
+  bool latest_, gone_ = false;
   std::vector<Packet> ring_;
   std::size_t mask_;
   std::size_t head_ = 0, size_ = 0, max_size_ = 0;
@@ -63,18 +98,64 @@ struct EdgeState {
   LocalQueue q;
   LiveInput* in;
   bool closed = false;
+  bool listed = false;        // in Queues::full
   std::size_t published = 0;  // the depth the monitor last saw
 };
 
 // The queues of a run. Depths are published once a tick ends, not at every push and pop: a
 // depth inside a tick is transient, and two counter stores per hop are ~5% of a hop's cost.
+//
+// Back-pressure in one thread. Every tick runs the downstream nodes in topological order
+// until none can form a set, so a queue still holds packets after a tick only where its
+// consumer waits for another input (a join whose partner has not come) or is itself held
+// back. A `block` queue is full when it holds its capacity; then its producer does not run
+// (its input stays queued, and fills in turn) and a source that feeds a full queue does not
+// tick, until the consumer takes from it. Nothing is lost, and a queue holds at most its
+// capacity plus what one call emitted beyond the room left. Full queues are listed as
+// pushes find them, and `attention` says whether the list (or an abort) needs a look, so
+// that the hot path pays one relaxed load per call.
 struct Queues {
+  static constexpr unsigned kFull = 1, kAbort = 2;
   std::vector<EdgeState> e;
+  std::vector<std::size_t> full;  // edges a push found full; pruned by any_full()
+  // kFull while `full` is not empty; kAbort, set by the run's abort hook (another thread).
+  std::atomic<unsigned> attention{0};
   bool pop(std::size_t i, Packet& p) { return e[i].q.pop(p); }
   bool finished(std::size_t i) const { return e[i].closed && e[i].q.size() == 0; }
   [[gnu::always_inline]] void push(std::size_t i, Packet&& p) {
+    Pushed r = e[i].q.push(std::move(p));
+    if (r != Pushed::kQueued) [[unlikely]]
+      at_capacity(i, r);
+  }
+  void at_capacity(std::size_t i, Pushed r) {
     EdgeState& s = e[i];
-    if (s.q.push(std::move(p))) ++s.in->dropped;
+    if (r == Pushed::kDropped) {
+      ++s.in->dropped;
+    } else if (!s.listed) {
+      s.listed = true;
+      full.push_back(i);
+      attention.fetch_or(kFull, std::memory_order_relaxed);
+    }
+  }
+  // Whether any `block` queue is full now; forgets those that have drained.
+  bool any_full() {
+    if (full.empty()) return false;
+    std::erase_if(full, [&](std::size_t i) {
+      if (e[i].q.full()) return false;
+      e[i].listed = false;
+      return true;
+    });
+    if (full.empty()) attention.fetch_and(~kFull, std::memory_order_relaxed);
+    return !full.empty();
+  }
+  // Whether `n` must not run (or tick): one of its outputs feeds a full queue.
+  bool holds_back(const RtNode& n) const {
+    for (const auto& edges : n.out_edges) {
+      for (std::size_t i : edges) {
+        if (e[i].q.full()) return true;
+      }
+    }
+    return false;
   }
   void publish_depths() {
     for (EdgeState& s : e) {
@@ -111,6 +192,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     RtNode* n;
     SourceClock clock;
     bool active = true;
+    std::uint64_t turn = 0;  // when it last ticked, counted in ticks of the run
   };
   std::vector<Source> srcs;
   for (std::size_t s : sources) {
@@ -137,62 +219,157 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     std::vector<Packet>* staged;
     std::vector<Packet>* latest;
     bool failed = false;
+    // kHeld: its last call left one of its outputs full (only its own pushes fill them),
+    // so it is looked at again before it may take a set; kDone: it can form no more sets.
+    enum { kActive, kHeld, kDone } state = kActive;
   };
   std::vector<Step> steps;
   for (std::size_t i : downstream) steps.push_back({i, &g.nodes[i], &staged[i], &latest[i]});
 
-  // Runs every downstream node while it has complete input sets; returns the cycle count at
-  // the end of the last call. One clock read per call: a node's end is the next one's start.
-  auto run_downstream = [&](std::uint64_t t_prev) {
-    for (Step& step : steps) {
-      RtNode& n = *step.n;
-      for (;;) {
-        SetState st = form_set(n, *step.staged, *step.latest, queues);
-        if (st != SetState::kReady) {
-          if (st == SetState::kExhausted) {
-            for (const auto& edges : n.out_edges) {
-              for (std::size_t e : edges) queues.e[e].closed = true;
-            }
-          }
-          break;
-        }
-        if (step.failed) {
-          ContextAccess::clear_inputs(*n.ctx);
-          continue;
-        }
-        ++n.stats.calls;
-        bool ok = call_process(n, control);
-        std::uint64_t t = CycleClock::now();
-        account_call(g, n, step.index, thread, steady, t_prev, t);
-        t_prev = t;
-        ContextAccess::clear_inputs(*n.ctx);
-        if (ok)
-          deliver(n, control, push);
-        else
-          step.failed = n.on_error == OnError::kStop;
-      }
+  // A node that can form no more sets closes its outputs, and its inputs discard (counted)
+  // from now on, as a pipelined worker's do once it has finished: nothing is ever held back
+  // by a queue that nobody will read.
+  auto finish = [&](Step& step) {
+    step.state = Step::kDone;
+    RtNode& n = *step.n;
+    for (const auto& edges : n.out_edges) {
+      for (std::size_t e : edges) queues.e[e].closed = true;
     }
-    return t_prev;
+    for (int e : n.input_edge) {
+      if (e < 0) continue;
+      EdgeState& s = queues.e[static_cast<std::size_t>(e)];
+      s.in->dropped += s.q.consumer_gone();
+    }
   };
 
+  // Runs every downstream node while it has complete input sets and room downstream; returns
+  // the cycle count at the end of the last call. One clock read per call: a node's end is the
+  // next one's start. Per call, besides, one relaxed load: whether a queue filled or an abort
+  // came. An abort leaves what is queued where it is.
+  auto run_downstream = [&](std::uint64_t t_prev) {
+    for (;;) {
+      if (control.aborting()) return t_prev;
+      bool held = false, moved = false;
+      for (Step& step : steps) {
+        RtNode& n = *step.n;
+        if (step.state != Step::kActive) [[unlikely]] {
+          if (step.state == Step::kDone) continue;
+          if (queues.any_full() && queues.holds_back(n)) {
+            held = true;
+            continue;
+          }
+          step.state = Step::kActive;
+        }
+        for (;;) {
+          SetState st = form_set(n, *step.staged, *step.latest, queues);
+          if (st != SetState::kReady) {
+            if (st == SetState::kExhausted) {
+              finish(step);
+              moved = true;
+            }
+            break;
+          }
+          moved = true;
+          if (step.failed) {
+            ContextAccess::clear_inputs(*n.ctx);
+            continue;
+          }
+          ++n.stats.calls;
+          bool ok = call_process(n, control);
+          std::uint64_t t = CycleClock::now();
+          account_call(g, n, step.index, thread, steady, t_prev, t);
+          t_prev = t;
+          ContextAccess::clear_inputs(*n.ctx);
+          if (ok)
+            deliver(n, control, push);
+          else
+            step.failed = n.on_error == OnError::kStop;
+          if (queues.attention.load(std::memory_order_relaxed)) [[unlikely]] {
+            if (control.aborting()) return t_prev;
+            if (queues.any_full() && queues.holds_back(n)) {
+              step.state = Step::kHeld;
+              held = true;
+              break;
+            }
+          }
+        }
+      }
+      // A node held back in this pass may have room now that a later one took a set.
+      if (!held || !moved) return t_prev;
+    }
+  };
+
+  // Every source is held back and no node can take from the full queues: their consumers
+  // wait for packets on other inputs that cannot come. The pipelined executor would wait
+  // forever; here the run ends with an error naming the queues.
+  auto stalled = [&] {
+    std::string what;
+    for (std::size_t i : queues.full) {
+      const RtEdge& e = g.edges[i];
+      const RtNode& to = g.nodes[e.to];
+      what += (what.empty() ? "'" : ", '") + to.id + "." +
+              ContextAccess::input_name(*to.ctx, e.to_port) + "' (" +
+              std::to_string(queues.e[i].q.size()) + " queued)";
+    }
+    return "sequential executor: every source is held back by a full block queue that no node "
+           "can take from: " +
+           what +
+           "; each consumer waits for a matching packet on another input that cannot come (a "
+           "larger queue or policy latest on that input lets the run go on)";
+  };
+
+  // An abort is seen at the next call's end (see run_downstream); the hook is set before the
+  // flag is read, so that an abort that came first is not missed.
+  control.set_abort_hook([&] { queues.attention.fetch_or(Queues::kAbort); });
+  if (control.aborting()) queues.attention.fetch_or(Queues::kAbort);
+  spdlog::info("running {} nodes with the sequential executor", g.nodes.size());
   // The end of the previous tick's last call starts the next tick: its time is the tick's
   // (capture time, limits, pacing) unless the tick has to sleep first.
   std::uint64_t t0 = CycleClock::now();
+  std::uint64_t turns = 0;
+  std::int64_t unpaced_due = t_start;
   while (n_active > 0) {
-    // The source due soonest ticks next (ties: topological order).
+    std::int64_t now = steady.at(t0);
+    if (control.stopping()) {
+      for (Source& c : srcs) {
+        if (c.active) close_source(c);
+      }
+      t0 = run_downstream(t0);
+      break;
+    }
+    // Sources at their limits close. Of the others, those that feed no full queue may tick:
+    // the one due soonest, and of those equally due the one that ticked least recently. An
+    // unpaced source is due again as soon as it has ticked, so unpaced sources take turns
+    // (and a paced one ticks once its time has come), rather than the first running to its
+    // end while the second's partners pile up in a join.
+    const bool holding = queues.any_full();
+    bool closed = false;
     Source* next = nullptr;
     for (Source& c : srcs) {
-      if (c.active && (!next || c.clock.next_due_ns < next->clock.next_due_ns)) next = &c;
+      if (!c.active) continue;
+      if (c.clock.limits_reached(now)) {
+        close_source(c);
+        closed = true;
+        continue;
+      }
+      if (holding && queues.holds_back(*c.n)) continue;
+      if (!next || c.clock.next_due_ns < next->clock.next_due_ns ||
+          (c.clock.next_due_ns == next->clock.next_due_ns && c.turn < next->turn)) {
+        next = &c;
+      }
+    }
+    if (closed) {
+      t0 = run_downstream(t0);
+      queues.publish_depths();
+      continue;
+    }
+    if (!next) {
+      control.fail(stalled());
+      continue;
     }
     Source& source = *next;
     RtNode& src = *source.n;
     SourceClock& clock = source.clock;
-    std::int64_t now = steady.at(t0);
-    if (control.stopping() || clock.limits_reached(now)) {
-      close_source(source);
-      t0 = run_downstream(t0);
-      continue;
-    }
     if (clock.period_ns > 0) {
       std::int64_t due = clock.take_due(now);
       if (due > now) {
@@ -201,7 +378,12 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
         if (!woke) continue;
         now = steady.at(t0);
       }
+    } else {
+      // Due again at once. Not before the last unpaced tick, even where re-anchoring the
+      // clock moved `now` back by a few ns: ties go to the least recent, so turns hold.
+      clock.next_due_ns = unpaced_due = std::max(now, unpaced_due);
     }
+    source.turn = ++turns;
     ContextAccess::begin(*src.ctx, PacketHeader{clock.ticks, now});
     refresh_latest(src, latest[source.index], queues);
     ++clock.ticks;
@@ -215,13 +397,22 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     t0 = run_downstream(t1);
     queues.publish_depths();
   }
-  // Whatever is still queued (sets that never matched) is dropped and counted; the deepest
+  // Whatever is still queued (sets that never matched, or what an abort left) is dropped and
+  // counted, and so is the part of a set that was staged but never completed; the deepest
   // each queue was is published now, as the pipelined executor does.
   for (EdgeState& s : queues.e) {
     s.in->dropped += s.q.size();
     if (s.q.max_size() > s.in->max_depth) s.in->max_depth = s.q.max_size();
     s.in->depth = 0;
   }
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+    for (std::size_t k = 0; k < staged[i].size(); ++k) {
+      if (!staged[i][k]) continue;
+      staged[i][k] = Packet{};
+      ++g.nodes[i].stats.inputs[k].dropped;
+    }
+  }
+  control.set_abort_hook({});
   thread.leave();
   RunResult r;
   r.wall_ns = now_ns() - t_start;

@@ -18,12 +18,20 @@ std::string fill(std::string text, const std::string& name) {
 const char* kCMake = R"(cmake_minimum_required(VERSION 3.25)
 project(@NAME@ VERSION 0.1.0 LANGUAGES CXX)
 
+# Without -DCMAKE_BUILD_TYPE, CMake builds unoptimised: a plugin is built for speed unless told.
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Debug, Release, RelWithDebInfo or MinSizeRel" FORCE)
+endif()
+
 find_package(Kestrel 0.1 REQUIRED)
 
-# The plugin: one shared object with the node(s) in src/.
+# The plugin: one shared object with the node(s) in src/. Kestrel::core brings opencv_core;
+# nodes that call more of OpenCV name the modules, e.g. OPENCV imgproc features2d, and other
+# libraries go after LINK.
 kestrel_add_plugin(@NAME@ SOURCES src/@NAME@.cpp)
 
-# Its test, on Kestrel's single-node harness.
+# Its test, on Kestrel's single-node harness. PLUGIN_DIR is absolute: ctest runs the test in
+# the build folder.
 enable_testing()
 find_package(GTest REQUIRED)
 add_executable(@NAME@_test tests/@NAME@_test.cpp)

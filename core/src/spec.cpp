@@ -1,7 +1,7 @@
 #include "kestrel/spec.hpp"
 
+#include <charconv>
 #include <cmath>
-#include <sstream>
 
 #include "kestrel/error.hpp"
 
@@ -29,11 +29,13 @@ const char* to_string(ParamType t) {
 
 namespace {
 
+// Integral values as integers (an integer param's bound is one), others in the shortest form
+// that reads back as the same double.
 std::string format_number(double v) {
-  if (std::floor(v) == v && std::fabs(v) < 1e15) return std::to_string(static_cast<long long>(v));
-  std::ostringstream os;
-  os << v;
-  return os.str();
+  if (std::floor(v) == v && std::fabs(v) < 9.2e18) return std::to_string(static_cast<long long>(v));
+  char buf[64];
+  auto [end, ec] = std::to_chars(buf, buf + sizeof buf, v);
+  return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
 }
 
 bool in_range(const ParamSpec& p, double v) {
@@ -53,6 +55,21 @@ ParamSpec& ParamSpec::choices(std::vector<nlohmann::json> values) {
   return *this;
 }
 
+ParamSpec& ParamSpec::required() {
+  is_required = true;
+  return *this;
+}
+
+ParamSpec& ParamSpec::existing_file() {
+  path_kind = PathKind::kFile;
+  return *this;
+}
+
+ParamSpec& ParamSpec::existing_dir() {
+  path_kind = PathKind::kDir;
+  return *this;
+}
+
 std::string ParamSpec::expectation() const {
   std::string s;
   switch (type) {
@@ -69,7 +86,9 @@ std::string ParamSpec::expectation() const {
       s = "a string";
       break;
     case ParamType::kPath:
-      s = "a path string";
+      s = path_kind == PathKind::kFile  ? "a path to an existing file"
+          : path_kind == PathKind::kDir ? "a path to an existing folder"
+                                        : "a path string";
       break;
     case ParamType::kNumberList:
       s = "an array of numbers";
@@ -150,8 +169,34 @@ PortSpec& Spec::add_port(std::vector<PortSpec>& ports, std::string name, std::st
 ParamSpec& Spec::add_param(std::string name, ParamType type, nlohmann::json value,
                            std::string doc) {
   if (find_param(name)) throw Error(ErrorCode::kInternal, "param '" + name + "' declared twice");
-  params_.push_back(ParamSpec{std::move(name), type, std::move(value), std::move(doc), {}, {}, {}});
-  return params_.back();
+  ParamSpec& p = params_.emplace_back();
+  p.name = std::move(name);
+  p.type = type;
+  p.default_value = std::move(value);
+  p.doc = std::move(doc);
+  return p;
+}
+
+void Spec::check_declarations() const {
+  for (const auto& p : params_) {
+    auto fail = [&](const std::string& why) {
+      throw Error(ErrorCode::kInternal, "param '" + p.name + "': " + why);
+    };
+    if (p.name == "max_fps" || p.name == "on_error") {
+      fail("the name is the node key of the same name (--set NODE." + p.name +
+           " sets that); choose another");
+    }
+    if (p.path_kind != PathKind::kAny && p.type != ParamType::kPath)
+      fail("existing_file() and existing_dir() apply to path params only");
+    if (p.min && p.max && *p.min > *p.max)
+      fail("range [" + format_number(*p.min) + ", " + format_number(*p.max) + "] is empty");
+    if (p.is_required) continue;  // its default is never used
+    if (std::string want = p.check(p.default_value); !want.empty()) {
+      fail("the default " +
+           p.default_value.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) +
+           " is not " + want);
+    }
+  }
 }
 
 namespace {

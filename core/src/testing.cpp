@@ -33,8 +33,10 @@ Harness::Harness(const std::string& type, const nlohmann::json& params,
     throw Error(ErrorCode::kGraph, "harness: unknown node type '" + type + "'" +
                                        (near.empty() ? "" : " (did you mean '" + near + "'?)"));
   }
+  // `{}` in a call is JSON null, not an empty object: both mean "no params".
   nlohmann::json resolved =
-      resolve_params(impl_->type->spec, params, type, std::filesystem::current_path());
+      resolve_params(impl_->type->spec, params.is_null() ? nlohmann::json::object() : params, type,
+                     std::filesystem::current_path());
   impl_->node = impl_->registry->create(*impl_->type);
   impl_->ctx = std::make_unique<Context>(type, impl_->type->spec);
   for (std::size_t o = 0; o < impl_->type->spec.outputs().size(); ++o) {
@@ -73,6 +75,7 @@ void Harness::set_header(PacketHeader h) { impl_->next = h; }
 void Harness::process() {
   Impl& im = *impl_;
   if (!im.started) {
+    detail::NodeAccess::bind(*im.node, *im.ctx);  // as the executor does: from start on
     im.node->start();
     im.started = true;
   }
@@ -96,9 +99,22 @@ void Harness::process() {
   im.next.capture_ns = 0;
 }
 
-void Harness::stop() {
+void Harness::unwire(const std::string& port) {
+  const auto& outputs = impl_->type->spec.outputs();
+  for (std::size_t o = 0; o < outputs.size(); ++o) {
+    if (outputs[o].name != port) continue;
+    if (impl_->started) throw Error(ErrorCode::kUsage, "harness: unwire before process()");
+    detail::ContextAccess::set_connected(*impl_->ctx, o, false);
+    return;
+  }
+  throw Error(ErrorCode::kUsage,
+              "harness: node type '" + impl_->type->name + "' has no output '" + port + "'");
+}
+
+void Harness::stop(bool run_failed) {
   if (!impl_->started) return;
   impl_->started = false;
+  detail::ContextAccess::set_run_failed(*impl_->ctx, run_failed);
   impl_->node->stop();
 }
 

@@ -22,8 +22,10 @@ class Glvq final : public kestrel::Node {
     s.input<kestrel::vision::FeatureSet>("features").doc("projected as the model's prototypes");
     s.output<kestrel::vision::Classes>("classes").doc("a verdict per feature vector");
     s.output<kestrel::Detections>("detections").doc("target-class windows, best first");
-    s.param<std::filesystem::path>("model", std::filesystem::path(), "model file");
-    s.param("target_class", "cap", "class reported as detections");
+    s.param<std::filesystem::path>("model", std::filesystem::path(), "model file")
+        .existing_file()
+        .required();
+    s.param("target_class", "cap", "class reported as detections (when they are wired)");
     s.param<double>("min_score", 0.0, "least -mu of a detection").range(0, 1);
   }
   void configure(const kestrel::Params& p) override {
@@ -35,7 +37,8 @@ class Glvq final : public kestrel::Node {
   void start() override {
     model_ = kestrel::vision::GlvqModel::load(path_);
     target_ = model_.class_index(target_name_);
-    if (target_ < 0) {
+    // Only `detections` needs the target class: a model without it still classifies.
+    if (target_ < 0 && context().connected("detections")) {
       throw kestrel::Error(
           kestrel::ErrorCode::kParam,
           "target_class '" + target_name_ + "' is not a class of model '" + path_.string() + "'");
@@ -69,7 +72,7 @@ class Glvq final : public kestrel::Node {
     std::stable_sort(dets.items.begin(), dets.items.end(),
                      [](const auto& a, const auto& b) { return a.score > b.score; });
     ctx.emit("classes", std::move(classes));
-    ctx.emit("detections", std::move(dets));
+    if (ctx.connected("detections")) ctx.emit("detections", std::move(dets));
   }
 
  private:

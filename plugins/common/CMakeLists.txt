@@ -1,11 +1,14 @@
 # kestrel_vision: what several vision plugin folders share (payload types, the grid layout,
-# centroid-contour distance, the PCA + GLVQ model, the synthetic floor, overlays). Plugins
-# link it; it is installed with its headers so out-of-tree plugins can use the same types.
+# centroid-contour distance, the PCA + GLVQ model, the synthetic floor, overlays, atomic file
+# writes, library stderr routed to the log). Plugins link it; it is installed with its
+# headers so out-of-tree plugins can use the same types.
 add_library(kestrel_vision SHARED
+  src/atomic_file.cpp
   src/ccd.cpp
   src/floor_scene.cpp
   src/glvq_model.cpp
   src/grid.cpp
+  src/library_noise.cpp
   src/overlay.cpp)
 add_library(Kestrel::vision ALIAS kestrel_vision)
 set_target_properties(kestrel_vision PROPERTIES EXPORT_NAME vision VERSION ${PROJECT_VERSION}

@@ -16,7 +16,9 @@ class Pca final : public kestrel::Node {
         "   \"params\": {\"model\": \"models/cap_glvq.json\"}}");
     s.input<kestrel::vision::FeatureSet>("features");
     s.output<kestrel::vision::FeatureSet>("features").doc("components values per item");
-    s.param<std::filesystem::path>("model", std::filesystem::path(), "model file");
+    s.param<std::filesystem::path>("model", std::filesystem::path(), "model file")
+        .existing_file()
+        .required();
     s.param<int>("components", 0, "components kept; 0: all the model holds").range(0, 100000);
   }
   void configure(const kestrel::Params& p) override {

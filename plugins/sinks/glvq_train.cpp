@@ -1,5 +1,6 @@
 #include <algorithm>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/atomic_file.hpp>
 #include <kestrel/vision/glvq_model.hpp>
 #include <kestrel/vision/types.hpp>
 #include <stdexcept>
@@ -18,9 +19,9 @@ class GlvqTrain final : public kestrel::Node {
         "nearest prototype of its class (d1), w2 the nearest of another class (d2),\n"
         "mu = (d1 - d2)/(d1 + d2), f = 1/(1 + e^(-mu t)) with t the epoch, f' = f(1 - f),\n"
         "w1 += a f' d2/(d1+d2)^2 (x - w1), w2 -= a f' d1/(d1+d2)^2 (x - w2). Writes `out`\n"
-        "(schemas/glvq_model.schema.json; replaced whole, never half-written); the same data\n"
-        "and seed give the same bytes. Classes are the label names, sorted. Metrics:\n"
-        "samples, train_accuracy.\n"
+        "(schemas/glvq_model.schema.json; replaced whole, never half-written, and not at all\n"
+        "when the run failed); the same data and seed give the same bytes. Classes are the\n"
+        "label names, sorted. Metrics: samples, train_accuracy.\n"
         "  {\"id\": \"train\", \"type\": \"glvq_train\",\n"
         "   \"inputs\": {\"features\": \"ccd.features\", \"label\": \"data.label\"},\n"
         "   \"params\": {\"pca_components\": 200, \"out\": \"../data/models/cap_glvq.json\"}}");
@@ -31,7 +32,8 @@ class GlvqTrain final : public kestrel::Node {
     s.param<int>("epochs", 50, "passes over the data").range(1, 100000);
     s.param<double>("learning_rate", 0.5, "alpha of the update").range(1e-9, 1e6);
     s.param<std::int64_t>("seed", 1, "seed of the initial prototypes and the order").range(0, 1e15);
-    s.param<std::filesystem::path>("out", std::filesystem::path(), "model file to write");
+    s.param<std::filesystem::path>("out", std::filesystem::path(), "model file to write")
+        .required();
   }
   void configure(const kestrel::Params& p) override {
     settings_.components = p.get<int>("pca_components");
@@ -56,9 +58,13 @@ class GlvqTrain final : public kestrel::Node {
       names_.push_back(l->name);
     }
     ctx.metric("samples", samples_.size());
-    node_id_ = ctx.node_id();
   }
   void stop() override {
+    // A model fitted to what a failed run delivered must not replace a good one.
+    if (context().run_failed()) {
+      kestrel::vision::log_discarded("glvq_train '" + context().node_id() + "'", out_);
+      return;
+    }
     if (samples_.empty()) {
       throw kestrel::Error(kestrel::ErrorCode::kNode, "no samples arrived; nothing written");
     }
@@ -78,9 +84,11 @@ class GlvqTrain final : public kestrel::Node {
     } catch (const std::invalid_argument& e) {
       throw kestrel::Error(kestrel::ErrorCode::kNode, std::string(e.what()) + "; nothing written");
     }
+    // Known only now, in stop(): the report and the last sample of the series carry it.
+    context().metric("train_accuracy", model.training["train_accuracy"]);
     model.save(out_);
     kestrel::log(kestrel::LogLevel::kInfo,
-                 "glvq_train '" + node_id_ + "': " + std::to_string(samples_.size()) +
+                 "glvq_train '" + context().node_id() + "': " + std::to_string(samples_.size()) +
                      " samples, " + std::to_string(classes.size()) + " classes, " +
                      std::to_string(settings_.components) + " components, train accuracy " +
                      std::to_string(model.training["train_accuracy"].get<double>()) + " -> " +
@@ -92,7 +100,6 @@ class GlvqTrain final : public kestrel::Node {
   std::filesystem::path out_;
   std::vector<Eigen::VectorXf> samples_;
   std::vector<std::string> names_;
-  std::string node_id_;
 };
 
 }  // namespace

@@ -1,9 +1,11 @@
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
-#include <fstream>
-#include <iostream>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/atomic_file.hpp>
 #include <kestrel/vision/types.hpp>
+#include <optional>
 
 namespace {
 
@@ -24,6 +26,8 @@ class Jsonl final : public kestrel::Node {
         "built-in and vision payloads are written field by field (images by size and\n"
         "encoding, feature values only with `values`); a payload type it does not know is\n"
         "written with its type name and \"value\": null. `file` empty: standard output.\n"
+        "The file is written beside its name and renamed into place when the run ends well;\n"
+        "a failed write or a failed run leaves an earlier `file` as it was.\n"
         "  {\"id\": \"log\", \"type\": \"jsonl\", \"inputs\": {\"in\": \"cmd.velocity\"},\n"
         "   \"params\": {\"file\": \"../data/velocity.jsonl\"}}");
     s.input_any("in").doc("any payload type");
@@ -37,12 +41,7 @@ class Jsonl final : public kestrel::Node {
     flush_ = p.get<bool>("flush");
   }
   void start() override {
-    if (file_.empty()) return;
-    std::error_code ec;
-    if (file_.has_parent_path()) fs::create_directories(file_.parent_path(), ec);
-    out_.open(file_, std::ios::trunc);
-    if (!out_)
-      throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot write '" + file_.string() + "'");
+    if (!file_.empty()) out_.emplace(file_);
   }
   void process(kestrel::Context& ctx) override {
     const kestrel::Packet& p = ctx.packet("in");
@@ -50,13 +49,34 @@ class Jsonl final : public kestrel::Node {
                  {"capture_ns", p.header.capture_ns},
                  {"type", std::string(p.type)},
                  {"value", encode(p)}};
-    std::ostream& os = file_.empty() ? std::cout : out_;
-    os << line.dump() << '\n';
-    if (flush_) os.flush();
-    if (!os) throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot write '" + file_.string() + "'");
+    std::string text = line.dump() + '\n';
+    if (out_) {
+      out_->write(text);
+      if (flush_) out_->flush();
+      return;
+    }
+    if (std::fwrite(text.data(), 1, text.size(), stdout) != text.size() ||
+        (flush_ && std::fflush(stdout) != 0)) {
+      throw kestrel::Error(kestrel::ErrorCode::kIo,
+                           std::string("cannot write to standard output: ") + std::strerror(errno));
+    }
   }
   void stop() override {
-    if (out_.is_open()) out_.close();
+    if (!out_) {
+      if (std::fflush(stdout) != 0) {
+        throw kestrel::Error(kestrel::ErrorCode::kIo, std::string("cannot write to standard "
+                                                                  "output: ") +
+                                                          std::strerror(errno));
+      }
+      return;
+    }
+    if (context().run_failed()) {
+      out_->discard();
+      kestrel::vision::log_discarded("jsonl '" + context().node_id() + "'", file_);
+    } else {
+      out_->commit();
+    }
+    out_.reset();
   }
 
  private:
@@ -125,7 +145,7 @@ class Jsonl final : public kestrel::Node {
 
   fs::path file_;
   bool values_ = false, flush_ = false;
-  std::ofstream out_;
+  std::optional<kestrel::vision::AtomicFile> out_;
 };
 
 }  // namespace

@@ -1,6 +1,7 @@
 #include <algorithm>
 #include <filesystem>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/library_noise.hpp>
 #include <kestrel/vision/random.hpp>
 #include <kestrel/vision/types.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -24,7 +25,9 @@ class ImageFolder final : public kestrel::Node {
         "   \"params\": {\"dir\": \"../data/cap/train\", \"shuffle\": true, \"seed\": 1}}");
     s.output<kestrel::Image>("image").doc("bgr8 or mono8 as `color` says");
     s.output<kestrel::vision::Label>("label").doc("the sample's class");
-    s.param<fs::path>("dir", fs::path(), "data set folder, one subfolder per class");
+    s.param<fs::path>("dir", fs::path(), "data set folder, one subfolder per class")
+        .existing_dir()
+        .required();
     s.param<bool>("shuffle", false, "visit samples in a random order");
     s.param<std::int64_t>("seed", 1, "seed of the shuffle").range(0, 1e15);
     s.param<bool>("loop", false, "start again after the last sample");
@@ -44,19 +47,39 @@ class ImageFolder final : public kestrel::Node {
     }
   }
   void start() override {
+    // Files beside the class folders, or in folders below them, are not samples; a user who
+    // put them there expects them read, so they are counted and named in a warning.
     std::vector<fs::path> classes;
+    std::int64_t top = 0, deeper = 0;
     for (const auto& e : fs::directory_iterator(dir_)) {
-      if (e.is_directory() && e.path().filename().string()[0] != '.') classes.push_back(e.path());
+      if (hidden(e.path())) continue;
+      if (e.is_directory()) {
+        classes.push_back(e.path());
+      } else if (e.is_regular_file()) {
+        ++top;
+      }
     }
     std::sort(classes.begin(), classes.end());
     for (std::size_t c = 0; c < classes.size(); ++c) {
       std::vector<fs::path> files;
       for (const auto& e : fs::directory_iterator(classes[c])) {
-        if (e.is_regular_file() && e.path().filename().string()[0] != '.')
+        if (hidden(e.path())) continue;
+        if (e.is_regular_file()) {
           files.push_back(e.path());
+        } else if (e.is_directory()) {
+          deeper += files_below(e.path());
+        }
       }
       std::sort(files.begin(), files.end());
       for (auto& f : files) samples_.push_back({f, int(c), classes[c].filename().string()});
+    }
+    if (top || deeper) {
+      kestrel::log(kestrel::LogLevel::kWarn,
+                   "image_folder '" + context().node_id() + "': ignored " + std::to_string(top) +
+                       " file(s) at the top of '" + dir_.string() + "' and " +
+                       std::to_string(deeper) +
+                       " in folders below the class folders (samples are the files of "
+                       "dir/<class>/)");
     }
     if (samples_.empty()) {
       throw kestrel::Error(kestrel::ErrorCode::kIo,
@@ -71,7 +94,12 @@ class ImageFolder final : public kestrel::Node {
         begin_pass();
       }
       const Sample& s = samples_[order_[next_++]];
-      cv::Mat m = cv::imread(s.file.string(), gray_ ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
+      cv::Mat m;
+      {
+        kestrel::vision::LibraryNoise quiet("image_folder '" + ctx.node_id() + "': decoding '" +
+                                            s.file.string() + "'");
+        m = cv::imread(s.file.string(), gray_ ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
+      }
       if (m.empty()) {
         ++skipped_;
         ctx.metric("skipped", skipped_);
@@ -87,6 +115,19 @@ class ImageFolder final : public kestrel::Node {
   }
 
  private:
+  static bool hidden(const fs::path& p) { return p.filename().string()[0] == '.'; }
+  static std::int64_t files_below(const fs::path& dir) {
+    std::int64_t n = 0;
+    std::error_code ec;
+    for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+      if (hidden(it->path())) {
+        it.disable_recursion_pending();
+      } else if (it->is_regular_file(ec)) {
+        ++n;
+      }
+    }
+    return n;
+  }
   struct Sample {
     fs::path file;
     int label;

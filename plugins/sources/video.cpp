@@ -1,5 +1,6 @@
 #include <filesystem>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/library_noise.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
@@ -19,7 +20,7 @@ class Video final : public kestrel::Node {
         "  {\"id\": \"camera\", \"type\": \"video\",\n"
         "   \"params\": {\"file\": \"../data/flight.avi\", \"width\": 176, \"height\": 144}}");
     s.output<kestrel::Image>("image").doc("bgr8 or mono8");
-    s.param<fs::path>("file", fs::path(), "video file");
+    s.param<fs::path>("file", fs::path(), "video file").existing_file();
     s.param<int>("device", -1, "camera index (V4L2), -1: none").range(-1, 64);
     s.param("pipeline", "", "GStreamer pipeline ending in appsink");
     s.param<bool>("loop", false, "files: start again at the end");
@@ -48,14 +49,12 @@ class Video final : public kestrel::Node {
   void start() override {
     if (!file_.empty()) {
       what_ = "file '" + file_.string() + "'";
-      cap_.open(file_.string(), cv::CAP_ANY);
     } else if (device_ >= 0) {
       what_ = "device " + std::to_string(device_);
-      cap_.open(device_, cv::CAP_ANY);
     } else {
       what_ = "pipeline '" + pipeline_ + "'";
-      cap_.open(pipeline_, cv::CAP_GSTREAMER);
     }
+    open();
     if (!cap_.isOpened()) throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot open " + what_);
   }
   void process(kestrel::Context& ctx) override {
@@ -67,7 +66,7 @@ class Video final : public kestrel::Node {
         }
         if (!loop_) return ctx.end_of_stream();
         cap_.release();
-        cap_.open(file_.string(), cv::CAP_ANY);
+        open();
         if (!cap_.isOpened() || !cap_.read(frame) || frame.empty()) {
           throw kestrel::Error(kestrel::ErrorCode::kIo, "cannot reopen " + what_ + " to loop");
         }
@@ -82,8 +81,7 @@ class Video final : public kestrel::Node {
       throw kestrel::Error(kestrel::ErrorCode::kIo, what_ + ": frame " + std::to_string(frames_) +
                                                         " is " + std::to_string(frame.cols) + "x" +
                                                         std::to_string(frame.rows) + ", expected " +
-                                                        std::to_string(expected_.width) + "x" +
-                                                        std::to_string(expected_.height));
+                                                        expected_text());
     }
     ++frames_;
     if (frame.channels() == 1 && !mono_) cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
@@ -93,6 +91,27 @@ class Video final : public kestrel::Node {
   void stop() override { cap_.release(); }
 
  private:
+  // Backends print to stderr while they probe (GStreamer, FFmpeg, OpenCV's image sequence
+  // reader): that goes to the log at debug; Kestrel's own "cannot open" stays.
+  void open() {
+    kestrel::vision::LibraryNoise quiet("video '" + context().node_id() + "': opening " + what_);
+    if (!file_.empty()) {
+      cap_.open(file_.string(), cv::CAP_ANY);
+    } else if (device_ >= 0) {
+      cap_.open(device_, cv::CAP_ANY);
+    } else {
+      cap_.open(pipeline_, cv::CAP_GSTREAMER);
+    }
+  }
+  // width/height 0 is "any": say only what is checked.
+  std::string expected_text() const {
+    if (expected_.width && expected_.height) {
+      return std::to_string(expected_.width) + "x" + std::to_string(expected_.height);
+    }
+    return expected_.width ? "width " + std::to_string(expected_.width)
+                           : "height " + std::to_string(expected_.height);
+  }
+
   fs::path file_;
   int device_ = -1;
   std::string pipeline_, what_;

@@ -3,7 +3,8 @@
 # Targets: <= 3% on an image pipeline (gray -> blur -> otsu on 640x480), <= 1.5x on the
 # pass-through chain (K = 10). On and off runs alternate (7 each) and the medians are compared,
 # since this machine's noise is larger than the effect. The allocation hook is process-wide
-# and stays in either way; micro_bench's NewDeleteWithHook vs MallocFree gives its cost.
+# and stays in either way; micro_bench's NewDeleteWithHook and MallocFree (both hooked) against
+# LibcMallocFreeNoHook (glibc's own entry points) give its cost.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
@@ -24,4 +25,4 @@ for exe in sequential pipelined; do
     printf '%-36s %14s %14s %8s\n' "$exe, $what" "$on" "$off" "$(awk -v a="$on" -v b="$off" 'BEGIN {printf "%.3f", a / b}')"
   done
 done
-"$build/bin/micro_bench" --benchmark_filter='NewDelete|MallocFree' --benchmark_min_time=0.2 2>/dev/null | grep -E "NewDelete|Malloc"
+"$build/bin/micro_bench" --benchmark_filter='NewDelete|MallocFree|Memalign' --benchmark_min_time=0.2 2>/dev/null | grep -E "NewDelete|Malloc|Memalign"

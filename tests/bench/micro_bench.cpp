@@ -48,8 +48,10 @@ void HistogramRecord(benchmark::State& s) {
 }
 BENCHMARK(HistogramRecord);
 
-// operator new/delete go through Kestrel's attribution hook (a header and four atomics);
-// malloc/free do not: the difference is the hook's cost per allocation.
+// operator new/delete and the malloc family all go through Kestrel's attribution hook; glibc's
+// own entry points (__libc_malloc/__libc_free) do not. Outside a node (here) the hook writes
+// the block's 16-byte header only; inside one it also adds to the node's counters (an atomic
+// add and three plain stores for an allocation, a compare-and-swap for a free).
 void NewDeleteWithHook(benchmark::State& s) {
   for (auto _ : s) {
     void* p = ::operator new(64);
@@ -67,6 +69,27 @@ void MallocFree(benchmark::State& s) {
   }
 }
 BENCHMARK(MallocFree);
+
+void PosixMemalign64Free(benchmark::State& s) {  // cv::fastMalloc's way
+  for (auto _ : s) {
+    void* p = nullptr;
+    if (posix_memalign(&p, 64, 64) != 0) s.SkipWithError("posix_memalign failed");
+    benchmark::DoNotOptimize(p);
+    std::free(p);
+  }
+}
+BENCHMARK(PosixMemalign64Free);
+
+extern "C" void* __libc_malloc(std::size_t);
+extern "C" void __libc_free(void*);
+void LibcMallocFreeNoHook(benchmark::State& s) {
+  for (auto _ : s) {
+    void* p = __libc_malloc(64);
+    benchmark::DoNotOptimize(p);
+    __libc_free(p);
+  }
+}
+BENCHMARK(LibcMallocFreeNoHook);
 
 // A spinning handoff between two threads: one round trip per iteration.
 void SpinPingPong(benchmark::State& s) {

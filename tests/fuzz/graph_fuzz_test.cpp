@@ -96,6 +96,47 @@ TEST(GraphFuzz, MutatedGraphsLoadOrFailCleanly) {
   EXPECT_GT(valid, iterations / 300);      // and some keep a valid graph (a changed number, say)
 }
 
+// Runs of brackets (up to 100,000 deep), repeated keys and type swaps spliced in anywhere:
+// refused with a message naming the file, never a crash or a stack overflow.
+TEST(GraphFuzz, DeepAndRepeatedStructuresFailCleanly) {
+  const std::string dir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
+  const std::string base = read(dir + "chain.json");
+  std::mt19937 rng(11);
+  auto pick = [&](std::size_t n) {
+    return std::uniform_int_distribution<std::size_t>(0, n - 1)(rng);
+  };
+  int deep = 0;
+  for (int i = 0; i < 200; ++i) {
+    std::string text = base;
+    std::size_t at = pick(text.size());
+    switch (i % 4) {
+      case 0: {  // an open run, closed or not
+        std::size_t n = i % 8 == 0 ? 100000 : pick(600) + 1;
+        std::string open(n, pick(2) ? '[' : '{');
+        text.insert(at, pick(2) ? open + std::string(n, open[0] == '[' ? ']' : '}') : open);
+        break;
+      }
+      case 1:  // a key repeated
+        text.insert(at, "\"id\": \"x\", \"id\": \"y\", ");
+        break;
+      case 2:  // a string member turned into a number or an object
+        text.insert(at, pick(2) ? "42" : "{\"a\": [1]}");
+        break;
+      default:  // nested arrays inside a param value
+        text.insert(at, "[" + std::string(pick(400), '[') + "]");
+        break;
+    }
+    try {
+      auto g = kestrel::parse_graph_text(text, "fuzz.json", dir);
+      kestrel::validate(g, *kestrel::test::registry());
+    } catch (const kestrel::Error& e) {
+      ASSERT_NE(std::string(e.what()).find("fuzz.json"), std::string::npos) << e.what();
+      if (std::string(e.what()).find("nesting deeper than 256 levels") != std::string::npos) ++deep;
+    }
+  }
+  EXPECT_GE(deep, 5);  // runs that land outside a string literal (10 with this seed)
+}
+
 TEST(GraphFuzz, MutatedSetOverridesFailCleanly) {
   std::mt19937 rng(7);
   const std::string dir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";

@@ -1,9 +1,22 @@
 // The numbers in the report are right: memory attributed to the allocating node, CPU share
 // sampled per thread, drops, FPS capping, node metrics, the trace's events.
+#include <arpa/inet.h>
 #include <gtest/gtest.h>
 #include <httplib.h>
+#include <malloc.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
+#include <algorithm>
+#include <cerrno>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <kestrel/error.hpp>
 #include <kestrel/metrics_server.hpp>
+#include <limits>
 #include <map>
 #include <regex>
 #include <thread>
@@ -52,7 +65,7 @@ std::string alloc_graph(const std::string& kind, int keep, bool hold) {
 
 TEST_P(Accounting, BytesKeptByANodeAreItsLiveBytes) {
   auto r = run(alloc_graph("vector", 1000, false));
-  if (!r.memory_attributed) GTEST_SKIP() << "a sanitizer owns operator new in this build";
+  if (!r.memory_attributed) GTEST_SKIP() << "a sanitizer owns the heap in this build";
   const auto* a = r.find("alloc");
   const double truth = double(kBytes * kFrames);
   EXPECT_NEAR(double(a->live_bytes), truth, truth * 0.01);
@@ -62,11 +75,52 @@ TEST_P(Accounting, BytesKeptByANodeAreItsLiveBytes) {
   EXPECT_LT(r.find("src")->live_bytes, 1000);  // a 4x4 frame and little else
 }
 
+// Every way a node's memory comes about is debited to it: operator new, cv::Mat and
+// cv::fastMalloc (posix_memalign inside OpenCV), Eigen (malloc inside Eigen), and the malloc
+// family called directly. A cv::Mat is counted once (its allocator no longer debits it on top
+// of the malloc it makes).
+TEST_P(Accounting, EveryAllocationPathIsDebitedToTheNode) {
+  for (const char* kind : {"vector", "mat", "eigen", "fastmalloc", "malloc", "calloc", "realloc",
+                           "posix_memalign", "aligned_alloc"}) {
+    auto r = run(alloc_graph(kind, 1000, false));
+    if (!r.memory_attributed) GTEST_SKIP() << "a sanitizer owns the heap in this build";
+    const auto* a = r.find("alloc");
+    const double truth = double(kBytes * kFrames);
+    EXPECT_NEAR(double(a->live_bytes), truth, truth * 0.01) << kind;
+    EXPECT_NEAR(double(a->peak_live_bytes), truth, truth * 0.01) << kind;
+    if (std::string(kind) == "realloc") {  // 6250, 12500, ... 100000 bytes: each step counts
+      EXPECT_NEAR(double(a->alloc_bytes), truth * 1.9375, truth * 0.02) << kind;
+    } else {
+      EXPECT_NEAR(double(a->alloc_bytes), truth, truth * 0.01) << kind;
+    }
+    EXPECT_LT(r.find("src")->live_bytes, 1000) << kind;
+  }
+}
+
+// A resize is an allocation by the node that makes it: the grown block moves to it, and the
+// old size is credited to the node that allocated the block.
+TEST_P(Accounting, ReallocMovesTheBlockToTheNodeThatGrewIt) {
+  auto r = run(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 100, "width": 4, "height": 4}},
+    {"id": "alloc", "type": "test_alloc", "inputs": {"image": "src.image"},
+     "params": {"bytes": 50000, "kind": "malloc"}},
+    {"id": "hold", "type": "test_hold", "inputs": {"blob": "alloc.blob"},
+     "params": {"grow_to": 200000}}]})");
+  if (!r.memory_attributed) GTEST_SKIP() << "a sanitizer owns the heap in this build";
+  const auto* a = r.find("alloc");
+  const auto* h = r.find("hold");
+  const double made = 100 * 50000.0, grown = 100 * 200000.0;
+  EXPECT_NEAR(double(a->alloc_bytes), made, made * 0.01);
+  EXPECT_NEAR(double(a->live_bytes), 0.0, made * 0.01);
+  EXPECT_NEAR(double(h->alloc_bytes), grown, grown * 0.01);
+  EXPECT_NEAR(double(h->peak_live_bytes), grown, grown * 0.01);
+  EXPECT_NEAR(double(h->live_bytes), 0.0, grown * 0.01);  // freed in its stop()
+}
+
 TEST_P(Accounting, BlocksFreedDownstreamStayDebitedToTheirAllocator) {
-  // kind "mat" goes through the counting cv::MatAllocator, not operator new.
-  for (const char* kind : {"vector", "mat"}) {
+  for (const char* kind : {"vector", "mat", "malloc"}) {
     auto r = run(alloc_graph(kind, 0, true));
-    if (!r.memory_attributed && std::string(kind) == "vector") continue;
+    if (!r.memory_attributed) GTEST_SKIP() << "a sanitizer owns the heap in this build";
     const auto* a = r.find("alloc");
     const auto* h = r.find("hold");
     const double truth = double(kBytes * kFrames);
@@ -91,10 +145,10 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
   auto busy = run(graph("busy"), 1.0);
   if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
   EXPECT_NEAR(busy.find("n")->cpu_share, 0.4, 0.04);
-  EXPECT_NEAR(busy.find("n")->run_s / busy.process.wall_s, 0.4, 0.04);
+  EXPECT_NEAR(busy.find("n")->run_s / busy.process.run.wall_s, 0.4, 0.04);
   auto nap = run(graph("sleep"), 1.0);
   EXPECT_LT(nap.find("n")->cpu_share, 0.05);
-  EXPECT_NEAR(nap.find("n")->run_s / nap.process.wall_s, 0.4, 0.08);  // wall time, not CPU
+  EXPECT_NEAR(nap.find("n")->run_s / nap.process.run.wall_s, 0.4, 0.08);  // wall time, not CPU
   EXPECT_GE(busy.series.size(), 4u);
   for (const auto& s : busy.series) {
     if (s.t_s > 0.3 && s.t_s < 0.95) {
@@ -142,11 +196,12 @@ TEST_P(Accounting, FpsCapLowersCpuInProportionAtTheSameCpuPerFrame) {
   if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
   double fps_free = free.process.achieved_fps, fps_capped = capped.process.achieved_fps;
   EXPECT_NEAR(fps_capped, 40, 2);
-  double per_frame_free = free.process.cpu_s / double(free.find("work")->calls);
-  double per_frame_capped = capped.process.cpu_s / double(capped.find("work")->calls);
+  // The run phase's: the process's own figures count from its start, the earlier tests too.
+  auto share = [](const kestrel::ProcessStats& p) { return p.run.cpu_s / p.run.wall_s; };
+  double per_frame_free = free.process.run.cpu_s / double(free.find("work")->calls);
+  double per_frame_capped = capped.process.run.cpu_s / double(capped.find("work")->calls);
   EXPECT_NEAR(per_frame_capped / per_frame_free, 1.0, 0.1);
-  EXPECT_NEAR((capped.process.cpu_share / free.process.cpu_share) / (fps_capped / fps_free), 1.0,
-              0.1);
+  EXPECT_NEAR((share(capped.process) / share(free.process)) / (fps_capped / fps_free), 1.0, 0.1);
 }
 
 TEST_P(Accounting, LatencyGrowsAlongTheChain) {
@@ -187,7 +242,74 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
     for (std::size_t i = 1; i < spans.size(); ++i)
       EXPECT_LE(spans[i - 1].second, spans[i].first + 0.01);
   }
-  EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 3u : 1u);
+  // The executor's threads and the start()/stop() track.
+  EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 4u : 2u);
+}
+
+// start() and stop() are accounted per node (wall, CPU, allocations), in the process's phases,
+// in the series while they run and in the trace; a metric published in stop() reaches the
+// report and the last sample.
+TEST_P(Accounting, StartAndStopAreAccountedPerNode) {
+  auto r = run(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 20, "width": 4, "height": 4}},
+    {"id": "slow", "type": "test_slow", "inputs": {"image": "src.image"},
+     "params": {"micros": 0, "mode": "busy", "start_micros": 300000, "stop_micros": 500000}},
+    {"id": "alloc", "type": "test_alloc", "inputs": {"image": "slow.image"},
+     "params": {"bytes": 1000, "stop_bytes": 5000000}}]})",
+               0, true);
+  const auto* slow = r.find("slow");
+  const auto* alloc = r.find("alloc");
+  EXPECT_EQ(slow->calls, 20u);
+  EXPECT_GE(slow->start.wall_s, 0.3);
+  EXPECT_GE(slow->stop.wall_s, 0.5);
+  EXPECT_LT(slow->run_s, 0.1);  // process calls only
+  EXPECT_GE(r.process.start.wall_s, 0.3);
+  EXPECT_GE(r.process.stop.wall_s, 0.5);
+  // The process's wall and CPU time count from its start, so they hold every phase.
+  EXPECT_GE(r.process.wall_s,
+            r.process.start.wall_s + r.process.run.wall_s + r.process.stop.wall_s);
+  EXPECT_GE(r.process.cpu_s, r.process.start.cpu_s + r.process.run.cpu_s + r.process.stop.cpu_s);
+  EXPECT_EQ(alloc->metrics.at("stop_bytes"), 5000000);
+  ASSERT_FALSE(r.series.empty());
+  EXPECT_EQ(r.series.front().phase, "start");
+  EXPECT_EQ(r.series.back().phase, "stop");
+  EXPECT_EQ(r.series.back().nodes[2].metrics.at("stop_bytes"), 5000000);
+  // The trace has both calls, on their own track.
+  double start_us = 0, stop_us = 0;
+  for (const auto& e : r.trace["traceEvents"]) {
+    if (e["name"] == "slow start") start_us = e["dur"].get<double>();
+    if (e["name"] == "slow stop") stop_us = e["dur"].get<double>();
+  }
+  EXPECT_NEAR(start_us, slow->start.wall_s * 1e6, 1.0);
+  EXPECT_NEAR(stop_us, slow->stop.wall_s * 1e6, 1.0);
+  if (r.memory_attributed) {
+    EXPECT_NEAR(double(alloc->stop.alloc_bytes), 5e6, 5e6 * 0.01);
+    EXPECT_GE(alloc->stop.alloc_count, 1u);
+    EXPECT_GE(alloc->peak_live_bytes, 5000000);
+    EXPECT_LT(slow->start.alloc_bytes, 1000u);
+  }
+  // `slow` burns 0.3 s and 0.5 s of its thread's CPU time (not wall time: a loaded machine
+  // gives the same figures).
+  EXPECT_NEAR(slow->start.cpu_s, 0.3, 0.02);
+  EXPECT_NEAR(slow->stop.cpu_s, 0.5, 0.02);
+  EXPECT_GE(r.process.start.cpu_s, slow->start.cpu_s * 0.99);
+  EXPECT_GE(r.process.stop.cpu_s, slow->stop.cpu_s * 0.99);
+  if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
+  // The series' CPU of `slow`, summed over the intervals, is its start, run and stop CPU.
+  double series_cpu = 0, t = 0;
+  for (const auto& sample : r.series) {
+    series_cpu += sample.nodes[1].cpu_share * (sample.t_s - t);
+    t = sample.t_s;
+  }
+  double total = slow->start.cpu_s + slow->cpu_s + slow->stop.cpu_s;
+  EXPECT_NEAR(series_cpu, total, 0.05 * total);
+  // A sample taken while stop() still ran (not the last, after it) saw it burn: the CPU time
+  // of a call under way is attributed as it goes.
+  bool seen_stopping = false;
+  for (std::size_t i = 0; i + 1 < r.series.size(); ++i) {
+    if (r.series[i].phase == "stop" && r.series[i].nodes[1].cpu_share > 0.2) seen_stopping = true;
+  }
+  EXPECT_TRUE(seen_stopping);
 }
 
 TEST(Metrics, PrometheusScrapeDuringARun) {
@@ -226,6 +348,325 @@ TEST(Metrics, PrometheusScrapeDuringARun) {
       body, std::regex(
                 R"(kestrel_input_queue_depth\{node="alloc",type="test_alloc",port="image"\} \d)")));
   EXPECT_TRUE(std::regex_search(body, std::regex(R"(kestrel_process_resident_bytes [1-9])")));
+}
+
+// The metrics server bounds what a client can make it hold or wait for.
+int connect_to(int port) {
+  int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(static_cast<std::uint16_t>(port));
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  if (fd < 0 || ::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) {
+    if (fd >= 0) ::close(fd);
+    return -1;
+  }
+  return fd;
+}
+
+std::uint64_t rss_bytes() {
+  std::ifstream in("/proc/self/statm");
+  std::uint64_t size = 0, resident = 0;
+  in >> size >> resident;
+  return resident * std::uint64_t(sysconf(_SC_PAGESIZE));
+}
+
+// Sends `head`, then `filler` bytes over and over (up to `limit` in all) until the server
+// answers or closes; returns the answer's status line.
+std::string send_until_answered(int port, const std::string& head, char filler, std::size_t limit) {
+  int fd = connect_to(port);
+  if (fd < 0) return "no connection";
+  std::string chunk(64 * 1024, filler);
+  bool open = ::send(fd, head.data(), head.size(), MSG_NOSIGNAL) == ssize_t(head.size());
+  for (std::size_t sent = 0; open && sent < limit;) {
+    pollfd p{fd, POLLIN | POLLOUT, 0};
+    if (::poll(&p, 1, -1) < 0) break;  // the server answers or takes more: no timeout
+    if (p.revents & (POLLIN | POLLHUP | POLLERR)) break;
+    ssize_t n = ::send(fd, chunk.data(), chunk.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+    if (n < 0 && errno != EAGAIN) break;  // the server closed
+    if (n > 0) sent += std::size_t(n);
+  }
+  std::string answer;
+  char buf[512];
+  for (ssize_t n;
+       answer.find("\r\n") == std::string::npos && (n = ::recv(fd, buf, sizeof buf, 0)) > 0;)
+    answer.append(buf, std::size_t(n));
+  ::close(fd);
+  return answer.substr(0, answer.find("\r\n"));
+}
+
+TEST(Metrics, AnOversizedRequestIsAnsweredWithoutBeingReadWhole) {
+  auto p = load(R"({"nodes": [{"id": "src", "type": "test_counter", "params": {"count": 1}}]})");
+  kestrel::MetricsServer server(*p, "127.0.0.1:0");
+  const std::uint64_t before = rss_bytes();
+  // A 64 MB request line: refused once it passes 8 KiB, while the client is still sending.
+  EXPECT_EQ(send_until_answered(server.port(), "GET /", 'a', std::size_t(64) << 20),
+            "HTTP/1.1 414 URI Too Long");
+  // 64 MB of headers.
+  EXPECT_EQ(send_until_answered(server.port(), "GET /metrics HTTP/1.1\r\nX-Big: ", 'b',
+                                std::size_t(64) << 20),
+            "HTTP/1.1 431 Request Header Fields Too Large");
+  // A body past the payload limit.
+  EXPECT_EQ(send_until_answered(server.port(),
+                                "POST /metrics HTTP/1.1\r\nContent-Length: 67108864\r\n\r\n", 'c',
+                                std::size_t(64) << 20),
+            "HTTP/1.1 413 Payload Too Large");
+  EXPECT_LT(rss_bytes(), before + (std::uint64_t(16) << 20));  // none of it was kept
+  httplib::Client client("127.0.0.1", server.port());
+  auto res = client.Get("/metrics");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(res->status, 200);
+}
+
+TEST(Metrics, IdleConnectionsDoNotKeepMetricsFromAnswering) {
+  auto p = load(R"({"nodes": [{"id": "src", "type": "test_counter", "params": {"count": 1}}]})");
+  kestrel::MetricsServer server(*p, "127.0.0.1:0");
+  std::vector<int> idle;  // more than the server's workers and its connection limit
+  for (int i = 0; i < 300; ++i) {
+    int fd = connect_to(server.port());
+    ASSERT_GE(fd, 0) << "connection " << i;
+    idle.push_back(fd);
+  }
+  // Within the client's read timeout (5 s), the server's own for a request.
+  httplib::Client client("127.0.0.1", server.port());
+  client.set_read_timeout(5, 0);
+  auto res = client.Get("/metrics");
+  for (int fd : idle) ::close(fd);
+  ASSERT_TRUE(res) << "no answer while 300 connections sat idle";
+  EXPECT_EQ(res->status, 200);
+  EXPECT_NE(res->body.find("kestrel_node_calls_total"), std::string::npos);
+}
+
+// The malloc family as Kestrel provides it keeps glibc's contract (the node tests above check
+// what it counts). Under a sanitizer the sanitizer's allocator is tested instead, on the valid
+// calls only: it reports an invalid one (a bad alignment, an overflowing size) as an error.
+#if !defined(KESTREL_SANITIZED)
+constexpr bool kOurMalloc = true;
+#else
+constexpr bool kOurMalloc = false;
+#endif
+
+// Volatile, so that the compiler does not see (and warn about) the sizes meant to fail.
+volatile std::size_t kHuge = std::numeric_limits<std::size_t>::max();
+
+bool aligned(const void* p, std::size_t a) { return reinterpret_cast<std::uintptr_t>(p) % a == 0; }
+
+TEST(Allocator, UsableSizeIsTheSizeAskedFor) {
+  void* p = std::malloc(1000);
+  ASSERT_NE(p, nullptr);
+  if (kOurMalloc) {
+    EXPECT_EQ(malloc_usable_size(p), 1000u);
+  } else {
+    EXPECT_GE(malloc_usable_size(p), 1000u);
+  }
+  std::free(p);
+  EXPECT_EQ(malloc_usable_size(nullptr), 0u);
+  std::free(nullptr);
+}
+
+TEST(Allocator, AlignedFamiliesAlign) {
+  void* p = nullptr;
+  ASSERT_EQ(posix_memalign(&p, 4096, 100), 0);
+  EXPECT_TRUE(aligned(p, 4096));
+  std::memset(p, 1, 100);
+  std::free(p);
+  if (kOurMalloc) {
+    EXPECT_EQ(posix_memalign(&p, 24, 100), EINVAL);  // not a power of two
+    EXPECT_EQ(posix_memalign(&p, 4, 100), EINVAL);   // not a multiple of sizeof(void*)
+    errno = 0;
+    EXPECT_EQ(aligned_alloc(24, 100), nullptr);
+    EXPECT_EQ(errno, EINVAL);
+    void* m = memalign(100, 10);  // rounded up to 128, as glibc does
+    ASSERT_NE(m, nullptr);
+    EXPECT_TRUE(aligned(m, 128));
+    std::free(m);
+  }
+  void* q = aligned_alloc(64, 1024);
+  ASSERT_NE(q, nullptr);
+  EXPECT_TRUE(aligned(q, 64));
+  std::free(q);
+  void* m = memalign(256, 10);
+  ASSERT_NE(m, nullptr);
+  EXPECT_TRUE(aligned(m, 256));
+  std::free(m);
+  const std::size_t page = std::size_t(sysconf(_SC_PAGESIZE));
+  void* v = valloc(10);
+  ASSERT_NE(v, nullptr);
+  EXPECT_TRUE(aligned(v, page));
+  std::free(v);
+  void* pv = pvalloc(1);
+  ASSERT_NE(pv, nullptr);
+  EXPECT_TRUE(aligned(pv, page));
+  EXPECT_GE(malloc_usable_size(pv), page);  // pvalloc rounds the size up to a page
+  std::free(pv);
+  void* big = nullptr;  // more than the header: the alignment still holds
+  ASSERT_EQ(posix_memalign(&big, 1 << 16, 1 << 20), 0);
+  EXPECT_TRUE(aligned(big, 1 << 16));
+  std::memset(big, 1, 1 << 20);
+  std::free(big);
+}
+
+TEST(Allocator, CallocZeroesAndRefusesAnOverflow) {
+  if (kOurMalloc) {
+    errno = 0;
+    void* p = std::calloc(kHuge / 2 + 1, 2);
+    EXPECT_EQ(p, nullptr);
+    EXPECT_EQ(errno, ENOMEM);
+  }
+  auto* z = static_cast<unsigned char*>(std::calloc(1 << 20, 3));
+  ASSERT_NE(z, nullptr);
+  EXPECT_EQ(std::count(z, z + (3 << 20), 0), 3 << 20);
+  std::free(z);
+}
+
+TEST(Allocator, ReallocKeepsTheContents) {
+  auto* p = static_cast<unsigned char*>(std::realloc(nullptr, 100));  // as malloc
+  ASSERT_NE(p, nullptr);
+  for (int i = 0; i < 100; ++i) p[i] = static_cast<unsigned char>(i);
+  p = static_cast<unsigned char*>(std::realloc(p, 1 << 20));
+  ASSERT_NE(p, nullptr);
+  for (int i = 0; i < 100; ++i) ASSERT_EQ(p[i], i);
+  p = static_cast<unsigned char*>(std::realloc(p, 10));
+  ASSERT_NE(p, nullptr);
+  for (int i = 0; i < 10; ++i) ASSERT_EQ(p[i], i);
+  if (kOurMalloc) {
+    EXPECT_EQ(malloc_usable_size(p), 10u);
+  }
+  std::free(p);
+  void* a = nullptr;  // an over-aligned block grows into an ordinary one, contents kept
+  ASSERT_EQ(posix_memalign(&a, 256, 64), 0);
+  std::memset(a, 7, 64);
+  auto* b = static_cast<unsigned char*>(std::realloc(a, 4096));
+  ASSERT_NE(b, nullptr);
+  EXPECT_EQ(std::count(b, b + 64, 7), 64);
+  std::free(b);
+  if (!kOurMalloc) return;
+  errno = 0;
+  void* small = std::malloc(16);
+  void* grown = std::realloc(small, kHuge - 8);
+  EXPECT_EQ(grown, nullptr);
+  EXPECT_EQ(errno, ENOMEM);
+  std::free(grown ? grown : small);  // still valid after a failed realloc
+  EXPECT_EQ(reallocarray(nullptr, kHuge, 2), nullptr);
+}
+
+#if !defined(KESTREL_SANITIZED)
+extern "C" void* __libc_malloc(std::size_t);
+// A block glibc made without us (none does where libkestrel is loaded from the start, but it
+// costs one compare to be safe) goes back to glibc, uncounted, whichever of ours frees it.
+TEST(Allocator, ABlockFromGlibcItselfGoesBackToIt) {
+  void* p = __libc_malloc(100);
+  ASSERT_NE(p, nullptr);
+  EXPECT_GE(malloc_usable_size(p), 100u);
+  std::memset(p, 1, 100);
+  p = std::realloc(p, 10000);
+  ASSERT_NE(p, nullptr);
+  std::free(p);
+}
+#endif
+
+TEST(Allocator, ThreadsAllocatingAtOnceLeaveNothingBehind) {
+  // Eight threads allocate and free in every way at once; the attributed figures of the
+  // nodes around are exact (the node tests), here nothing crashes or corrupts the heap.
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 8; ++t) {
+    threads.emplace_back([t] {
+      std::vector<void*> blocks;
+      for (int i = 0; i < 20000; ++i) {
+        std::size_t n = std::size_t(16 + (i * 37 + t) % 3000);
+        void* p = nullptr;
+        switch (i % 4) {
+          case 0:
+            p = std::malloc(n);
+            break;
+          case 1:
+            p = std::calloc(n, 1);
+            break;
+          case 2:
+            p = aligned_alloc(64, (n + 63) / 64 * 64);
+            break;
+          default:
+            p = std::realloc(blocks.empty() ? nullptr : blocks.back(), n);
+            if (!blocks.empty()) blocks.pop_back();
+        }
+        ASSERT_NE(p, nullptr);
+        static_cast<char*>(p)[n - 1] = 1;
+        blocks.push_back(p);
+        if (blocks.size() > 64) {
+          std::free(blocks.front());
+          blocks.erase(blocks.begin());
+        }
+      }
+      for (void* p : blocks) std::free(p);
+    });
+  }
+  for (auto& t : threads) t.join();
+}
+
+// Memory tags are reused once a pipeline is destroyed: graphs built and destroyed in a loop,
+// more nodes in all than there are tags, give every node figures of its own. A block of a
+// destroyed node freed later (held here through a tap) is not credited to the node that has
+// its tag now.
+TEST(MemoryTags, ReusedOnceAPipelineIsDestroyedEveryNodeItsOwn) {
+  constexpr int kNodes = 2500, kGraphs = 7;  // 17,500 nodes, more than the 16,384 tags
+  std::vector<kestrel::Packet> late;         // a block of the previous graph, freed later
+  for (int g = 0; g < kGraphs; ++g) {
+    std::string text = R"({"executor": {"kind": "sequential"}, "nodes": [
+      {"id": "src", "type": "test_counter", "params": {"count": 1, "width": 2, "height": 2}})";
+    auto bytes = [&](int k) { return 64 + 8 * ((k + g) % 500); };
+    for (int k = 0; k < kNodes; ++k) {
+      text += ",\n{\"id\": \"a" + std::to_string(k) +
+              R"(", "type": "test_alloc", "inputs": {"image": "src.image"}, "params": {"bytes": )" +
+              std::to_string(bytes(k)) + R"(, "keep": 1, "kind": "malloc"}})";
+    }
+    auto p = load(text + "]}");
+    late.clear();  // after the load: its tag is some node's of this graph by now
+    kestrel::test::Collector tapped;
+    for (int k = 0; k < kNodes; k += 97) p->tap("a" + std::to_string(k) + ".blob", tapped.fn());
+    kestrel::RunOptions o;
+    o.stats_interval_s = 0;
+    auto r = p->run(o);
+    ASSERT_TRUE(r.ok) << r.error;
+    late = tapped.packets;
+    p.reset();
+    // Reuse itself is MemoryTags.RunningOutIsAnErrorAtLoadNamingHowMany's too; without
+    // attribution (a sanitizer) there are no figures to check, and the loop is slow there.
+    if (!r.memory_attributed) GTEST_SKIP() << "a sanitizer owns the heap in this build";
+    // Each node keeps one block of its own size and its blob: the same overhead for all.
+    const auto* first = r.find("a0");
+    const std::int64_t overhead = first->live_bytes - bytes(0);
+    EXPECT_GE(overhead, 0);
+    EXPECT_LT(overhead, 1024);
+    for (int k = 0; k < kNodes; ++k) {
+      const auto* n = r.find("a" + std::to_string(k));
+      ASSERT_EQ(n->live_bytes - bytes(k), overhead) << "graph " << g << " node a" << k;
+      ASSERT_EQ(n->alloc_count, first->alloc_count) << "graph " << g << " node a" << k;
+    }
+  }
+}
+
+TEST(MemoryTags, RunningOutIsAnErrorAtLoadNamingHowMany) {
+  std::string text = R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 1, "width": 2, "height": 2}})";
+  for (int k = 0; k < 8191; ++k)
+    text += ",{\"id\": \"p" + std::to_string(k) +
+            R"(", "type": "test_pass", "inputs": {"image": "src.image"}})";
+  text += "]}";
+  auto decl = kestrel::test::parse(text);
+  std::vector<std::unique_ptr<kestrel::Pipeline>> alive;  // 8,192 nodes each
+  std::string error;
+  for (int i = 0; i < 3 && error.empty(); ++i) {
+    try {
+      alive.push_back(kestrel::Pipeline::from_decl(decl, kestrel::test::registry()));
+    } catch (const kestrel::Error& e) {
+      error = e.what();
+    }
+  }
+  EXPECT_EQ(alive.size(), 1u);  // 8,192 nodes; a second graph would pass 16,383
+  EXPECT_THAT(error, testing::HasSubstr("has 8192 nodes, but memory accounting has room for "
+                                        "8191 more: 8192 nodes of pipelines not yet destroyed"));
+  alive.pop_back();  // one destroyed: its tags serve the next graph
+  EXPECT_NO_THROW(alive.push_back(kestrel::Pipeline::from_decl(decl, kestrel::test::registry())));
 }
 
 INSTANTIATE_TEST_SUITE_P(Both, Accounting, testing::Values("sequential", "pipelined"),

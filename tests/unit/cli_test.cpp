@@ -1,9 +1,21 @@
 // The `kestrel` runner end to end: exit codes, messages, summary, signals, schema.
 #include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
+#include <chrono>
+#include <csignal>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
+#include <kestrel/error.hpp>
+#include <kestrel/report.hpp>
 #include <nlohmann/json.hpp>
 #include <regex>
+#include <sstream>
+#include <thread>
 
 #include "test_util.hpp"
 
@@ -82,17 +94,301 @@ TEST(Cli, FailingNodeExitsOneNamingIt) {
   EXPECT_EQ(skip.status, 0) << skip.out;
 }
 
-TEST(Cli, SigintStopsCleanlyAndStillReports) {
-  auto c = run_command("sh -c '" + kRunner + " run " + kGraphs +
-                       "endless.json & pid=$!; sleep 1; kill -INT $pid; wait $pid; echo exit=$?'");
-  EXPECT_THAT(c.out, HasSubstr("exit=0"));
-  EXPECT_THAT(c.out, HasSubstr("stopping sources and draining"));
-  EXPECT_THAT(c.out, HasSubstr("stopped by signal"));
+std::string slurp(const std::filesystem::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), {});
+}
+
+// A scratch folder of this process (another build's cli_test may run beside this one),
+// removed when the test ends.
+struct Scratch {
+  explicit Scratch(const std::string& name)
+      : dir(kestrel::test::scratch_dir(name + "_" + std::to_string(getpid()))) {}
+  ~Scratch() {
+    std::error_code ec;
+    std::filesystem::remove_all(dir, ec);
+  }
+  std::filesystem::path dir;
+};
+
+// How long a test waits for a runner to print a line or to exit before it fails (a hang fails
+// the test in this time, not at ctest's limit). Generous: a loaded machine under ASan is slow.
+constexpr auto kPatience = std::chrono::seconds(60);
+
+// A runner started in the background by a shell, as a script does with `kestrel run g.json &`:
+// the shell starts it with SIGINT ignored (POSIX, for asynchronous commands without job
+// control), which is how SigintStopsCleanlyAndStillReports once hung for 20 minutes. Its
+// stdout and stderr go to files in `dir`, which the test polls for the lines it waits for.
+class BackgroundRun {
+ public:
+  BackgroundRun(const std::filesystem::path& dir, const std::string& args) : dir_(dir) {
+    std::string script = "cd '" + dir.string() + "' || exit 1; " + kRunner + " " + args +
+                         " >out.txt 2>err.txt & echo $! >pid.txt; wait $!; echo $? >rc.txt";
+    shell_ = fork();
+    if (shell_ == 0) {
+      setpgid(0, 0);  // a group of its own, which the destructor can end whatever happened
+      execl("/bin/sh", "sh", "-c", script.c_str(), static_cast<char*>(nullptr));
+      _exit(127);
+    }
+  }
+  ~BackgroundRun() {
+    if (shell_ <= 0) return;
+    if (!exited_) kill(-shell_, SIGKILL);  // the shell and the runner, if a test failed early
+    waitpid(shell_, nullptr, 0);
+  }
+  // Polls the runner's stderr (its log) until it holds `text`; false after kPatience.
+  bool wait_for_log(const std::string& text) {
+    return poll([&] { return slurp(dir_ / "err.txt").find(text) != std::string::npos; });
+  }
+  void signal(int sig) {
+    ASSERT_TRUE(poll([&] { return std::filesystem::exists(dir_ / "pid.txt"); }));
+    if (pid_ <= 0) pid_ = std::stoi(slurp(dir_ / "pid.txt"));
+    ASSERT_EQ(kill(pid_, sig), 0);
+  }
+  // The runner's exit status once it has exited; -1 (and the runner killed) after kPatience.
+  int status() {
+    exited_ = poll([&] { return slurp(dir_ / "rc.txt").find('\n') != std::string::npos; });
+    if (!exited_) return -1;
+    return std::stoi(slurp(dir_ / "rc.txt"));
+  }
+  std::string out() const { return slurp(dir_ / "out.txt"); }
+  std::string err() const { return slurp(dir_ / "err.txt"); }
+
+ private:
+  template <class F>
+  static bool poll(F done) {
+    auto until = std::chrono::steady_clock::now() + kPatience;
+    while (!done()) {
+      if (std::chrono::steady_clock::now() > until) return false;
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    return true;
+  }
+  std::filesystem::path dir_;
+  pid_t shell_ = -1, pid_ = -1;
+  bool exited_ = false;
+};
+
+// The condition the runner must survive: a background job of `sh -c` has SIGINT ignored.
+TEST(Cli, BackgroundJobsOfAShellStartWithSigintIgnored) {
+  auto c = run_command("sh -c 'grep SigIgn /proc/self/status & wait'");
   std::smatch m;
-  ASSERT_TRUE(std::regex_search(c.out, m, std::regex(R"(\nsrc\s+test_counter\s+(\d+)\s+(\d+)\s)")))
-      << c.out;
-  ASSERT_TRUE(std::regex_search(c.out, m, std::regex(R"(\nout\s+test_sink\s+(\d+)\s)"))) << c.out;
-  EXPECT_GT(std::stoul(m[1]), 100u);  // about 1000 in a second at max_fps 1000
+  ASSERT_TRUE(std::regex_search(c.out, m, std::regex(R"(SigIgn:\s+([0-9a-f]+))"))) << c.out;
+  EXPECT_TRUE(std::stoull(m[1], nullptr, 16) & (1ull << (SIGINT - 1))) << c.out;
+}
+
+TEST(Cli, SigintStopsCleanlyAndStillReports) {
+  Scratch scratch("cli_sigint");
+  const auto& dir = scratch.dir;
+  BackgroundRun run(dir, "run " + kGraphs + "endless.json --report run.json");
+  ASSERT_TRUE(run.wait_for_log("running 3 nodes with the pipelined executor")) << run.err();
+  run.signal(SIGINT);
+  ASSERT_EQ(run.status(), 0) << run.err() << run.out();
+  EXPECT_THAT(run.err(), HasSubstr("SIGINT received: stopping sources and draining"));
+  EXPECT_THAT(run.out(), HasSubstr("stopped by signal"));
+  std::smatch m;
+  std::string out = run.out();
+  ASSERT_TRUE(std::regex_search(out, m, std::regex(R"(\nsrc\s+test_counter\s+\d+\s+(\d+)\s)")))
+      << out;
+  std::uint64_t emitted = std::stoull(m[1]);
+  ASSERT_TRUE(std::regex_search(out, m, std::regex(R"(\nout\s+test_sink\s+(\d+)\s+\d+\s+0\s)")))
+      << out;
+  EXPECT_EQ(std::stoull(m[1]), emitted);  // drained: every packet reached the sink
+  auto report = nlohmann::json::parse(slurp(dir / "run.json"));
+  EXPECT_EQ(report["process"]["stopped"], true);
+}
+
+// The signals are the runner's from the first line of main: one that comes while the graph
+// loads (here a node's configure takes 10 s) ends the runner at once, where it used to be
+// discarded (SIGINT ignored by the shell, not yet blocked) and the run then went on forever.
+TEST(Cli, SignalWhileTheGraphLoadsEndsTheRunnerAtOnce) {
+  Scratch scratch("cli_sigint_loading");
+  const auto& dir = scratch.dir;
+  std::ofstream(dir / "g.json") << R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 0}},
+    {"id": "slow", "type": "test_slow", "inputs": {"image": "src.image"},
+     "params": {"micros": 0, "configure_ms": 10000}}]})";
+  BackgroundRun run(dir, "run g.json");
+  ASSERT_TRUE(run.wait_for_log("test_slow: configuring")) << run.err();
+  run.signal(SIGINT);
+  ASSERT_EQ(run.status(), 130) << run.err() << run.out();
+  EXPECT_THAT(run.err(), HasSubstr("SIGINT received before the run started: exiting"));
+  EXPECT_EQ(run.out(), "");  // nothing ran
+}
+
+// With --metrics the server's threads start after the signals are the runner's: SIGTERM
+// still drains, prints the summary, writes the report and finishes the video.
+TEST(Cli, SigtermWithMetricsStillDrainsAndFinishesTheVideo) {
+  Scratch scratch("cli_sigterm_metrics");
+  const auto& dir = scratch.dir;
+  std::ofstream(dir / "g.json") << R"({"executor": {"kind": "pipelined", "max_fps": 200},
+    "nodes": [
+      {"id": "cam", "type": "test_pattern", "params": {"width": 64, "height": 48}},
+      {"id": "rec", "type": "video_writer", "inputs": {"image": "cam.image"},
+       "params": {"file": "v.avi", "fps": 25}}]})";
+  BackgroundRun run(dir, "run g.json --metrics 127.0.0.1:0 --report run.json");
+  ASSERT_TRUE(run.wait_for_log("running 2 nodes with the pipelined executor")) << run.err();
+  EXPECT_THAT(run.err(), HasSubstr("metrics at http://127.0.0.1:"));
+  run.signal(SIGTERM);
+  ASSERT_EQ(run.status(), 0) << run.err() << run.out();
+  EXPECT_THAT(run.err(), HasSubstr("SIGTERM received: stopping sources and draining"));
+  EXPECT_THAT(run.out(), HasSubstr("stopped by signal"));
+  EXPECT_TRUE(nlohmann::json::parse(slurp(dir / "run.json"))["process"]["stopped"]);
+  EXPECT_GT(std::filesystem::file_size(dir / "v.avi"), 0u);
+  for (const auto& f : std::filesystem::directory_iterator(dir))
+    EXPECT_EQ(f.path().filename().string().find(".part"), std::string::npos) << f.path();
+}
+
+// A second SIGINT while a slow node drains a full queue: stop at once. The queue is dropped
+// (counted), every node is still stopped, the summary and report are still written, exit 130.
+TEST(Cli, SecondSigintStopsAtOnceAndStillReports) {
+  Scratch scratch("cli_second_sigint");
+  const auto& dir = scratch.dir;
+  std::ofstream(dir / "g.json") << R"({"executor": {"kind": "pipelined"}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 0, "width": 8, "height": 8}},
+    {"id": "slow", "type": "test_slow", "params": {"micros": 50000},
+     "inputs": {"image": {"from": "src.image", "queue": 64}}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "slow.image"},
+     "params": {"log": "seqs.txt"}}]})";
+  BackgroundRun run(dir, "run g.json --report run.json");
+  ASSERT_TRUE(run.wait_for_log("running 3 nodes with the pipelined executor")) << run.err();
+  run.signal(SIGINT);
+  ASSERT_TRUE(run.wait_for_log("stopping sources and draining")) << run.err();
+  run.signal(SIGINT);  // draining 64 packets would take 3.2 s
+  ASSERT_EQ(run.status(), 130) << run.err() << run.out();
+  EXPECT_THAT(run.err(), HasSubstr("SIGINT received again: stopping at once"));
+  EXPECT_THAT(run.out(), HasSubstr("stopped at once by signal"));
+  auto report = nlohmann::json::parse(slurp(dir / "run.json"));
+  EXPECT_GT(report["nodes"]["slow"]["inputs"]["image"]["dropped"].get<int>(), 0);
+  EXPECT_TRUE(std::filesystem::exists(dir / "seqs.txt"));  // out was stopped
+}
+
+TEST(Cli, OutputPathsAreCheckedBeforeAnythingRuns) {
+  Scratch scratch("cli_outputs_checked");
+  const auto& dir = scratch.dir;
+  std::ofstream(dir / "file") << "a file, not a folder";
+  std::string sink_log = (dir / "seqs.txt").string();
+  auto c = kestrel_cmd("run " + kGraphs + "chain.json --set out.log=" + sink_log + " --trace " +
+                       (dir / "t.json").string() + " --report " + (dir / "file/run.json").string());
+  EXPECT_EQ(c.status, 2) << c.out;
+  EXPECT_THAT(c.out, HasSubstr("kestrel: --report: cannot write '" +
+                               (dir / "file/run.json").string() + "': cannot create folder '" +
+                               (dir / "file").string() + "': Not a directory"));
+  EXPECT_THAT(c.out, testing::Not(HasSubstr("executor sequential")));  // no summary: no run
+  EXPECT_FALSE(std::filesystem::exists(sink_log));
+  EXPECT_FALSE(std::filesystem::exists(dir / "t.json"));
+  c = kestrel_cmd("run " + kGraphs + "chain.json --report " + dir.string());
+  EXPECT_EQ(c.status, 2) << c.out;
+  EXPECT_THAT(c.out, HasSubstr("--report: cannot write '" + dir.string() + "': it is a folder"));
+  c = kestrel_cmd("run " + kGraphs + "chain.json --report x.json --html ./x.json");
+  EXPECT_EQ(c.status, 2) << c.out;
+  EXPECT_THAT(c.out, HasSubstr("--html: cannot write './x.json': also named by --report"));
+  // Folders are made as needed.
+  c = kestrel_cmd("run " + kGraphs + "chain.json --log-level warn --report " +
+                  (dir / "a/b/run.json").string() + " --trace " + (dir / "c/t.json").string());
+  EXPECT_EQ(c.status, 0) << c.out;
+  EXPECT_EQ(nlohmann::json::parse(slurp(dir / "a/b/run.json"))["nodes"]["out"]["calls"], 50);
+  EXPECT_TRUE(nlohmann::json::parse(slurp(dir / "c/t.json")).contains("traceEvents"));
+  std::vector<std::string> left;
+  for (const auto& f : std::filesystem::recursive_directory_iterator(dir))
+    left.push_back(f.path().filename().string());
+  std::sort(left.begin(), left.end());
+  EXPECT_EQ(left, (std::vector<std::string>{"a", "b", "c", "file", "run.json", "t.json"}));
+}
+
+// An output that cannot be written when the run ends (here its folder became a file) is
+// reported, exit 1, and the other outputs are written all the same.
+TEST(Cli, OneOutputFailingAfterTheRunDoesNotStopTheOthers) {
+  Scratch scratch("cli_outputs_after");
+  const auto& dir = scratch.dir;
+  BackgroundRun run(dir, "run " + kGraphs +
+                             "endless.json --report r/run.json --trace t/trace.json "
+                             "--html h/run.html");
+  ASSERT_TRUE(run.wait_for_log("running 3 nodes")) << run.err();
+  std::filesystem::remove_all(dir / "r");
+  std::ofstream(dir / "r") << "in the way";
+  run.signal(SIGINT);
+  ASSERT_EQ(run.status(), 1) << run.err() << run.out();
+  EXPECT_THAT(run.err(),
+              HasSubstr("kestrel: --report: cannot write 'r/run.json': Not a directory"));
+  EXPECT_THAT(run.out(), HasSubstr("stopped by signal"));
+  EXPECT_TRUE(nlohmann::json::parse(slurp(dir / "t/trace.json")).contains("traceEvents"));
+  EXPECT_THAT(slurp(dir / "h/run.html"), HasSubstr("<html"));
+}
+
+TEST(Cli, StatsIntervalIsRangeChecked) {
+  for (const char* bad : {"1e-9", "0.01", "3601", "-1", "nan", "inf", "5s"}) {
+    auto c = kestrel_cmd("run " + kGraphs + "chain.json --stats-interval " + bad);
+    EXPECT_EQ(c.status, 2) << bad;
+    EXPECT_THAT(c.out, HasSubstr(std::string("--stats-interval expects 0 (no samples) or seconds "
+                                             "in [0.05, 3600], got '") +
+                                 bad + "'"));
+  }
+  for (const char* good : {"0", "0.0", "0.05", "3600"}) {
+    auto c = kestrel_cmd("run " + kGraphs + "chain.json --log-level warn --stats-interval " + good);
+    EXPECT_EQ(c.status, 0) << good << "\n" << c.out;
+  }
+  auto c = kestrel_cmd("run " + kGraphs + "chain.json --duration inf");
+  EXPECT_EQ(c.status, 2);
+  EXPECT_THAT(c.out, HasSubstr("--duration expects a positive number of seconds (at most 1e9), "
+                               "got 'inf'"));
+}
+
+// write_file: the target is the old file or the new one, never part of one; errors name the
+// path and the reason.
+TEST(WriteFile, AFailedWriteLeavesTheOldFileAndNoTemporary) {
+  GTEST_FLAG_SET(death_test_style, "fast");  // the child writes where this process looks
+  Scratch scratch("write_file_fails");
+  const auto& dir = scratch.dir;
+  auto target = dir / "run.json";
+  kestrel::write_file(target, "old\n");
+  ASSERT_EQ(slurp(target), "old\n");
+  // A file-size limit makes the write fail part-way (EFBIG, SIGXFSZ ignored), as a full disk
+  // does; in a child process, which keeps the limit to itself.
+  auto write_past_the_limit = [&] {
+    std::signal(SIGXFSZ, SIG_IGN);
+    rlimit lim{4096, 4096};
+    setrlimit(RLIMIT_FSIZE, &lim);
+    try {
+      kestrel::write_file(target, std::string(1 << 20, 'x'));
+    } catch (const kestrel::Error& e) {
+      std::fprintf(stderr, "%s\n", e.what());
+      std::exit(0);
+    }
+    std::exit(1);
+  };
+  EXPECT_EXIT(write_past_the_limit(), testing::ExitedWithCode(0),
+              "cannot write '.*run.json': File too large");
+  EXPECT_EQ(slurp(target), "old\n");
+  std::vector<std::string> left;
+  for (const auto& f : std::filesystem::directory_iterator(dir))
+    left.push_back(f.path().filename().string());
+  EXPECT_EQ(left, std::vector<std::string>{"run.json"});
+}
+
+TEST(WriteFile, ErrorsNameThePathAndTheReason) {
+  Scratch scratch("write_file_errors");
+  const auto& dir = scratch.dir;
+  auto message = [](const std::filesystem::path& p) {
+    try {
+      kestrel::write_file(p, "x");
+    } catch (const kestrel::Error& e) {
+      EXPECT_EQ(e.code(), kestrel::ErrorCode::kIo);
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  EXPECT_EQ(
+      message(dir / "no/such/run.json"),
+      "cannot write '" + (dir / "no/such/run.json").string() + "': No such file or directory");
+  std::filesystem::create_directory(dir / "sub");
+  EXPECT_EQ(message(dir / "sub"), "cannot write '" + (dir / "sub").string() + "': Is a directory");
+  std::vector<std::string> left;
+  for (const auto& f : std::filesystem::directory_iterator(dir))
+    left.push_back(f.path().filename().string());
+  EXPECT_EQ(left, std::vector<std::string>{"sub"});  // no temporary file left behind
+  kestrel::write_file(dir / "ok.txt", "new\n");
+  EXPECT_EQ(slurp(dir / "ok.txt"), "new\n");
 }
 
 TEST(Cli, UsageErrorsExitTwo) {
@@ -146,9 +442,39 @@ TEST(Cli, PluginsListsContracts) {
   EXPECT_EQ((*it)["params"][0]["type"], "number");
   EXPECT_EQ((*it)["params"][0]["max"], 1000);
   EXPECT_EQ((*it)["params"][2]["choices"], nlohmann::json({"round", "floor"}));
-  auto text = kestrel_cmd("plugins");
-  EXPECT_THAT(text.out,
-              HasSubstr("param factor       number = 1.0 in [-1000.0, 1000.0]  multiplier"));
+  auto text = kestrel_cmd("plugins test_scale");
+  EXPECT_THAT(text.out, HasSubstr("param factor       number = 1.0 in [-1000.0, 1000.0]"));
+}
+
+// The plain listing is one line per node type (a plugin's long doc does not flood it); named
+// types are shown in full; an unknown name is a usage error with a suggestion.
+TEST(Cli, PluginsListsOneLinePerTypeAndNamedTypesInFull) {
+  auto list = kestrel_cmd("plugins");
+  ASSERT_EQ(list.status, 0) << list.out;
+  auto line_of = [&](const std::string& type) {
+    std::istringstream in(list.out);
+    for (std::string line; std::getline(in, line);) {
+      if (line.rfind(type + " ", 0) == 0) return line;
+    }
+    return std::string();
+  };
+  EXPECT_THAT(line_of("test_pattern"), testing::MatchesRegex("test_pattern +kestrel_sources .+"));
+  EXPECT_THAT(line_of("ccd"), testing::MatchesRegex("ccd +kestrel_preprocessors .+"));
+  EXPECT_THAT(list.out, testing::Not(HasSubstr("param ")));
+  auto all = nlohmann::json::parse(kestrel_cmd("plugins --json").out);
+  EXPECT_THAT(list.out, HasSubstr(std::to_string(all.size()) + " node types; "));
+  std::size_t lines = std::count(list.out.begin(), list.out.end(), '\n');
+  EXPECT_EQ(lines, all.size() + 2);  // the types, a blank line, the hint
+
+  auto one = kestrel_cmd("plugins test_pattern");
+  ASSERT_EQ(one.status, 0) << one.out;
+  EXPECT_THAT(one.out, HasSubstr("test_pattern  (plugin kestrel_sources"));
+  EXPECT_THAT(one.out, HasSubstr("  out image"));
+  EXPECT_THAT(one.out, testing::Not(HasSubstr("ccd  (plugin")));
+
+  auto typo = kestrel_cmd("plugins test_patern");
+  EXPECT_EQ(typo.status, 2);
+  EXPECT_THAT(typo.out, HasSubstr("no node type 'test_patern' (did you mean 'test_pattern'?)"));
 }
 
 TEST(Cli, CommittedSchemaIsWhatTheRunnerGenerates) {

@@ -1,9 +1,12 @@
 // Both executors, the same expectations: order, header propagation, matching, policies,
 // back edges, errors, limits and stop requests. Also run under ThreadSanitizer in CI.
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 
 #include <atomic>
+#include <cstdio>
 #include <fstream>
+#include <mutex>
 #include <thread>
 
 #include "../plugins/testnodes/test_value.hpp"
@@ -288,10 +291,10 @@ TEST_P(Executors, ConfigureFailureNamesNodeBeforeAnythingRuns) {
       {"id": "boom", "type": "test_throw", "inputs": {"image": "src.image"}, "params": {"stage": "configure", "message": "no model"}}]})");
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_EQ(e.code(), kestrel::ErrorCode::kNode);
-    EXPECT_THAT(
-        std::string(e.what()),
-        HasSubstr("/nodes/1: node 'boom' (type 'test_throw') failed to configure: no model"));
+    EXPECT_EQ(e.code(), kestrel::ErrorCode::kGraph);  // bad input: exit status 2
+    EXPECT_THAT(std::string(e.what()),
+                HasSubstr("/nodes/1/params: node 'boom' (type 'test_throw') failed to configure: "
+                          "no model"));
   }
 }
 
@@ -316,6 +319,189 @@ TEST_P(Executors, ThrowingTapStopsTheRunNamingIt) {
   EXPECT_FALSE(r.ok);
   EXPECT_EQ(r.error, "a tap on node 'p1' threw: disk full");
   EXPECT_LT(r.find("src")->calls, 200u);
+}
+
+// Two unpaced sources into a join: they take turns (the sequential executor used to run the
+// first to its end while its packets piled up in the join's queue), and no queue holds more
+// than its capacity.
+TEST_P(Executors, UnpacedSourcesIntoAJoinTakeTurnsWithinCapacity) {
+  auto p = load(R"({"nodes": [
+    {"id": "a", "type": "test_counter", "params": {"count": 300}},
+    {"id": "b", "type": "test_counter", "params": {"count": 300}},
+    {"id": "add", "type": "test_add", "inputs": {"a": {"from": "a.value", "queue": 16}, "b": "b.value"}}]})");
+  std::mutex mu;
+  std::vector<char> ticks;
+  auto note = [&](char who) {
+    return [&, who](const kestrel::Packet&) {
+      std::lock_guard lock(mu);
+      ticks.push_back(who);
+    };
+  };
+  p->tap("a.value", note('a'));
+  p->tap("b.value", note('b'));
+  Collector sums;
+  p->tap("add.sum", sums.fn());
+  auto r = p->run(opts());
+  ASSERT_TRUE(r.ok) << r.error;
+  auto v = values(sums);
+  ASSERT_EQ(v.size(), 300u);
+  for (std::size_t i = 0; i < v.size(); ++i) EXPECT_EQ(v[i], 2 * std::int64_t(i));
+  const auto& in = r.find("add")->inputs;
+  EXPECT_LE(in[0].max_depth, 16u);
+  EXPECT_LE(in[1].max_depth, 16u);
+  EXPECT_EQ(in[0].dropped + in[1].dropped, 0u);
+  ASSERT_EQ(ticks.size(), 600u);
+  if (GetParam() == "sequential") {  // strictly in turn: a b a b ...
+    for (std::size_t i = 0; i < ticks.size(); ++i) ASSERT_EQ(ticks[i], i % 2 ? 'b' : 'a') << i;
+    EXPECT_EQ(in[0].max_depth, 1u);
+  }
+}
+
+// A join whose other input gets one packet in ten: the block queue in front of it fills, and
+// then its source is held back (it does not tick) until the join takes again; nothing is
+// lost without being counted and every match is found.
+TEST_P(Executors, FullBlockQueueHoldsItsSourceBack) {
+  auto p = load(R"({"nodes": [
+    {"id": "a", "type": "test_counter", "params": {"count": 100}},
+    {"id": "b", "type": "test_counter", "params": {"count": 100}},
+    {"id": "gate", "type": "test_gate", "inputs": {"value": "b.value"}, "params": {"every": 10}},
+    {"id": "add", "type": "test_add", "inputs": {"a": {"from": "a.value", "queue": 4}, "b": "gate.value"}}]})");
+  std::atomic<std::int64_t> a_ahead_max{0};
+  std::atomic<std::int64_t> last_b{-1};
+  p->tap("b.value", [&](const kestrel::Packet& pk) { last_b = std::int64_t(pk.header.seq); });
+  p->tap("a.value", [&](const kestrel::Packet& pk) {
+    std::int64_t ahead = std::int64_t(pk.header.seq) - last_b.load();
+    if (ahead > a_ahead_max) a_ahead_max = ahead;
+  });
+  Collector sums;
+  p->tap("add.sum", sums.fn());
+  auto r = p->run(opts());
+  ASSERT_TRUE(r.ok) << r.error;
+  std::vector<std::int64_t> expected;
+  for (std::int64_t s = 0; s < 100; s += 10) expected.push_back(2 * s);
+  EXPECT_EQ(values(sums), expected);
+  const auto& in = r.find("add")->inputs;
+  EXPECT_LE(in[0].max_depth, 4u);
+  EXPECT_EQ(r.find("add")->calls, 10u);
+  EXPECT_EQ(in[0].dropped, 90u);  // each packet of a matched or counted, once
+  EXPECT_EQ(in[1].received, 10u);
+  EXPECT_EQ(in[1].dropped, 0u);
+  if (GetParam() == "sequential") {
+    // One staged and four queued, then a waits while b ticks alone up to its next match:
+    // it never ticks more than one ahead of b.
+    EXPECT_EQ(in[0].max_depth, 4u);
+    EXPECT_EQ(a_ahead_max.load(), 1);
+  }
+}
+
+// Two joins, each waiting on a branch that never emits, with their other inputs' queues full:
+// no node can ever take from them. The pipelined executor would wait forever (as it would on
+// any such graph); the sequential one ends the run with an error naming the queues.
+TEST(Sequential, EverySourceHeldBackIsAnErrorNamingTheQueues) {
+  auto p = load(R"({"executor": {"kind": "sequential"}, "nodes": [
+    {"id": "a", "type": "test_counter", "params": {"count": 1000}},
+    {"id": "b", "type": "test_counter", "params": {"count": 1000}},
+    {"id": "none_a", "type": "test_gate", "inputs": {"value": "a.value"}, "params": {"every": 0}},
+    {"id": "none_b", "type": "test_gate", "inputs": {"value": "b.value"}, "params": {"every": 0}},
+    {"id": "j1", "type": "test_add", "inputs": {"a": {"from": "a.value", "queue": 4}, "b": "none_b.value"}},
+    {"id": "j2", "type": "test_add", "inputs": {"a": "none_a.value", "b": {"from": "b.value", "queue": 4}}}]})");
+  auto r = p->run();
+  EXPECT_FALSE(r.ok);
+  EXPECT_EQ(r.error,
+            "sequential executor: every source is held back by a full block queue that no node "
+            "can take from: 'j1.a' (4 queued), 'j2.b' (4 queued); each consumer waits for a "
+            "matching packet on another input that cannot come (a larger queue or policy latest "
+            "on that input lets the run go on)");
+  EXPECT_EQ(r.find("a")->calls, 5u);  // 1 staged and 4 queued, then held back
+  EXPECT_EQ(r.find("b")->calls, 5u);
+  EXPECT_EQ(r.find("j1")->calls, 0u);
+  EXPECT_EQ(r.find("j1")->inputs[0].dropped, 5u);  // all of a's, counted
+}
+
+// A second stop request (request_abort, a second SIGINT) while the run drains: the nodes stop
+// taking sets, what is queued is dropped and counted, and every node is still stopped.
+TEST_P(Executors, AbortWhileDrainingDropsWhatIsQueuedAndStopsEveryNode) {
+  std::string log = testing::TempDir() + "kestrel_abort_" + GetParam() + ".txt";
+  std::remove(log.c_str());
+  auto p = load(std::string(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 0, "width": 8, "height": 8}},
+    {"id": "slow", "type": "test_slow", "params": {"micros": 5000},
+     "inputs": {"image": {"from": "src.image", "queue": 32}}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "slow.image"}, "params": {"log": ")") +
+                log + "\"}}]}");
+  auto* pipeline = p.get();
+  std::atomic<bool> stop_sent{false}, abort_sent{false};
+  std::atomic<std::uint64_t> emitted{0};
+  p->tap("src.image", [&](const kestrel::Packet& pk) {
+    ++emitted;
+    if (pk.header.seq == 40) {
+      stop_sent = true;
+      pipeline->request_stop();
+    }
+  });
+  p->tap("slow.image", [&](const kestrel::Packet&) {
+    if (stop_sent && !abort_sent.exchange(true)) pipeline->request_abort();
+  });
+  auto r = p->run(opts());
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_TRUE(r.stopped);
+  EXPECT_TRUE(r.aborted);
+  const auto* slow = r.find("slow");
+  const auto* out = r.find("out");
+  EXPECT_EQ(slow->calls + slow->inputs[0].dropped, emitted.load());
+  EXPECT_EQ(out->calls + out->inputs[0].dropped, slow->packets_out);
+  // The packet slow emitted as the abort came was not processed.
+  EXPECT_LT(out->calls, slow->packets_out);
+  if (GetParam() == "pipelined") {
+    EXPECT_GT(slow->inputs[0].dropped, 0u);  // the full queue was not drained
+  }
+  std::ifstream in(log);  // out was stopped: its stop writes the log
+  ASSERT_TRUE(in) << log;
+  std::size_t lines = 0;
+  for (std::string line; std::getline(in, line);) ++lines;
+  EXPECT_EQ(lines, out->calls);
+}
+
+// The process's address space ends a few thread stacks from where it is: a worker thread
+// that cannot be created (EAGAIN, as under `ulimit -v`) is a run error naming the node, not
+// std::terminate, and the threads already started are stopped and joined.
+TEST(Pipelined, WorkerThatCannotStartIsARunError) {
+#if defined(KESTREL_SANITIZED)
+  GTEST_SKIP() << "sanitizers map their own memory for every thread: under an address-space "
+                  "limit they abort before the executor sees pthread_create fail";
+#endif
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  std::string g = R"({"executor": {"kind": "pipelined"}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 0, "width": 8, "height": 8}})";
+  std::string prev = "src";
+  for (int i = 0; i < 200; ++i) {  // 200 stacks of 2-8 MB: far beyond the limit
+    std::string id = "p" + std::to_string(i);
+    g += R"(, {"id": ")" + id + R"(", "type": "test_pass", "inputs": {"image": ")" + prev +
+         R"(.image"}})";
+    prev = id;
+  }
+  std::string log = testing::TempDir() + "kestrel_no_thread.txt";
+  g += R"(, {"id": "out", "type": "test_sink", "inputs": {"image": ")" + prev +
+       R"(.image"}, "params": {"log": ")" + log + R"("}}]})";
+  auto p = load(g);
+  auto run_without_room = [&] {
+    std::ifstream status("/proc/self/status");
+    std::uint64_t vm_kb = 0;
+    for (std::string line; std::getline(status, line);) {
+      if (line.rfind("VmSize:", 0) == 0) vm_kb = std::stoull(line.substr(7));
+    }
+    rlimit lim{(vm_kb + 40 * 1024) * 1024, RLIM_INFINITY};  // room for a few stacks
+    setrlimit(RLIMIT_AS, &lim);
+    std::remove(log.c_str());
+    auto r = p->run();
+    bool stopped = std::ifstream(log).good();  // out's stop writes its log
+    std::fprintf(stderr, "ok=%d stopped=%d error=%s\n", r.ok, stopped, r.error.c_str());
+    std::exit(0);
+  };
+  EXPECT_EXIT(
+      run_without_room(), testing::ExitedWithCode(0),
+      "ok=0 stopped=1 error=cannot start worker thread for node '(src|p[0-9]+|out)' \\(type "
+      "'test_[a-z]+'\\): Resource temporarily unavailable");
 }
 
 TEST(Pipeline, TapOnUnknownPortSuggests) {

@@ -3,6 +3,7 @@
 
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <regex>
 
 #include "test_util.hpp"
 
@@ -208,6 +209,271 @@ TEST(GraphLoad, AnyTypeInputTakesEveryPayloadType) {
   EXPECT_EQ(lines[2]["seq"], 2);
   EXPECT_EQ(lines[2]["type"], "test.value");
   EXPECT_TRUE(lines[2]["value"].is_null());  // a type jsonl does not know
+}
+
+}  // namespace
+
+namespace {
+
+using kestrel::test::run_command;
+
+const std::string kRunner = KESTREL_RUNNER;
+const std::string kGraphDir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
+
+std::string nested(std::size_t levels) {
+  return std::string(levels, '[') + std::string(levels, ']');
+}
+
+// 100,000 levels crashed the recursive scanner; the scan is iterative and refuses depth 257.
+TEST(GraphNesting, DeepNestingIsRefusedWhereItStarts) {
+  // The root object is level 1, "nodes" level 2: its 256th '[' (byte 265) opens level 257.
+  EXPECT_EQ(graph_error("{\"nodes\": " + nested(100000) + "}"),
+            "g.json:1:266: nesting deeper than 256 levels");
+  EXPECT_EQ(graph_error("{\"nodes\": " + std::string(100000, '[')),  // never closed
+            "g.json:1:266: nesting deeper than 256 levels");
+  // Inside a param, on line 3.
+  std::string in_params =
+      "{\"nodes\": [\n  {\"id\": \"src\", \"type\": \"test_counter\",\n"
+      "   \"params\": {\"count\": " +
+      nested(100000) + "}}]}";
+  EXPECT_EQ(graph_error(in_params), "g.json:3:276: nesting deeper than 256 levels");
+  // 256 levels are not refused for their depth.
+  std::string e = graph_error("{\"nodes\": " + nested(255) + "}");
+  EXPECT_THAT(e, HasSubstr("/nodes/0: expected a node object, got an array"));
+  EXPECT_THAT(e, testing::Not(HasSubstr("nesting")));
+}
+
+TEST(GraphNesting, DeepSetValueIsRefused) {
+  auto g = parse(kChain);
+  try {
+    kestrel::apply_sets(g, {"src.count=" + nested(100000)});
+    FAIL() << "no throw";
+  } catch (const kestrel::GraphError& e) {
+    EXPECT_EQ(std::string(e.what()), "--set 'src.count=" + std::string(50, '[') +
+                                         "...': the value nests deeper than 256 levels");
+  }
+}
+
+TEST(GraphNesting, ValidateCommandRefusesDeepFile) {
+  auto dir = kestrel::test::scratch_dir("deep");
+  std::string file = (dir / "deep.json").string();
+  std::ofstream(file) << "{\"nodes\": " << nested(100000) << "}\n";
+  auto c = run_command(kRunner + " validate " + file);
+  EXPECT_EQ(c.status, 2) << c.out;
+  EXPECT_THAT(c.out, HasSubstr(file + ":1:266: nesting deeper than 256 levels"));
+}
+
+// Any text, however broken, is scanned to its end (the scan runs before the parser).
+TEST(SourceMap, ScansAnyTextAndLocatesValues) {
+  for (const char* t : {"", "{]", "[}", "{\"a\" 1 2 ]]]", "\"open", "{\"a\":", "\\", "{{{{", "]]]]",
+                        "{\"a\": [1, {\"b\": }]}", ":::,,,", "{\"\\u12"}) {
+    kestrel::SourceMap m(t);
+    EXPECT_FALSE(m.too_deep()) << t;
+  }
+  kestrel::SourceMap m("{\"a\": [1,\n  {\"b~/\": true}], \"c\\u0064\": 2}");
+  EXPECT_EQ(m.where("f", "/a/1/b~0~1"), "f:2:11");
+  EXPECT_EQ(m.where("f", "/a/1"), "f:2:3");
+  EXPECT_EQ(m.where("f", "/cd"), "f:2:30");    // the key's escape decoded
+  EXPECT_EQ(m.where("f", "/a/7/x"), "f:1:7");  // the nearest located parent
+  EXPECT_TRUE(m.duplicates().empty());
+}
+
+TEST(GraphTypes, WrongTypeIsReportedAtItsOwnPath) {
+  EXPECT_THAT(graph_error(replace(kChain, "\"type\": \"test_pass\"", "\"type\": 42")),
+              HasSubstr("g.json:5:25: /nodes/1/type: expected a string, got a number"));
+  std::string e = graph_error(replace(kChain, "\"id\": \"src\"", "\"id\": true"));
+  EXPECT_THAT(e, HasSubstr("g.json:4:12: /nodes/0/id: expected a string, got a boolean"));
+  EXPECT_THAT(e, testing::Not(HasSubstr("a node needs")));
+  EXPECT_THAT(graph_error(replace(kChain, "\"src.image\"}", "{\"from\": 7}}")),
+              HasSubstr("/nodes/1/inputs/image/from: expected \"node.port\", got a number"));
+  EXPECT_THAT(graph_error(R"({"nodes": {"id": "a"}})"),
+              HasSubstr("g.json:1:11: /nodes: expected an array of node objects, got an object"));
+  EXPECT_THAT(graph_error(R"({"description": 1, "nodes": [{"id": "a", "type": "test_counter",
+                              "doc": ["x"]}]})"),
+              testing::AllOf(HasSubstr("/description: expected a string, got a number"),
+                             HasSubstr("/nodes/0/doc: expected a string, got an array")));
+  // Missing is still reported at the node.
+  EXPECT_THAT(graph_error(R"({"nodes": [{"id": "a"}]})"),
+              HasSubstr("g.json:1:12: /nodes/0: a node needs \"type\""));
+}
+
+TEST(GraphDuplicates, RepeatedKeyNamesBothPlaces) {
+  std::string twice = replace(kChain, "{\"count\": 5}", "{\"count\": 5,\n     \"count\": 6}");
+  EXPECT_EQ(graph_error(twice),
+            "g.json:5:6: /nodes/0/params/count: duplicate key 'count' (first at g.json:4:54); "
+            "an object takes each key once");
+  // Spelled with an escape, at the top level, in an input object: still the same key.
+  std::string e = graph_error(R"({"nodes": [], "n\u006fdes": [
+    {"id": "s", "type": "test_counter"},
+    {"id": "p", "type": "test_pass", "inputs": {"image": {"from": "s.image", "from": "s.image"}}}]})");
+  EXPECT_THAT(e, HasSubstr("g.json:1:15: /nodes: duplicate key 'nodes' (first at g.json:1:2)"));
+  EXPECT_THAT(e, HasSubstr("g.json:3:78: /nodes/1/inputs/image/from: duplicate key 'from' "
+                           "(first at g.json:3:59)"));
+}
+
+// gray_slice in a graph with a model file, a data folder and a video: what run refused before
+// its first frame and validate passed.
+std::string mission_graph(const std::string& slice_params, const std::string& model,
+                          const std::string& folder) {
+  return R"({"nodes": [
+    {"id": "cam", "type": "test_pattern", "params": {"count": 2}},
+    {"id": "gray", "type": "grayscale", "inputs": {"image": "cam.image"}},
+    {"id": "slice", "type": "gray_slice", "inputs": {"image": "gray.image"}, "params": )" +
+         slice_params + R"(},
+    {"id": "data", "type": "image_folder", "params": {"dir": ")" +
+         folder + R"("}},
+    {"id": "pca", "type": "pca", "inputs": {"features": "cam.image"}, "params": {"model": ")" +
+         model + R"("}}
+  ]})";
+}
+
+TEST(GraphValidate, ConfigureChecksRunAtValidate) {
+  std::string e = graph_error(
+      mission_graph(R"({"low": 200, "high": 100})", "../../graphs/models/cap_glvq.json", "."));
+  EXPECT_THAT(e, HasSubstr("g.json:4:88: /nodes/2/params: node 'slice' (type 'gray_slice') failed "
+                           "to configure: low (200) is above high (100)"));
+}
+
+TEST(GraphValidate, PathParamsThatANodeReadsMustExist) {
+  const std::string tests = std::string(KESTREL_SOURCE_DIR) + "/tests";
+  std::string e = graph_error(mission_graph("{}", "models/none.json", "../nope"));
+  EXPECT_THAT(e, HasSubstr("/nodes/3/params/dir: '" + tests +
+                           "/nope' is not a folder: it does not exist (node 'data', type "
+                           "'image_folder')"));
+  EXPECT_THAT(e, HasSubstr("/nodes/4/params/model: '" + tests +
+                           "/graphs/models/none.json' is not a file: it does not exist (node "
+                           "'pca', type 'pca')"));
+  e = graph_error(mission_graph("{}", "invalid", "chain.json"));
+  EXPECT_THAT(e, HasSubstr("'" + tests + "/graphs/chain.json' is not a folder: it is a file"));
+  EXPECT_THAT(e, HasSubstr("'" + tests + "/graphs/invalid' is not a file: it is a folder"));
+}
+
+TEST(GraphValidate, RequiredParamsMustBeSet) {
+  std::string e = graph_error(R"({"nodes": [
+    {"id": "cam", "type": "test_pattern"},
+    {"id": "save", "type": "image_writer", "inputs": {"image": "cam.image"}},
+    {"id": "data", "type": "image_folder", "params": {"dir": ""}}]})");
+  EXPECT_THAT(e, HasSubstr("g.json:3:5: /nodes/1/params: node 'save' (type 'image_writer') needs "
+                           "param 'dir' (a path string: output folder (created)); it has no "
+                           "default"));
+  EXPECT_THAT(e, HasSubstr("/nodes/2/params/dir: expected a path, got \"\" (the param is "
+                           "required) (node 'data', type 'image_folder')"));
+  // The harness checks the same.
+  try {
+    kestrel::resolve_params(kestrel::test::registry()->find("glvq")->spec, nlohmann::json::object(),
+                            "g", ".");
+    FAIL() << "no throw";
+  } catch (const kestrel::GraphError& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "node 'g': needs param 'model' (a path to an existing file: model file); it has "
+              "no default");
+  }
+}
+
+TEST(GraphValidate, EveryInputLatestIsRefusedAtValidate) {
+  std::string e = graph_error(R"({"nodes": [
+    {"id": "src", "type": "test_counter"},
+    {"id": "a", "type": "test_add", "inputs": {"a": {"from": "src.value", "sync": "latest"},
+                                               "b": {"from": "src.value", "sync": "latest"}}}]})");
+  EXPECT_THAT(e, HasSubstr("g.json:3:47: /nodes/1/inputs: every wired input of node 'a' is sync "
+                           "latest, so nothing would trigger it; match at least one"));
+}
+
+// Configure failures of Pipeline::load are the graph's problems too (exit status 2).
+TEST(GraphValidate, PipelineConfiguresEachNodeOnce) {
+  try {
+    kestrel::test::load(mission_graph(R"({"low": 9, "high": 1})", "x.json", "."));
+    FAIL() << "no throw";
+  } catch (const kestrel::GraphError& e) {
+    EXPECT_EQ(e.code(), kestrel::ErrorCode::kGraph);
+    EXPECT_THAT(std::string(e.what()),
+                HasSubstr("/nodes/2/params: node 'slice' (type 'gray_slice') failed to "
+                          "configure: low (9) is above high (1)"));
+  }
+  auto p = kestrel::test::load(kChain);
+  EXPECT_TRUE(p->run().ok);
+}
+
+TEST(GraphSet, NodeKeysAndExecutorKeys) {
+  auto g = parse(kChain);
+  kestrel::apply_sets(
+      g, {"src.max_fps=10", "p.on_error=skip", "executor.max_fps=25", "executor.kind=pipelined",
+          "executor.on_error=skip", "executor.spin_us=0"});
+  EXPECT_EQ(g.nodes[0].max_fps, 10.0);
+  EXPECT_EQ(g.nodes[1].on_error, kestrel::OnError::kSkip);
+  EXPECT_EQ(g.nodes[0].params.count("max_fps"), 0u);  // a node key, not a param
+  EXPECT_EQ(g.executor.max_fps, 25.0);
+  EXPECT_EQ(g.executor.kind, "pipelined");
+  EXPECT_EQ(g.executor.on_error, kestrel::OnError::kSkip);
+  EXPECT_EQ(g.executor.spin_us, 0.0);
+  kestrel::validate(g, *kestrel::test::registry());
+
+  EXPECT_EQ(graph_error(kChain, {"executor.maxfps=1"}),
+            "--set 'executor.maxfps=1': no executor key 'maxfps' (did you mean 'max_fps'?); "
+            "executor keys: kind, max_fps, on_error, spin_us, anticipate_us");
+  EXPECT_EQ(graph_error(kChain, {"executor.kind=parallel"}),
+            "--set 'executor.kind=parallel': expected \"sequential\" or \"pipelined\", got "
+            "\"parallel\"");
+  EXPECT_EQ(graph_error(kChain, {"src.max_fps=-1"}),
+            "--set 'src.max_fps=-1': expected a number > 0, got -1");
+  EXPECT_EQ(graph_error(kChain, {"src.on_error=ignore"}),
+            "--set 'src.on_error=ignore': expected \"stop\" or \"skip\", got \"ignore\"");
+  EXPECT_THAT(graph_error(kChain, {"p.max_fps=5"}),
+              HasSubstr("g.json:5:5: /nodes/1/max_fps: max_fps paces sources only, and node 'p' "
+                        "has wired inputs; set it on its source (from --set p.max_fps)"));
+}
+
+TEST(GraphSet, NodeIdExecutorIsReserved) {
+  EXPECT_THAT(graph_error(replace(kChain, "\"id\": \"x2\"", "\"id\": \"executor\"")),
+              HasSubstr("g.json:6:12: /nodes/2/id: node id 'executor' is reserved: --set "
+                        "executor.KEY sets the graph's executor; rename the node"));
+}
+
+TEST(GraphCli, SetExecutorAndNodeKeysFromTheCommandLine) {
+  auto c = run_command(kRunner + " run " + kGraphDir +
+                       "chain.json --log-level warn --set executor.kind=pipelined --set "
+                       "src.max_fps=1000 --set executor.max_fps=2000");
+  EXPECT_EQ(c.status, 0) << c.out;
+  EXPECT_THAT(c.out, HasSubstr("executor pipelined"));
+  EXPECT_THAT(c.out, HasSubstr("(target 1000)"));  // the node's max_fps wins over the executor's
+}
+
+TEST(GraphCli, ConfigureFailureExitsTwoForRunAndValidate) {
+  auto dir = kestrel::test::scratch_dir("configure_cli");
+  std::string file = (dir / "slice.json").string();
+  std::ofstream(file) << mission_graph(R"({"low": 200, "high": 100})",
+                                       kGraphDir + "../../graphs/models/cap_glvq.json",
+                                       dir.string());
+  for (const char* verb : {"run", "validate"}) {
+    auto c = run_command(kRunner + " " + verb + " " + file);
+    EXPECT_EQ(c.status, 2) << verb << "\n" << c.out;
+    EXPECT_THAT(c.out, HasSubstr(file + ":4:88: /nodes/2/params: node 'slice' (type 'gray_slice') "
+                                        "failed to configure: low (200) is above high (100)"))
+        << verb;
+  }
+}
+
+TEST(GraphCli, PluginsPrintIntegerRangesAsIntegers) {
+  auto c = run_command(kRunner + " plugins gray_slice image_folder glvq");
+  EXPECT_EQ(c.status, 0);
+  EXPECT_TRUE(std::regex_search(c.out, std::regex(R"(param low +integer = 0 in \[0, 255\] )")))
+      << c.out;
+  EXPECT_TRUE(std::regex_search(
+      c.out, std::regex(R"(param seed +integer = 1 in \[0, 1000000000000000\] )")));
+  EXPECT_TRUE(std::regex_search(
+      c.out, std::regex(R"(param model +path required \(an existing file\)  model file)")));
+  auto plugins = kestrel::describe_plugins(*kestrel::test::registry());
+  for (const auto& t : plugins) {
+    if (t["name"] != "gray_slice") continue;
+    EXPECT_TRUE(t["params"][0]["max"].is_number_integer());
+    EXPECT_EQ(t["params"][0]["max"].dump(), "255");
+  }
+  auto schema = kestrel::graph_schema(*kestrel::test::registry());
+  const auto& low = schema["definitions"]["params.gray_slice"]["properties"]["low"];
+  EXPECT_EQ(low["maximum"].dump(), "255");
+  const auto& glvq = schema["definitions"]["params.glvq"];
+  EXPECT_EQ(glvq["required"], nlohmann::json({"model"}));
+  EXPECT_FALSE(glvq["properties"]["model"].contains("default"));
 }
 
 }  // namespace

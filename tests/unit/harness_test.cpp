@@ -70,6 +70,25 @@ TEST(Harness, ParamsAreCheckedAsInAGraph) {
   EXPECT_THROW(h.input("nope", kestrel_test::Value{1}), kestrel::Error);
 }
 
+TEST(Harness, EmptyBracesMeanNoParamsAndOutputsCanBeUnwired) {
+  // `{}` is JSON null, not an object: the SDK README's first test writes it so.
+  Harness h("test_scale", {}, {});
+  h.input("value", kestrel_test::Value{4});
+  h.process();
+  EXPECT_EQ(h.outputs<kestrel_test::Value>("value").at(0)->v, 4);  // factor 1, offset 0
+  Harness object("test_scale", nlohmann::json::object());
+  try {
+    Harness array("test_scale", nlohmann::json::array());
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("params must be an object"));
+  }
+  EXPECT_THROW(h.unwire("value"), kestrel::Error);  // after the first process
+  Harness u("test_scale");
+  EXPECT_THROW(u.unwire("nope"), kestrel::Error);
+  u.unwire("value");
+}
+
 TEST(Harness, ExceptionsReachTheTestAndMetricsAreRead) {
   Harness boom("test_throw", {{"every", 2}, {"message", "second frame"}});
   boom.input("image", kestrel::Image{cv::Mat(2, 2, CV_8UC1), "mono8"});

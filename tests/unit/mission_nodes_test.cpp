@@ -1,8 +1,11 @@
 // The cap mission's preprocessors, classifier, controller and sinks on the single-node harness.
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 
+#include <csignal>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <kestrel/testing.hpp>
 #include <kestrel/types.hpp>
 #include <kestrel/vision/glvq_model.hpp>
@@ -20,6 +23,50 @@ namespace kv = kestrel::vision;
 namespace {
 
 kestrel::Image mono(int w, int h) { return {cv::Mat::zeros(h, w, CV_8UC1), "mono8"}; }
+
+std::string bytes(const fs::path& f) {
+  std::ifstream in(f, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+// Files of this process may grow to `bytes` only, a full disk without mounting one: a write
+// past it fails with EFBIG (SIGXFSZ ignored), as a write to a full file system does with
+// ENOSPC. Restored on scope exit.
+class FileSizeLimit {
+ public:
+  explicit FileSizeLimit(rlim_t bytes) {
+    getrlimit(RLIMIT_FSIZE, &old_);
+    old_handler_ = std::signal(SIGXFSZ, SIG_IGN);
+    rlimit r = old_;
+    r.rlim_cur = bytes;
+    setrlimit(RLIMIT_FSIZE, &r);
+  }
+  ~FileSizeLimit() {
+    setrlimit(RLIMIT_FSIZE, &old_);
+    std::signal(SIGXFSZ, old_handler_);
+  }
+
+ private:
+  rlimit old_{};
+  void (*old_handler_)(int) = nullptr;
+};
+
+// The hidden part files a writer leaves beside its targets (none, after any run).
+std::vector<std::string> part_files(const fs::path& dir) {
+  std::vector<std::string> out;
+  for (const auto& e : fs::recursive_directory_iterator(dir)) {
+    if (e.path().filename().string().find(".part") != std::string::npos)
+      out.push_back(e.path().string());
+  }
+  return out;
+}
+
+// A frame of noise: no codec makes it small.
+kestrel::Image noise(int w, int h, int seed) {
+  cv::Mat m(h, w, CV_8UC3);
+  cv::RNG(seed).fill(m, cv::RNG::UNIFORM, 0, 256);
+  return {m, "bgr8"};
+}
 
 TEST(GridCheck, EmitsTheLayoutAndExitsEarlyOnAConfidentCentreTarget) {
   Harness h("grid_check", {{"early_exit", 0.5}});
@@ -191,6 +238,45 @@ TEST(PcaAndGlvq, ProjectClassifyAndReportTheBestCapFirst) {
   fs::remove_all(d);
 }
 
+TEST(Glvq, AModelWithoutTheTargetClassStartsWhenDetectionsIsUnwired) {
+  // Ten classes, none of them the default target_class "cap".
+  fs::path d = kestrel::test::scratch_dir("glvq10");
+  Eigen::MatrixXf x(4, 100);
+  std::vector<int> y;
+  std::vector<std::string> names;
+  for (int c = 0; c < 10; ++c) names.push_back("digit" + std::to_string(c));
+  for (int i = 0; i < 100; ++i) {
+    x.col(i) << float(i % 10), 0.01f * float(i % 7), float((i % 10) % 3), 0.5f;
+    y.push_back(i % 10);
+  }
+  kv::GlvqTraining settings;
+  settings.components = 2;
+  settings.prototypes_per_class = 1;
+  settings.epochs = 3;
+  kv::train_glvq(x, y, names, settings).save(d / "ten.json");
+
+  Harness h("glvq", {{"model", (d / "ten.json").string()}});
+  h.unwire("detections");
+  h.input("features", features({{0.5f, 0.25f}}));
+  h.process();  // starts: no target class needed
+  auto classes = h.outputs<kv::Classes>("classes");
+  ASSERT_EQ(classes.size(), 1u);
+  ASSERT_EQ(classes[0]->items.size(), 1u);
+  EXPECT_EQ(classes[0]->items[0].name.rfind("digit", 0), 0u);
+  EXPECT_TRUE(h.outputs<kestrel::Detections>("detections").empty());
+
+  // Wired, the target class must exist: the error names it and the model.
+  Harness wired("glvq", {{"model", (d / "ten.json").string()}});
+  wired.input("features", features({{0.5f, 0.25f}}));
+  try {
+    wired.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("target_class 'cap' is not a class of model '"));
+  }
+  fs::remove_all(d);
+}
+
 TEST(GlvqTrain, WritesAModelTheClassifierLoads) {
   fs::path d = kestrel::test::scratch_dir("train");
   Harness h("glvq_train", {{"pca_components", 2},
@@ -209,6 +295,38 @@ TEST(GlvqTrain, WritesAModelTheClassifierLoads) {
   EXPECT_EQ(m.classes, (std::vector<std::string>{"cap", "other"}));
   EXPECT_EQ(m.components(), 2);
   EXPECT_EQ(m.training["train_accuracy"], 1.0);
+  fs::remove_all(d);
+}
+
+TEST(GlvqTrain, AFailedRunOrAFailedWriteLeavesTheOldModel) {
+  fs::path d = kestrel::test::scratch_dir("train_fail");
+  fs::path out = d / "m.json";
+  std::ofstream(out) << "OLD";
+  auto feed = [](Harness& h) {
+    for (int i = 0; i < 20; ++i) {
+      h.input("features", features({{i % 2 ? -1.0f : 1.0f, 0.1f * (i % 3), 0, 0.05f * i}}));
+      h.input("label", kv::Label{i % 2, i % 2 ? "other" : "cap"});
+      h.process();
+    }
+  };
+  nlohmann::json params = {
+      {"pca_components", 2}, {"prototypes_per_class", 1}, {"epochs", 5}, {"out", out.string()}};
+  Harness failed_run("glvq_train", params);
+  feed(failed_run);
+  failed_run.stop(/*run_failed=*/true);  // another node failed: no model from partial data
+  EXPECT_EQ(bytes(out), "OLD");
+
+  Harness full_disk("glvq_train", params);
+  feed(full_disk);
+  try {
+    FileSizeLimit limit(100);
+    full_disk.stop();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("cannot write '" + out.string() + "': File too large"));
+  }
+  EXPECT_EQ(bytes(out), "OLD");
+  EXPECT_THAT(part_files(d), testing::IsEmpty());
   fs::remove_all(d);
 }
 
@@ -320,7 +438,7 @@ TEST(ImageWriter, ClassFoldersAsImageFolderReadsThem) {
     h.input("label", kv::Label{i % 2, i % 2 ? "other" : "cap"});
     h.process();
   }
-  EXPECT_FALSE(fs::exists(d / "stale.png"));
+  EXPECT_TRUE(fs::exists(d / "stale.png"));  // not this node's: clear leaves it
   EXPECT_TRUE(fs::exists(d / "cap" / "000000.png"));
   EXPECT_TRUE(fs::exists(d / "other" / "000001.png"));
   EXPECT_TRUE(fs::exists(d / "cap" / "000002.png"));
@@ -338,6 +456,59 @@ TEST(ImageWriter, ClassFoldersAsImageFolderReadsThem) {
   Harness unlabeled("image_writer", {{"dir", d.string()}, {"mode", "classes"}});
   unlabeled.input("image", mono(4, 4));
   EXPECT_THROW(unlabeled.process(), kestrel::Error);
+  fs::remove_all(d);
+}
+
+TEST(ImageWriter, ClearDeletesOnlyTheFilesItWrote) {
+  fs::path d = kestrel::test::scratch_dir("writer_clear");
+  fs::create_directories(d / "sub");
+  fs::create_directories(d / "cap");
+  cv::Mat px(4, 4, CV_8UC3, cv::Scalar(5, 5, 5));
+  // A user's images: one beside the output, one in a subfolder, one in a class folder with
+  // the writer's own naming.
+  cv::imwrite((d / "foreign.png").string(), px);
+  cv::imwrite((d / "sub" / "keep.png").string(), px);
+  cv::imwrite((d / "cap" / "000007.png").string(), px);
+  auto write = [&](bool clear, int n) {
+    Harness h("image_writer", {{"dir", d.string()}, {"mode", "classes"}, {"clear", clear}});
+    for (int i = 0; i < n; ++i) {
+      h.set_header({std::uint64_t(i), 0});
+      h.input("image", kestrel::Image{px, "bgr8"});
+      h.input("label", kv::Label{i % 2, i % 2 ? "other" : "cap"});
+      h.process();
+    }
+    h.stop();
+    return h.metrics();
+  };
+  write(false, 4);  // cap/000000, other/000001, cap/000002, other/000003
+  ASSERT_TRUE(fs::exists(d / "other" / "000003.png"));
+  auto m = write(true, 1);  // a rerun with fewer samples: the earlier files go first
+  EXPECT_EQ(m["cleared"], 4);
+  EXPECT_TRUE(fs::exists(d / "cap" / "000000.png"));  // written again by the rerun
+  EXPECT_FALSE(fs::exists(d / "other" / "000001.png"));
+  EXPECT_FALSE(fs::exists(d / "cap" / "000002.png"));
+  EXPECT_FALSE(fs::exists(d / "other" / "000003.png"));
+  EXPECT_TRUE(fs::exists(d / "foreign.png"));
+  EXPECT_TRUE(fs::exists(d / "sub" / "keep.png"));
+  EXPECT_TRUE(fs::exists(d / "cap" / "000007.png"));
+  EXPECT_EQ(bytes(d / ".kestrel-image_writer.list"), "cap/000000.png\n");
+  fs::remove_all(d);
+}
+
+TEST(ImageWriter, AFailedWriteFailsNamingTheFileAndTheError) {
+  fs::path d = kestrel::test::scratch_dir("writer_full");
+  Harness h("image_writer", {{"dir", d.string()}});
+  h.input("image", noise(64, 64, 1));  // a PNG of noise: more than 4 KB
+  try {
+    FileSizeLimit limit(4096);
+    h.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(),
+                HasSubstr("cannot write '" + (d / "000000.png").string() + "': File too large"));
+  }
+  EXPECT_FALSE(fs::exists(d / "000000.png"));
+  EXPECT_THAT(part_files(d), testing::IsEmpty());
   fs::remove_all(d);
 }
 
@@ -367,6 +538,189 @@ TEST(Jsonl, OneLinePerPacketOfAnyType) {
   EXPECT_EQ(lines[1]["value"]["name"], "other");
   EXPECT_EQ(lines[2]["value"]["width"], 6);
   EXPECT_EQ(lines[2]["value"]["encoding"], "mono8");
+  fs::remove_all(d);
+}
+
+TEST(Jsonl, AFullDiskOrAFailedRunLeavesTheOldFile) {
+  // A device that is always full: flushed, the line's write fails at once.
+  Harness flushed("jsonl", {{"file", "/dev/full"}, {"flush", true}});
+  flushed.input("in", kv::Label{1, "other"});
+  try {
+    flushed.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("cannot write '/dev/full': No space left on device"));
+  }
+  Harness buffered("jsonl", {{"file", "/dev/full"}});
+  buffered.input("in", kv::Label{1, "other"});
+  buffered.process();
+  EXPECT_THROW(buffered.stop(), kestrel::Error);  // where the buffer is written
+
+  fs::path d = kestrel::test::scratch_dir("jsonl_fail");
+  fs::path file = d / "log.jsonl";
+  std::ofstream(file) << "OLD\n";
+  Harness full("jsonl", {{"file", file.string()}});
+  try {
+    FileSizeLimit limit(1000);
+    for (int i = 0; i < 100; ++i) {
+      full.input("in", kv::Label{i, "a label long enough to fill a thousand bytes soon"});
+      full.process();
+    }
+    full.stop();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("cannot write '" + file.string() + "': File too large"));
+  }
+  EXPECT_EQ(bytes(file), "OLD\n");
+
+  Harness failed_run("jsonl", {{"file", file.string()}});
+  failed_run.input("in", kv::Label{1, "other"});
+  failed_run.process();
+  failed_run.stop(/*run_failed=*/true);
+  EXPECT_EQ(bytes(file), "OLD\n");
+  EXPECT_THAT(part_files(d), testing::IsEmpty());
+  fs::remove_all(d);
+}
+
+// Frames a video file holds, decoded by the video source.
+std::size_t frames_in(const fs::path& file) {
+  Harness r("video", {{"file", file.string()}});
+  while (!r.ended()) r.process();
+  return r.outputs<kestrel::Image>("image").size();
+}
+
+TEST(VideoWriter, AFullDiskFailsTheRunAndLeavesTheOldVideo) {
+  fs::path d = kestrel::test::scratch_dir("video_full");
+  for (std::string name : {"rec.avi", "rec.mkv"}) {  // mjpg in AVI, ffv1 in Matroska
+    SCOPED_TRACE(name);
+    fs::path file = d / name;
+    std::ofstream(file) << "OLD";
+    Harness w("video_writer",
+              {{"file", file.string()}, {"codec", name == "rec.avi" ? "mjpg" : "ffv1"}});
+    try {
+      FileSizeLimit limit(200000);  // a few of the 40 frames of noise
+      for (int i = 0; i < 40; ++i) {
+        w.input("image", noise(176, 144, i));
+        w.process();
+      }
+      w.stop();
+      FAIL() << "no throw";
+    } catch (const kestrel::Error& e) {
+      EXPECT_THAT(e.what(), HasSubstr("cannot write '" + file.string() + "': the file holds "));
+      EXPECT_THAT(e.what(), HasSubstr(" of the 40 frames written (File too large: the file size "
+                                      "limit is 200000 bytes)"));
+    }
+    EXPECT_EQ(bytes(file), "OLD");
+    EXPECT_THAT(part_files(d), testing::IsEmpty());
+  }
+  fs::remove_all(d);
+}
+
+TEST(VideoWriter, AFailedRunLeavesTheOldVideo) {
+  fs::path d = kestrel::test::scratch_dir("video_failed_run");
+  std::ofstream(d / "rec.avi") << "OLD";
+  Harness w("video_writer", {{"file", (d / "rec.avi").string()}});
+  for (int i = 0; i < 5; ++i) {
+    w.input("image", noise(64, 48, i));
+    w.process();
+  }
+  w.stop(/*run_failed=*/true);
+  EXPECT_EQ(bytes(d / "rec.avi"), "OLD");
+  EXPECT_THAT(part_files(d), testing::IsEmpty());
+  fs::remove_all(d);
+}
+
+TEST(VideoWriter, Ffv1IsLosslessH264AndMjpgQualityWork) {
+  fs::path d = kestrel::test::scratch_dir("video_codecs");
+  // A two-level mask: FFV1 gives back every pixel.
+  std::vector<cv::Mat> masks;
+  {
+    Harness w("video_writer", {{"file", (d / "mask.mkv").string()}, {"codec", "ffv1"}});
+    for (int i = 0; i < 10; ++i) {
+      cv::Mat m(48, 64, CV_8UC1);
+      cv::RNG(i).fill(m, cv::RNG::UNIFORM, 0, 2);
+      masks.push_back(m * 255);
+      w.input("image", kestrel::Image{masks.back(), "mono8"});
+      w.process();
+    }
+    w.stop();
+  }
+  Harness r("video", {{"file", (d / "mask.mkv").string()}, {"encoding", "mono8"}});
+  while (!r.ended()) r.process();
+  auto back = r.outputs<kestrel::Image>("image");
+  ASSERT_EQ(back.size(), 10u);
+  for (int i = 0; i < 10; ++i) EXPECT_EQ(cv::norm(back[i]->mat, masks[i], cv::NORM_INF), 0) << i;
+
+  auto write = [&](const std::string& name, nlohmann::json params) {
+    params["file"] = (d / name).string();
+    Harness w("video_writer", params);
+    for (int i = 0; i < 10; ++i) {
+      w.input("image", noise(64, 48, i));
+      w.process();
+    }
+    w.stop();
+    return fs::file_size(d / name);
+  };
+  write("small.mp4", {{"codec", "h264"}});
+  EXPECT_EQ(frames_in(d / "small.mp4"), 10u);
+  auto low = write("q10.avi", {{"quality", 10}}), high = write("q100.avi", {{"quality", 100}});
+  EXPECT_EQ(frames_in(d / "q10.avi"), 10u);
+  EXPECT_LT(low, high);
+  // OpenCV's MJPEG encoder asserts on gray frames at quality >= 90 unless they go as colour.
+  Harness gray("video_writer", {{"file", (d / "gray.avi").string()}, {"quality", 95}});
+  gray.input("image", mono(64, 48));
+  gray.process();
+  gray.stop();
+  EXPECT_EQ(frames_in(d / "gray.avi"), 1u);
+  try {
+    Harness bad("video_writer",
+                {{"file", (d / "x.mkv").string()}, {"codec", "ffv1"}, {"quality", 50}});
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("quality applies to codec mjpg in an .avi file"));
+  }
+  fs::remove_all(d);
+}
+
+// In a graph: the writers commit when the run ends well, and leave the old files when
+// another node fails the run.
+TEST(Writers, CommitAtTheEndOfAGoodRunOnlyAndNeverAfterAFailedOne) {
+  fs::path d = kestrel::test::scratch_dir("writers_graph");
+  auto graph = [&](bool fail) {
+    std::string boom = fail ? R"(, {"id": "boom", "type": "test_throw",
+        "params": {"every": 5}, "inputs": {"image": "src.image"}})"
+                            : "";
+    return R"({"nodes": [
+      {"id": "src", "type": "test_counter", "params": {"count": 10, "width": 32, "height": 24}},
+      {"id": "log", "type": "jsonl", "inputs": {"in": "src.image"},
+       "params": {"file": ")" +
+           (d / "log.jsonl").string() + R"("}},
+      {"id": "rec", "type": "video_writer", "inputs": {"image": "src.image"},
+       "params": {"file": ")" +
+           (d / "rec.avi").string() + R"("}})" + boom + "]}";
+  };
+  for (std::string kind : {"sequential", "pipelined"}) {
+    SCOPED_TRACE(kind);
+    kestrel::RunOptions options;
+    options.executor = kind;
+    std::ofstream(d / "log.jsonl") << "OLD";
+    std::ofstream(d / "rec.avi") << "OLD";
+    auto r = kestrel::test::load(graph(true))->run(options);
+    ASSERT_FALSE(r.ok);
+    EXPECT_THAT(r.error, HasSubstr("test failure"));
+    EXPECT_EQ(bytes(d / "log.jsonl"), "OLD");
+    EXPECT_EQ(bytes(d / "rec.avi"), "OLD");
+    EXPECT_THAT(part_files(d), testing::IsEmpty());
+
+    r = kestrel::test::load(graph(false))->run(options);
+    ASSERT_TRUE(r.ok) << r.error;
+    std::ifstream in(d / "log.jsonl");
+    int lines = 0;
+    for (std::string l; std::getline(in, l);) ++lines;
+    EXPECT_EQ(lines, 10);
+    EXPECT_EQ(frames_in(d / "rec.avi"), 10u);
+    EXPECT_THAT(part_files(d), testing::IsEmpty());
+  }
   fs::remove_all(d);
 }
 

@@ -131,6 +131,75 @@ TEST(ImageFolder, ClassesFromFoldersAndCorruptFilesSkippedAndCounted) {
   fs::remove_all(d);
 }
 
+// What a test sees of the process's standard output and error while `fn` runs.
+struct Printed {
+  std::string out, err;
+};
+template <class F>
+Printed printed(F&& fn) {
+  testing::internal::CaptureStdout();
+  testing::internal::CaptureStderr();
+  fn();
+  Printed p;
+  p.err = testing::internal::GetCapturedStderr();
+  p.out = testing::internal::GetCapturedStdout();
+  return p;
+}
+
+TEST(ImageFolder, WarnsAboutFilesItIgnoresAndKeepsDecoderNoiseOffTheTerminal) {
+  fs::path d = kestrel::test::scratch_dir("folder_noise");
+  fs::create_directories(d / "cap" / "deeper" / "still");
+  cv::Mat px(16, 16, CV_8UC3, cv::Scalar(1, 2, 3));
+  cv::imwrite((d / "cap" / "a.png").string(), px);
+  // A PNG cut short in its pixel data: libpng prints "libpng error: Read Error" itself.
+  std::vector<unsigned char> png;
+  cv::Mat big(64, 64, CV_8UC3);
+  cv::RNG(1).fill(big, cv::RNG::UNIFORM, 0, 256);
+  cv::imencode(".png", big, png);
+  std::ofstream(d / "cap" / "cut.png", std::ios::binary)
+      .write(reinterpret_cast<const char*>(png.data()), std::streamsize(png.size() / 2));
+  cv::imwrite((d / "top.png").string(), px);                   // beside the class folders
+  cv::imwrite((d / "cap" / "deeper" / "b.png").string(), px);  // below a class folder
+  cv::imwrite((d / "cap" / "deeper" / "still" / "c.png").string(), px);
+  std::ofstream(d / ".hidden") << "not counted";
+
+  Harness h("image_folder", {{"dir", d.string()}});
+  auto seen = printed([&] {
+    for (int i = 0; i < 3 && !h.ended(); ++i) h.process();
+  });
+  EXPECT_EQ(h.outputs<kestrel::Image>("image").size(), 1u);
+  EXPECT_EQ(h.metrics()["skipped"], 1);
+  EXPECT_THAT(seen.out, HasSubstr("image_folder 'image_folder': ignored 1 file(s) at the top of '" +
+                                  d.string() + "' and 2 in folders below the class folders"));
+  EXPECT_THAT(seen.out, HasSubstr("skipped '" + (d / "cap" / "cut.png").string() + "'"));
+  EXPECT_EQ(seen.err, "");  // no "libpng error: Read Error"
+  fs::remove_all(d);
+}
+
+TEST(Video, AFileNoBackendOpensGivesKestrelsErrorAndNoBackendNoise) {
+  fs::path d = kestrel::test::scratch_dir("video_noise");
+  std::ofstream(d / "junk.avi") << std::string(2000, 'x');  // GStreamer: "a text file"
+  Harness h("video", {{"file", (d / "junk.avi").string()}});
+  std::string error;
+  auto seen = printed([&] {
+    try {
+      h.process();
+    } catch (const kestrel::Error& e) {
+      error = e.what();
+    }
+  });
+  EXPECT_THAT(error, HasSubstr("cannot open file '" + (d / "junk.avi").string() + "'"));
+  EXPECT_EQ(seen.err, "");  // none of GStreamer's and OpenCV's [ WARN ] lines
+  EXPECT_THAT(seen.out, testing::Not(HasSubstr("GStreamer")));  // debug is off
+  try {
+    Harness missing("video", {{"file", (d / "missing.avi").string()}});
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("missing.avi"));
+  }
+  fs::remove_all(d);
+}
+
 TEST(Video, ReadsBackWhatVideoWriterWrote) {
   fs::path d = kestrel::test::scratch_dir("video");
   fs::path file = d / "clip.avi";
@@ -145,7 +214,7 @@ TEST(Video, ReadsBackWhatVideoWriterWrote) {
     w.stop();
   }
   ASSERT_TRUE(fs::exists(file));
-  EXPECT_FALSE(fs::exists(d / "clip.part.avi"));
+  EXPECT_FALSE(fs::exists(d / ".clip.part.avi"));
   Harness r("video", {{"file", file.string()}, {"width", 176}, {"height", 144}});
   while (!r.ended()) r.process();
   auto frames = r.outputs<kestrel::Image>("image");
@@ -158,10 +227,29 @@ TEST(Video, ReadsBackWhatVideoWriterWrote) {
     wrong.process();
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_THAT(e.what(), HasSubstr("frame 0 is 176x144, expected 640x0"));
+    EXPECT_THAT(e.what(), HasSubstr("frame 0 is 176x144, expected width 640"));
+  }
+  try {
+    Harness tall("video", {{"file", file.string()}, {"height", 480}});
+    tall.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("frame 0 is 176x144, expected height 480"));
+  }
+  try {
+    Harness both("video", {{"file", file.string()}, {"width", 640}, {"height", 480}});
+    both.process();
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("frame 0 is 176x144, expected 640x480"));
   }
   EXPECT_THROW(Harness("video", {{"file", (d / "none.avi").string()}}), kestrel::Error);
-  EXPECT_THROW(Harness("video", {}), kestrel::Error);  // none of file, device, pipeline
+  try {
+    Harness none("video", {});
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("set exactly one of file, device and pipeline (0 set)"));
+  }
   fs::remove_all(d);
 }
 

@@ -45,6 +45,62 @@ TEST(ParamSpec, NumberChoicesAndLists) {
   EXPECT_EQ(s.find_param("weights")->default_value, json({0.5, 0.5}));
 }
 
+TEST(ParamSpec, IntegerBoundsPrintAsIntegers) {
+  kestrel::Spec s;
+  s.param<std::int64_t>("seed", 1, "seed").range(0, 1e15);
+  s.param<double>("gain", 0.5, "gain").range(0.001, 2.5);
+  EXPECT_EQ(s.find_param("seed")->check(json(-1)), "an integer in [0, 1000000000000000]");
+  EXPECT_EQ(s.find_param("gain")->check(json(3)), "a number in [0.001, 2.5]");
+}
+
+TEST(ParamSpec, RequiredAndPathKinds) {
+  kestrel::Spec s;
+  s.param<std::filesystem::path>("model", {}, "model").existing_file().required();
+  s.param<std::filesystem::path>("data", {}, "data").existing_dir();
+  s.param<std::filesystem::path>("out", {}, "out");
+  const auto* model = s.find_param("model");
+  EXPECT_TRUE(model->is_required);
+  EXPECT_EQ(model->path_kind, kestrel::PathKind::kFile);
+  EXPECT_EQ(model->expectation(), "a path to an existing file");
+  EXPECT_EQ(s.find_param("data")->path_kind, kestrel::PathKind::kDir);
+  EXPECT_FALSE(s.find_param("data")->is_required);
+  EXPECT_EQ(s.find_param("out")->path_kind, kestrel::PathKind::kAny);
+  EXPECT_NO_THROW(s.check_declarations());
+}
+
+// Checked once describe() is done, so the order of range/choices/required does not matter.
+TEST(Spec, DefaultsAreCheckedAgainstTheirOwnDeclaration) {
+  auto refused = [](void (*declare)(kestrel::Spec&)) -> std::string {
+    kestrel::Spec s;
+    declare(s);
+    try {
+      s.check_declarations();
+    } catch (const kestrel::Error& e) {
+      EXPECT_EQ(e.code(), kestrel::ErrorCode::kInternal);
+      return e.what();
+    }
+    return "";
+  };
+  EXPECT_EQ(refused([](kestrel::Spec& s) { s.param<int>("low", 300, "low").range(0, 255); }),
+            "param 'low': the default 300 is not an integer in [0, 255]");
+  EXPECT_EQ(refused([](kestrel::Spec& s) {
+              s.param("mode", "fast", "m").choices({"a", "b"});
+            }),
+            "param 'mode': the default \"fast\" is not a string, one of \"a\", \"b\"");
+  EXPECT_EQ(refused([](kestrel::Spec& s) {
+              s.param<std::vector<double>>("w", {0.5, 2}, "w").range(0, 1);
+            }),
+            "param 'w': the default [0.5,2.0] is not an array of numbers each in [0, 1]");
+  EXPECT_EQ(refused([](kestrel::Spec& s) { s.param<int>("n", 0, "n").range(1, 9).required(); }),
+            "");  // a required param's default is never used
+  EXPECT_EQ(refused([](kestrel::Spec& s) { s.param<double>("max_fps", 1, "fps"); }),
+            "param 'max_fps': the name is the node key of the same name (--set NODE.max_fps "
+            "sets that); choose another");
+  EXPECT_EQ(refused([](kestrel::Spec& s) { s.param<int>("n", 0, "n").existing_file(); }),
+            "param 'n': existing_file() and existing_dir() apply to path params only");
+  EXPECT_NO_THROW(sample_spec().check_declarations());
+}
+
 TEST(Spec, DuplicateDeclarationsAreRefused) {
   kestrel::Spec s;
   s.param<int>("x", 1, "x");
@@ -93,7 +149,15 @@ TEST(Context, PortsAreCheckedByNameAndType) {
     ctx.input<kestrel::Image>("imgae");
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_EQ(std::string(e.what()), "node 'slice': no input port 'imgae'");
+    EXPECT_EQ(std::string(e.what()),
+              "node 'slice': no input port 'imgae' (did you mean 'image'?); inputs: image");
+  }
+  try {
+    ctx.emit("roi", kestrel::Rois{});
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_EQ(std::string(e.what()),
+              "node 'slice': no output port 'roi' (did you mean 'rois'?); outputs: image, rois");
   }
   try {
     ctx.input<kestrel::Rois>("image");
@@ -137,7 +201,8 @@ TEST(Context, PortNamesOfEveryLengthAreFoundExactly) {
         ctx.has(near);
         FAIL() << near << " matched a port";
       } catch (const kestrel::Error& e) {
-        EXPECT_EQ(std::string(e.what()), "node 'ports': no input port '" + near + "'");
+        EXPECT_THAT(std::string(e.what()),
+                    testing::StartsWith("node 'ports': no input port '" + near + "'"));
       }
     }
   }

@@ -80,6 +80,9 @@ class KESTREL_API Context {
   bool end_of_stream_requested() const { return end_of_stream_; }
   /// The id of the node in the graph file.
   const std::string& node_id() const { return node_id_; }
+  /// In Node::stop(): whether the run failed (a node threw, failed to start, ...) rather than
+  /// ending or being stopped; a writer then discards what it wrote instead of committing it.
+  bool run_failed() const { return run_failed_; }
   /// Publishes a named metric of the node (an evaluator's accuracy, a tracker's error): it
   /// lands in the run report under nodes.<id>.metrics, in the summary and in Prometheus.
   /// The last value set wins.
@@ -171,6 +174,7 @@ class KESTREL_API Context {
   std::vector<std::pair<std::uint32_t, Packet>> emitted_;
   mutable std::mutex metrics_mu_;
   std::map<std::string, nlohmann::json, std::less<>> metrics_;
+  bool run_failed_ = false;
 };
 
 }  // namespace kestrel

@@ -3,6 +3,7 @@
 
 #include <cstddef>
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -48,7 +49,7 @@ struct NodeDecl {
   std::optional<double> max_fps;     ///< sources: ticks per second at most
   std::optional<OnError> on_error;   ///< unset: the executor's
   std::string json_path;             ///< "/nodes/2"
-  std::set<std::string> overridden;  ///< params set by --set, for messages
+  std::set<std::string> overridden;  ///< params and node keys set by --set, for messages
 };
 
 struct ExecutorDecl {
@@ -61,19 +62,40 @@ struct ExecutorDecl {
   double anticipate_us = 50;
 };
 
+/// How deep objects and arrays may nest in a graph file (and a `--set` value): deeper is an
+/// error, so that nothing that walks a parsed value recursively can overflow the stack.
+inline constexpr std::size_t kMaxNesting = 256;
+
 /// Byte offsets of every value of a JSON text, by JSON pointer, to put line numbers on errors.
+/// The scan is iterative and accepts any text; it also finds the keys an object repeats and
+/// where nesting first goes deeper than kMaxNesting (it records nothing below that level).
 class KESTREL_API SourceMap {
  public:
+  /// A key given twice in one object: the byte offsets of both.
+  struct Duplicate {
+    std::string pointer;  ///< of the member, "/nodes/0/params/low"
+    std::string key;      ///< as the parser reads it (escapes decoded)
+    std::size_t first, second;
+  };
+
   SourceMap() = default;
   explicit SourceMap(const std::string& text);
   /// "file:line:col" of the value at `pointer`, or of its nearest located parent.
   std::string where(const std::string& file, const std::string& pointer) const;
+  /// "file:line:col" of byte `offset`.
+  std::string at_offset(const std::string& file, std::size_t offset) const;
   /// 1-based line and column of byte `offset`.
   std::pair<int, int> line_col(std::size_t offset) const;
+  /// Keys repeated within one object, in text order.
+  const std::vector<Duplicate>& duplicates() const { return duplicates_; }
+  /// Offset of the `{` or `[` that opens the first level deeper than kMaxNesting.
+  std::optional<std::size_t> too_deep() const { return too_deep_; }
 
  private:
   std::map<std::string, std::size_t> offsets_;
   std::vector<std::size_t> line_starts_;
+  std::vector<Duplicate> duplicates_;
+  std::optional<std::size_t> too_deep_;
 };
 
 /// A parsed graph file.
@@ -111,9 +133,19 @@ KESTREL_API GraphDecl parse_graph_text(const std::string& text, const std::strin
 KESTREL_API void apply_sets(GraphDecl& graph, const std::vector<std::string>& sets);
 
 /// Checks the graph against the registry: node types, ports, port types, params (type,
-/// range, choices), wiring, required inputs, cycles without a back edge. Fills in param
-/// defaults and resolves path params. Throws GraphError listing every problem.
+/// range, choices, required, the files and folders that input path params name), wiring,
+/// required inputs, sync, cycles without a back edge; then makes and configures every node
+/// whose params passed, so that a node's own checks in configure fail here too (at the
+/// node's /params), and drops it. Fills in param defaults and resolves path params. Throws
+/// GraphError listing every problem.
 KESTREL_API void validate(GraphDecl& graph, const Registry& registry);
+
+/// Makes and configures node `index` of the graph being validated (its params filled in);
+/// what it throws is reported as that node's problem.
+using ConfigureFn = std::function<void(std::size_t index, const NodeType& type)>;
+/// validate() with `configure` in place of make-configure-drop: Pipeline keeps the nodes it
+/// configures. Called in file order, for nodes whose declared checks passed.
+KESTREL_API void validate(GraphDecl& graph, const Registry& registry, const ConfigureFn& configure);
 
 /// Checks `given` params against `spec` (names, types, ranges, choices), fills in defaults
 /// and resolves relative path params against `base_dir`. Throws GraphError naming the node.

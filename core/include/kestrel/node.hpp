@@ -8,6 +8,10 @@
 
 namespace kestrel {
 
+namespace detail {
+struct NodeAccess;
+}
+
 /// A node: declares its contract, is configured from params, turns inputs into outputs.
 ///
 /// A node class also provides `static void describe(kestrel::Spec&)`, and is registered with
@@ -16,8 +20,10 @@ namespace kestrel {
 /// Call order, all from the executor:
 ///   describe (static, at plugin load) -> construct -> configure -> start
 ///   -> process (many times) -> stop -> destroy.
-/// configure runs when the graph is loaded, so bad params fail before anything runs; heavy
-/// set-up (models, devices, threads of a library) belongs in start, never in process.
+/// configure runs when the graph is loaded, so bad params fail before anything runs; it is
+/// also what `kestrel validate` calls (on a node it then destroys unstarted), so it checks
+/// and reads params and writes nothing. Heavy set-up (models, devices, threads of a library)
+/// and creating outputs belong in start, never in process.
 ///
 /// Threading rule: the executor never calls one node's methods concurrently, but successive
 /// calls may come from different threads (pipelined executor: always the node's own worker;
@@ -32,15 +38,27 @@ class KESTREL_API Node {
  public:
   virtual ~Node();
   /// Reads params. Throw kestrel::Error(ErrorCode::kParam, ...) for values the Spec cannot
-  /// express (a file that must exist, two params that must agree).
+  /// express (two params that must agree; a file that must exist is
+  /// ParamSpec::existing_file()).
   virtual void configure(const Params& params);
   /// Acquires resources before the first process call.
   virtual void start();
   /// Handles one input set (or one tick, for a source).
   virtual void process(Context& ctx) = 0;
   /// Releases resources and flushes outputs after the last process call (end of stream,
-  /// stop request or error). Called only when start succeeded.
+  /// stop request or error). Called only when start succeeded. A node that writes files
+  /// commits them only when !context().run_failed(), so a failed run never replaces a good
+  /// file with a partial one.
   virtual void stop();
+
+ protected:
+  /// The node's Context, from start() on (in start: node_id() and which outputs are
+  /// connected(); in stop: run_failed(), metric()). Throws Error when called before start.
+  Context& context() const;
+
+ private:
+  friend struct detail::NodeAccess;
+  Context* context_ = nullptr;
 };
 
 }  // namespace kestrel

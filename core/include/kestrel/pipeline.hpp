@@ -35,6 +35,7 @@ struct KESTREL_API RunResult {
   bool ok = true;
   std::string error;             ///< the first failure, naming the node; empty when ok
   bool stopped = false;          ///< ended by request_stop (a signal) rather than end of stream
+  bool aborted = false;          ///< request_abort came: queued packets were discarded
   std::int64_t wall_ns = 0;      ///< from the first tick to the last node closed
   std::string executor;          ///< which executor ran
   std::vector<NodeStats> nodes;  ///< in graph-file order
@@ -80,6 +81,11 @@ class KESTREL_API Pipeline {
   /// Asks a running pipeline to stop: sources stop ticking, queued packets drain, nodes
   /// close in order. Safe from any thread; idempotent.
   void request_stop();
+
+  /// Stops now (a second signal): as request_stop, and every node stops taking input sets,
+  /// so that what is queued is discarded, counted as dropped. A call under way completes;
+  /// every started node is still stopped. Safe from any thread; idempotent.
+  void request_abort();
 
   const GraphDecl& decl() const;
 

@@ -19,8 +19,10 @@ KESTREL_API nlohmann::json report_json(const RunResult& result, const GraphDecl&
 /// graph drawn. Made from a report as report_json() gives it.
 KESTREL_API std::string report_html(const nlohmann::json& report);
 
-/// Writes `content` to `path` through a temporary file and a rename, so that a reader never
-/// sees half a file. Throws Error(kIo) naming the path.
+/// Writes `content` to `path` through a temporary file beside it, flushed to the disk before
+/// it is renamed over `path` (and the folder after), so that `path` is the old file or the
+/// new one, never part of one, even after a full disk or a crash. Throws Error(kIo) naming
+/// the path and the reason (strerror); the temporary file is removed.
 KESTREL_API void write_file(const std::filesystem::path& path, const std::string& content);
 
 }  // namespace kestrel

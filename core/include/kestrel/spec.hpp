@@ -27,6 +27,15 @@ enum class ParamType {
 /// Returns the name of `t` as graph files and the schema spell it ("integer", "path", ...).
 KESTREL_API const char* to_string(ParamType t);
 
+/// What a path param names. Inputs the node reads are checked at validate time (after
+/// resolving against the graph file's folder), so a missing file fails before anything runs;
+/// outputs the node writes stay kAny.
+enum class PathKind {
+  kAny,   ///< no check: an output, or a path used otherwise
+  kFile,  ///< an existing regular file (or a link to one)
+  kDir,   ///< an existing folder
+};
+
 template <class T>
 struct ParamTypeOf;
 template <>
@@ -70,11 +79,20 @@ struct KESTREL_API ParamSpec {
   std::string doc;
   std::optional<double> min, max;       ///< inclusive range, for numbers
   std::vector<nlohmann::json> allowed;  ///< the only values accepted, when not empty
+  bool is_required = false;             ///< no default: the graph must set it
+  PathKind path_kind = PathKind::kAny;  ///< path params: what must exist at validate time
 
   /// Accept only values in [lo, hi] (numbers; for number lists, every element).
   ParamSpec& range(double lo, double hi);
   /// Accept only these values.
   ParamSpec& choices(std::vector<nlohmann::json> values);
+  /// The graph must set this param (an empty path counts as unset): the declared default is
+  /// never used, the schema lists it as required and validate names it when absent.
+  ParamSpec& required();
+  /// Path params the node reads: validate checks that the resolved path is an existing
+  /// file (existing_file) or folder (existing_dir). An empty value is not checked.
+  ParamSpec& existing_file();
+  ParamSpec& existing_dir();
 
   /// Empty when `value` is acceptable, else what was expected ("an integer in [0, 255]").
   std::string check(const nlohmann::json& value) const;
@@ -137,6 +155,12 @@ class KESTREL_API Spec {
   const PortSpec* find_input(std::string_view name) const;
   const PortSpec* find_output(std::string_view name) const;
   const ParamSpec* find_param(std::string_view name) const;
+
+  /// Checks the declarations against themselves once describe() is done: every default
+  /// (of a param that is not required) within its own type, range and choices, path kinds
+  /// only on path params, no param named like a node key (max_fps, on_error). Throws
+  /// Error(kInternal) naming the param; the registry refuses the node type with it.
+  void check_declarations() const;
 
  private:
   PortSpec& add_port(std::vector<PortSpec>& ports, std::string name, std::string_view type);

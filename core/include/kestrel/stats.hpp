@@ -69,6 +69,13 @@ struct InputStats {
   std::uint64_t max_depth = 0;  ///< most packets queued at once
 };
 
+/// What one node's start() or stop() cost, on the thread that called it (Pipeline::run's).
+struct LifecycleStats {
+  double wall_s = 0;
+  double cpu_s = 0;                                ///< that thread's CPU time in the call
+  std::uint64_t alloc_bytes = 0, alloc_count = 0;  ///< allocated by the node in the call
+};
+
 /// Totals for one node over a run.
 struct NodeStats {
   std::string id, type;
@@ -77,14 +84,16 @@ struct NodeStats {
   std::uint64_t packets_out = 0;  ///< packets emitted
   std::uint64_t errors = 0;       ///< process calls that threw
   std::vector<InputStats> inputs;
-  Histogram wall_ns;     ///< wall time per process call
-  Histogram latency_ns;  ///< capture time to the end of the node's process call
-  double run_s = 0;      ///< wall time inside process
-  double wait_s = 0;     ///< pipelined: time waiting for input; sequential: 0
-  double blocked_s = 0;  ///< pipelined: time waiting for room downstream
-  double cpu_s = 0;      ///< sampled thread CPU time attributed to the node
-  double cpu_share = 0;  ///< cpu_s over the run's wall time (1.0 = one core)
-  std::uint64_t alloc_bytes = 0, alloc_count = 0;  ///< allocated by the node, whoever freed
+  Histogram wall_ns;           ///< wall time per process call
+  Histogram latency_ns;        ///< capture time to the end of the node's process call
+  double run_s = 0;            ///< wall time inside process
+  double wait_s = 0;           ///< pipelined: time waiting for input; sequential: 0
+  double blocked_s = 0;        ///< pipelined: time waiting for room downstream
+  double cpu_s = 0;            ///< sampled thread CPU time of process calls attributed to the node
+  double cpu_share = 0;        ///< cpu_s over the wall time of the run phase (1.0 = one core)
+  LifecycleStats start, stop;  ///< start() and stop(), outside cpu_s and run_s
+  /// Allocated by the node from its construction to the end of its stop(), whoever freed it.
+  std::uint64_t alloc_bytes = 0, alloc_count = 0;
   std::int64_t live_bytes = 0, peak_live_bytes = 0;
   double allocs_per_packet = 0;  ///< allocations per process call in the second half of the run
   std::map<std::string, nlohmann::json> metrics;  ///< published by the node (Context::metric)
@@ -95,30 +104,44 @@ struct NodeStats {
   }
 };
 
+/// Wall and process CPU time of one phase of a run.
+struct PhaseTimes {
+  double wall_s = 0;
+  double cpu_s = 0;  ///< the whole process's CPU time (user + system) in the phase
+};
+
 /// Whole-process figures over a run.
 struct ProcessStats {
+  /// From the process's start (exec) to the end of the run (the last stop() returned), as
+  /// /usr/bin/time would count it; an embedder that runs several graphs gets its process's.
   double wall_s = 0;
-  double cpu_s = 0;               ///< process CPU time (user + system)
+  double cpu_s = 0;               ///< process CPU time (user + system) over wall_s
   double cpu_share = 0;           ///< cpu_s / wall_s (1.0 = one core)
+  PhaseTimes start;               ///< every node's start()
+  PhaseTimes run;                 ///< the executor: the first tick to the last process call
+  PhaseTimes stop;                ///< every node's stop()
   std::vector<double> core_busy;  ///< each core's busy fraction, whole system (/proc/stat)
   std::uint64_t rss_bytes = 0, peak_rss_bytes = 0;
   double target_fps = 0;    ///< executor max_fps (0: unpaced)
-  double achieved_fps = 0;  ///< source ticks per second, the busiest source
+  double achieved_fps = 0;  ///< source ticks per second in the run phase, the busiest source
 };
 
-/// One sample of the time series, taken every stats interval.
+/// One sample of the time series, taken every stats interval from the first start() and
+/// once more after the last stop().
 struct Sample {
-  double t_s = 0;                 ///< since the run started
+  double t_s = 0;                 ///< since the first start()
+  std::string phase;              ///< "start", "run" or "stop": the phase the sample ends in
   double cpu_share = 0;           ///< process, in the interval
   std::vector<double> core_busy;  ///< per core, in the interval
   std::uint64_t rss_bytes = 0;
   double fps = 0;  ///< source ticks per second in the interval
   struct Node {
-    double cpu_share = 0;
+    double cpu_share = 0;     ///< in the interval, start() and stop() included
     std::uint64_t calls = 0;  ///< in the interval
     std::int64_t live_bytes = 0;
     double latency_p50_ns = 0, latency_p99_ns = 0;  ///< in the interval
     std::vector<std::uint64_t> queue_depth;         ///< per input, now
+    std::map<std::string, nlohmann::json> metrics;  ///< Context::metric values, now
   };
   std::vector<Node> nodes;  ///< in graph-file order
 };

@@ -2,7 +2,7 @@
 // run its lifecycle, read what it emitted. Kestrel's own plugin tests use it; so can yours.
 //
 // @code
-// kestrel::testing::Harness h("gray_slice", {{"low", 10}, {"high", 90}});
+// kestrel::testing::Harness h("gray_slice", {{"low", 10}, {"high", 90}}, {PLUGIN_DIR});
 // h.input("image", kestrel::Image{frame, "mono8"});
 // h.process();                                    // start() on the first call
 // auto masks = h.outputs<kestrel::Image>("mask");  // everything emitted on "mask", in order
@@ -27,6 +27,9 @@ class KESTREL_API Harness {
  public:
   /// Finds `type` in the plugins of `plugin_dirs` (and the usual search path), checks
   /// `params` as a graph would (Error on a bad one), constructs and configures the node.
+  /// `params` null (what `{}` makes) means no params, like an empty object. Give plugin
+  /// folders as absolute paths (a test runs in ctest's folder, not the source tree): for
+  /// example a compile definition from CMake, `PLUGIN_DIR="$<TARGET_FILE_DIR:my_plugin>"`.
   Harness(const std::string& type, const nlohmann::json& params = nlohmann::json::object(),
           const std::vector<std::string>& plugin_dirs = {});
   ~Harness();
@@ -44,8 +47,12 @@ class KESTREL_API Harness {
   void process();
   /// The header of the next call.
   void set_header(PacketHeader h);
-  /// Calls stop() if the node was started.
-  void stop();
+  /// Marks output `port` as read by nobody (Context::connected() false), as in a graph that
+  /// leaves it unwired; every output is connected otherwise. Call before the first process().
+  void unwire(const std::string& port);
+  /// Calls stop() if the node was started. `run_failed`: as when another node failed the run
+  /// (Context::run_failed() true in stop), so a writer must discard rather than commit.
+  void stop(bool run_failed = false);
 
   /// Every payload emitted so far on output `port`, in order.
   template <class T>

@@ -13,6 +13,7 @@
 #include <stdexcept>
 #include <system_error>
 
+#include "kestrel/vision/atomic_file.hpp"
 #include "kestrel/vision/random.hpp"
 
 namespace kestrel::vision {
@@ -212,24 +213,7 @@ void GlvqModel::save(const fs::path& file) const {
             {"prototypes",
              {{"labels", prototype_labels}, {"vectors", pack(pr.data(), {pr.rows(), pr.cols()})}}},
             {"training", training}};
-  std::error_code ec;
-  if (file.has_parent_path()) fs::create_directories(file.parent_path(), ec);
-  fs::path tmp = file;
-  tmp += ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    out << j.dump(1) << '\n';
-    if (!out.flush()) {
-      out.close();
-      fs::remove(tmp, ec);
-      throw Error(ErrorCode::kIo, "model '" + file.string() + "': cannot be written");
-    }
-  }
-  fs::rename(tmp, file, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    throw Error(ErrorCode::kIo, "model '" + file.string() + "': cannot be replaced");
-  }
+  write_file_atomic(file, j.dump(1) + "\n");
 }
 
 GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
@@ -270,28 +254,35 @@ GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
   m.mean = mean.cast<float>();
   m.basis.resize(k, d);
   m.eigenvalues.resize(k);
+  Eigen::MatrixXd basis(k, d);
   for (int i = 0; i < k; ++i) {
     Eigen::VectorXd v = eig.eigenvectors().col(d - 1 - i);
     Eigen::Index at;
     v.cwiseAbs().maxCoeff(&at);
     if (v(at) < 0) v = -v;
-    m.basis.row(i) = v.transpose().cast<float>();
+    basis.row(i) = v.transpose();
     m.eigenvalues(i) = float(std::max(0.0, eig.eigenvalues()(d - 1 - i)));
   }
-  Eigen::MatrixXf z = m.project(x, k);
+  m.basis = basis.cast<float>();
+  // GLVQ runs in double, the model is stored in float. Its updates follow the nearest
+  // prototypes, so a rounding difference that flips one winner can lead the whole run to
+  // another local optimum; another CPU rounds float products and expf differently (Eigen
+  // blocks products by the cache sizes, glibc picks expf per CPU). In double those
+  // differences are ~1e-16 instead of ~1e-7, far below any distance gap between prototypes.
+  const Eigen::MatrixXd z = basis * xd;  // xd is centred
 
   // Initial prototypes: distinct random samples of each class (repeated when a class has
   // fewer samples than prototypes).
   SplitMix64 rng(s.seed);
   const int ppc = s.prototypes_per_class;
-  m.prototypes.resize(nc * ppc, k);
+  Eigen::MatrixXd protos(nc * ppc, k);
   m.prototype_labels.clear();
   for (int c = 0; c < nc; ++c) {
     std::vector<long> pool = members[std::size_t(c)];
     for (int j = 0; j < ppc; ++j) {
       if (pool.empty()) pool = members[std::size_t(c)];
       std::size_t pick = std::size_t(rng.below(pool.size()));
-      m.prototypes.row(c * ppc + j) = z.col(pool[pick]).transpose();
+      protos.row(c * ppc + j) = z.col(pool[pick]).transpose();
       pool.erase(pool.begin() + long(pick));
       m.prototype_labels.push_back(c);
     }
@@ -299,7 +290,7 @@ GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
 
   std::vector<long> order(static_cast<std::size_t>(n));
   std::iota(order.begin(), order.end(), 0);
-  const float alpha = float(s.learning_rate);
+  const double alpha = s.learning_rate;
   for (int epoch = 1; epoch <= s.epochs; ++epoch) {
     for (std::size_t i = order.size(); i > 1; --i) {
       std::swap(order[i - 1], order[std::size_t(rng.below(i))]);
@@ -308,29 +299,31 @@ GlvqModel train_glvq(const Eigen::MatrixXf& x, const std::vector<int>& y,
       auto xi = z.col(i);
       int label = y[std::size_t(i)];
       int w1 = -1, w2 = -1;
-      float d1 = std::numeric_limits<float>::infinity(), d2 = d1;
-      for (int p = 0; p < m.prototypes.rows(); ++p) {
-        float dist = (m.prototypes.row(p).transpose() - xi).squaredNorm();
+      double d1 = std::numeric_limits<double>::infinity(), d2 = d1;
+      for (int p = 0; p < protos.rows(); ++p) {
+        double dist = (protos.row(p).transpose() - xi).squaredNorm();
         if (m.prototype_labels[std::size_t(p)] == label) {
           if (dist < d1) d1 = dist, w1 = p;
         } else if (dist < d2) {
           d2 = dist, w2 = p;
         }
       }
-      float sum = d1 + d2;
+      double sum = d1 + d2;
       if (sum <= 0) continue;
-      float mu = (d1 - d2) / sum;                              // eq. (2)
-      float f = 1.0f / (1.0f + std::exp(-mu * float(epoch)));  // eq. (3), t = epoch
-      float g = f * (1.0f - f);                                // eq. (4)
-      Eigen::VectorXf to1 = xi - m.prototypes.row(w1).transpose();
-      Eigen::VectorXf to2 = xi - m.prototypes.row(w2).transpose();
-      m.prototypes.row(w1) += (alpha * g * d2 / (sum * sum)) * to1.transpose();  // eq. (5)
-      m.prototypes.row(w2) -= (alpha * g * d1 / (sum * sum)) * to2.transpose();  // eq. (6)
+      double mu = (d1 - d2) / sum;                             // eq. (2)
+      double f = 1.0 / (1.0 + std::exp(-mu * double(epoch)));  // eq. (3), t = epoch
+      double g = f * (1.0 - f);                                // eq. (4)
+      Eigen::VectorXd to1 = xi - protos.row(w1).transpose();
+      Eigen::VectorXd to2 = xi - protos.row(w2).transpose();
+      protos.row(w1) += (alpha * g * d2 / (sum * sum)) * to1.transpose();  // eq. (5)
+      protos.row(w2) -= (alpha * g * d1 / (sum * sum)) * to2.transpose();  // eq. (6)
     }
   }
+  m.prototypes = protos.cast<float>();
+  const Eigen::MatrixXf zf = m.project(x, k);  // as the pca node will see the samples
 
   long hits = 0;
-  for (long i = 0; i < n; ++i) hits += m.classify(z.col(i)).label == y[std::size_t(i)];
+  for (long i = 0; i < n; ++i) hits += m.classify(zf.col(i)).label == y[std::size_t(i)];
   std::vector<long> counts;
   for (auto& mem : members) counts.push_back(long(mem.size()));
   m.training = {{"samples", n},

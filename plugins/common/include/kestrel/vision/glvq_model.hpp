@@ -44,8 +44,9 @@ struct GlvqModel {
 
   /// Reads a model file; throws kestrel::Error(kIo) naming the file and what is wrong.
   static GlvqModel load(const std::filesystem::path& file);
-  /// Writes the model: to a temporary file beside `file`, then renamed over it, so a failed
-  /// write never leaves a half-written model. Byte-identical for identical models.
+  /// Writes the model with write_file_atomic (part file, fsync, rename), so a failed write
+  /// never leaves a half-written model; kestrel::Error(kIo) names the file and strerror.
+  /// Byte-identical for identical models.
   void save(const std::filesystem::path& file) const;
 };
 
