@@ -365,6 +365,11 @@ class SignalWatcher {
                    signal_name(sig));
       abort_signal_ = sig;
       pipeline_->request_abort();
+    } else {
+      // A node stuck inside one call (or a long stop) does not see the abort: a third
+      // signal ends the process, as an operator pressing Ctrl-C three times expects.
+      std::fprintf(stderr, "kestrel: %s received a third time: exiting now\n", signal_name(sig));
+      std::_Exit(128 + sig);
     }
   }
 
@@ -544,8 +549,8 @@ int cmd_plugins(const Args& a) {
       doc = doc.substr(0, doc.find('\n'));
       std::string plugin =
           t["plugin"].get<std::string>() + " " + t["plugin_version"].get<std::string>();
-      std::printf("%-*s  %-24s %s\n", width, t["name"].get<std::string>().c_str(),
-                  plugin.c_str(), doc.c_str());
+      std::printf("%-*s  %-24s %s\n", width, t["name"].get<std::string>().c_str(), plugin.c_str(),
+                  doc.c_str());
     }
     std::printf("\n%zu node types; `kestrel plugins TYPE...` shows their ports and params.\n",
                 all.size());

@@ -332,6 +332,10 @@ RunResult Pipeline::run(const RunOptions& options) {
   Impl& im = *impl_;
   if (im.ran) throw Error(ErrorCode::kUsage, "a pipeline runs once; load it again to rerun");
   im.ran = true;
+  // spdlog makes its registry and default logger on first use. Make them here, before the
+  // monitor and the workers start, so that their first log lines find them made (thread
+  // creation orders it) rather than racing to make them inside libspdlog.
+  spdlog::default_logger_raw();
   std::string kind = options.executor.value_or(im.graph.executor.kind);
   if (kind != "sequential" && kind != "pipelined") {
     throw Error(ErrorCode::kUsage, "unknown executor '" + kind + "' (sequential or pipelined)");

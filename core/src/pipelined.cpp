@@ -484,7 +484,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       ++started;
     }
     spdlog::info("running {} nodes with the pipelined executor", g.nodes.size());
-  } catch (const std::system_error& e) {
+  } catch (const std::exception& e) {  // system_error, or bad_alloc for the thread's state
     // No thread (a process or memory limit): a run error, not std::terminate. The nodes
     // without one are treated as finished at once, so that the started threads neither wait
     // for their packets nor block on their queues: they stop and drain, and are joined.

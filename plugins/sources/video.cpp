@@ -96,7 +96,11 @@ class Video final : public kestrel::Node {
   void open() {
     kestrel::vision::LibraryNoise quiet("video '" + context().node_id() + "': opening " + what_);
     if (!file_.empty()) {
-      cap_.open(file_.string(), cv::CAP_ANY);
+      // The file readers only: CAP_ANY also probes camera backends, which enumerate USB
+      // devices (libdc1394) and leak doing so, for a file none of them can read.
+      for (int api : {cv::CAP_FFMPEG, cv::CAP_GSTREAMER, cv::CAP_IMAGES}) {
+        if (cap_.open(file_.string(), api)) break;
+      }
     } else if (device_ >= 0) {
       cap_.open(device_, cv::CAP_ANY);
     } else {

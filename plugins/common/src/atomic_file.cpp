@@ -54,7 +54,16 @@ void commit_part(const fs::path& part, const fs::path& target) {
 
 AtomicFile::AtomicFile(fs::path target) : target_(std::move(target)) {
   std::error_code ec;
-  if (fs::exists(target_, ec) && !fs::is_regular_file(target_, ec)) {
+  // Devices, FIFOs and what /dev and /proc name (/dev/stdout links to whatever fd 1 is,
+  // perhaps a regular file) are written in place: they cannot be replaced by a rename. A
+  // symlink to a regular file is replaced at its target, not turned into a file itself.
+  const std::string name = target_.string();
+  const bool special = name.rfind("/dev/", 0) == 0 || name.rfind("/proc/", 0) == 0;
+  if (!special && fs::is_symlink(fs::symlink_status(target_, ec))) {
+    fs::path resolved = fs::canonical(target_, ec);
+    if (!ec) target_ = resolved;
+  }
+  if (special || (fs::exists(target_, ec) && !fs::is_regular_file(target_, ec))) {
     in_place_ = true;
     fd_ = ::open(target_.c_str(), O_WRONLY | O_CLOEXEC);
     if (fd_ < 0) io_error(target_, "open", errno);
