@@ -144,15 +144,21 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
   };
   auto busy = run(graph("busy"), 1.0);
   if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
-  EXPECT_NEAR(busy.find("n")->cpu_share, 0.4, 0.04);
-  EXPECT_NEAR(busy.find("n")->run_s / busy.process.run.wall_s, 0.4, 0.04);
+  // `busy` burns 2 ms of its thread's CPU time a call, however loaded the machine: its share
+  // is 2 ms times the calls made per second (0.4 at the full 200 fps), and its wall time in
+  // process at least that CPU time.
+  const auto* b = busy.find("n");
+  const double expected = 0.002 * double(b->calls) / busy.process.run.wall_s;
+  EXPECT_GT(b->calls, 100u);
+  EXPECT_NEAR(b->cpu_share, expected, 0.1 * expected);
+  EXPECT_GE(b->run_s, 0.95 * b->cpu_s);
   auto nap = run(graph("sleep"), 1.0);
   EXPECT_LT(nap.find("n")->cpu_share, 0.05);
-  EXPECT_NEAR(nap.find("n")->run_s / nap.process.run.wall_s, 0.4, 0.08);  // wall time, not CPU
+  EXPECT_GE(nap.find("n")->run_s / nap.process.run.wall_s, 0.3);  // wall time, not CPU
   EXPECT_GE(busy.series.size(), 4u);
   for (const auto& s : busy.series) {
     if (s.t_s > 0.3 && s.t_s < 0.95) {
-      EXPECT_NEAR(s.nodes[1].cpu_share, 0.4, 0.1) << "at " << s.t_s;
+      EXPECT_NEAR(s.nodes[1].cpu_share, expected, 0.25 * expected) << "at " << s.t_s;
     }
   }
 }

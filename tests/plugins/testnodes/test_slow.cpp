@@ -12,8 +12,8 @@ class TestSlow final : public kestrel::Node {
   static void describe(kestrel::Spec& s) {
     s.doc(
         "Test slow node: sleeps or busy-waits `micros` per frame, then forwards it; and\n"
-        "`start_micros` in start(), `stop_micros` in stop(), there of CPU time when busy (so\n"
-        "that a loaded machine does not change the CPU time the node uses).\n"
+        "`start_micros` in start(), `stop_micros` in stop(). Busy means that much CPU time\n"
+        "(so that a loaded machine does not change the CPU time the node uses).\n"
         "  {\"id\": \"slow\", \"type\": \"test_slow\", \"inputs\": {\"image\": \"src.image\"},\n"
         "   \"params\": {\"micros\": 1000}}");
     s.input<kestrel::Image>("image");
@@ -39,7 +39,7 @@ class TestSlow final : public kestrel::Node {
   }
   void start() override { spend(start_, true); }
   void process(kestrel::Context& ctx) override {
-    spend(micros_, false);
+    spend(micros_, true);
     ctx.forward("image", "image");
   }
   void stop() override { spend(stop_, true); }
