@@ -33,13 +33,15 @@ test-asan: deps
 
 test-tsan: deps
 	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread
-	cmake --build build-tsan -j$(JOBS) --target executor_test accounting_test
+	cmake --build build-tsan -j$(JOBS) --target executor_test pool_test buffer_pool_test accounting_test
 	cd build-tsan && TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1 \
 	  ctest --output-on-failure --timeout 600 -L 'executor|accounting'
 
 bench: build
 	bash .ci/install-deps --bench
 	bash tests/bench/passthrough.sh $(BUILD)
+	bash tests/bench/cores.sh $(BUILD)
+	$(BUILD)/bin/cap_vs_loop
 
 # Regenerates schemas/graph.schema.json from the node contracts (a test checks it).
 schema: build

@@ -1,4 +1,5 @@
 add_library(kestrel_core SHARED
+  src/buffer_pool.cpp
   src/context.cpp
   src/cycle_clock.cpp
   src/error.cpp
@@ -11,6 +12,7 @@ add_library(kestrel_core SHARED
   src/params.cpp
   src/pipeline.cpp
   src/pipelined.cpp
+  src/pool.cpp
   src/registry.cpp
   src/report.cpp
   src/report_html.cpp

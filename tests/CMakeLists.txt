@@ -9,7 +9,9 @@ kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
   plugins/testnodes/test_cv.cpp
   plugins/testnodes/test_gate.cpp
   plugins/testnodes/test_pass.cpp
+  plugins/testnodes/test_reentrant.cpp
   plugins/testnodes/test_scale.cpp
+  plugins/testnodes/test_serial.cpp
   plugins/testnodes/test_sink.cpp
   plugins/testnodes/test_slow.cpp
   plugins/testnodes/test_throw.cpp
@@ -73,8 +75,10 @@ kestrel_unit_test(spec_test unit)
 kestrel_unit_test(graph_test unit)
 kestrel_unit_test(registry_test unit)
 kestrel_unit_test(executor_test executor)
+kestrel_unit_test(pool_test executor)
 kestrel_unit_test(cli_test cli)
 kestrel_unit_test(accounting_test accounting)
+kestrel_unit_test(buffer_pool_test executor)
 kestrel_unit_test(harness_test unit)
 kestrel_unit_test(preprocessors_test unit)
 kestrel_unit_test(graph_fuzz_test fuzz)
@@ -82,7 +86,8 @@ kestrel_unit_test(vision_test unit)
 kestrel_unit_test(sources_test unit)
 kestrel_unit_test(mission_nodes_test unit)
 kestrel_unit_test(cap_mission_test mission)
-foreach(t vision_test sources_test mission_nodes_test cap_mission_test)
+kestrel_unit_test(allocations_test unit)
+foreach(t vision_test sources_test mission_nodes_test cap_mission_test allocations_test)
   target_link_libraries(${t} PRIVATE kestrel_vision opencv_imgcodecs)
 endforeach()
 target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)

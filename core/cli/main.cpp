@@ -62,10 +62,10 @@ const std::map<std::string, std::string> kCommandHelp = {
   --set NODE.PARAM=VALUE   override a param (VALUE is JSON, else a string); repeatable.
                            NODE.max_fps and NODE.on_error set those node keys;
                            executor.KEY sets an executor key (kind, max_fps, on_error,
-                           spin_us, anticipate_us), e.g. --set executor.max_fps=10
+                           spin_us, anticipate_us, threads), e.g. --set executor.max_fps=10
   --frames N               stop each source after N ticks
   --duration SECONDS       stop sources after this long
-  --executor KIND          sequential or pipelined (overrides the graph file)
+  --executor KIND          sequential, pipelined or pool (overrides the graph file)
   --stats-interval SECONDS time-series sample and log line period, 0.05 to 3600
                            (default 5; 0: none)
   --report FILE            write the run report (schemas/report.schema.json)
@@ -575,6 +575,8 @@ int cmd_plugins(const Args& a) {
                 t["plugin_version"].get<std::string>().c_str(),
                 t["file"].get<std::string>().c_str());
     std::printf("  %s\n", t["doc"].get<std::string>().c_str());
+    if (t.value("reentrant", false))
+      std::printf("  reentrant: the pool executor may run two of its calls at once\n");
     for (const auto& p : t["inputs"]) {
       std::printf("  in  %-12s %-12s%s%s %s\n", p["name"].get<std::string>().c_str(),
                   p["type"].get<std::string>().c_str(),

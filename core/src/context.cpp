@@ -3,6 +3,7 @@
 #include <mutex>
 #include <set>
 
+#include "context_access.hpp"
 #include "kestrel/error.hpp"
 #include "kestrel/graph.hpp"
 #include "kestrel/spec.hpp"
@@ -18,10 +19,50 @@ std::string_view intern_type_name(std::string_view name) {
   return *it;
 }
 
+namespace detail {
+
+NodeShared::NodeShared(std::size_t outputs) {
+  pools.reserve(outputs);
+  try {
+    for (std::size_t i = 0; i < outputs; ++i) pools.push_back(new PortPool());
+  } catch (...) {
+    for (PortPool* p : pools) p->close();
+    throw;
+  }
+}
+
+NodeShared::~NodeShared() {
+  for (PortPool* p : pools) p->close();
+}
+
+}  // namespace detail
+
 Context::Context(std::string node_id, const Spec& spec) : node_id_(std::move(node_id)) {
   for (const auto& p : spec.inputs()) inputs_.push_back({p.name, intern_type_name(p.type), {}});
   for (const auto& p : spec.outputs()) outputs_.push_back({p.name, intern_type_name(p.type)});
   emitted_.reserve(outputs_.size() * 2);
+  shared_ = std::make_shared<detail::NodeShared>(outputs_.size());
+  pools_ = shared_->pools;
+}
+
+Context::Context(const Context& primary, SiblingOf)
+    : node_id_(primary.node_id_),
+      outputs_(primary.outputs_),
+      pools_(primary.pools_),
+      shared_(primary.shared_),
+      run_failed_(primary.run_failed_) {
+  inputs_.reserve(primary.inputs_.size());
+  for (const auto& s : primary.inputs_) inputs_.push_back({s.name, s.type, {}});
+  emitted_.reserve(outputs_.size() * 2);
+}
+
+Context::~Context() {
+  for (const ScratchSlot& s : scratch_) s.destroy(s.object);
+}
+
+void Context::add_scratch(const void* key, std::size_t index, void* object,
+                          void (*destroy)(void*)) {
+  scratch_.push_back({key, index, object, destroy});
 }
 
 // The cold path of every port lookup: only here are names listed and compared loosely.
@@ -57,8 +98,13 @@ bool Context::has(std::string_view port) const {
 }
 
 void Context::metric(std::string_view name, nlohmann::json value) {
-  std::lock_guard lock(metrics_mu_);
-  metrics_.insert_or_assign(std::string(name), std::move(value));
+  std::lock_guard lock(shared_->metrics_mu);
+  // Found by the view first: a metric set every call makes no key string after the first.
+  auto it = shared_->metrics.find(name);
+  if (it != shared_->metrics.end())
+    it->second = std::move(value);
+  else
+    shared_->metrics.emplace(std::string(name), std::move(value));
 }
 
 void Context::fail_empty(std::string_view port) const {

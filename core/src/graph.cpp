@@ -126,19 +126,27 @@ std::string number_from(const json& v, bool allow_zero, double& out) {
   return std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v);
 }
 
-const std::vector<std::string> kExecutorKeys = {"kind", "max_fps", "on_error", "spin_us",
-                                                "anticipate_us"};
+const std::vector<std::string> kExecutorKeys = {"kind",    "max_fps",       "on_error",
+                                                "spin_us", "anticipate_us", "threads"};
 // Node keys that are not params; --set NODE.KEY sets them too.
 const std::vector<std::string> kNodeSettableKeys = {"max_fps", "on_error"};
 
 // Sets executor key `key` (one of kExecutorKeys) from `v`.
 std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json& v) {
   if (key == "kind") {
-    if (v == "sequential" || v == "pipelined") {
+    if (v == "sequential" || v == "pipelined" || v == "pool") {
       e.kind = v.get<std::string>();
       return "";
     }
-    return "expected \"sequential\" or \"pipelined\", got " + show(v);
+    return "expected \"sequential\", \"pipelined\" or \"pool\", got " + show(v);
+  }
+  if (key == "threads") {
+    // 1 to 1024 workers; 0 would run nothing, and a typo of 10000 would exhaust the process.
+    if (v.is_number_integer() && v.get<std::int64_t>() >= 1 && v.get<std::int64_t>() <= 1024) {
+      e.threads = static_cast<unsigned>(v.get<std::int64_t>());
+      return "";
+    }
+    return "expected an integer from 1 to 1024 (pool workers), got " + show(v);
   }
   if (key == "on_error") return on_error_from(v, e.on_error);
   double& field = key == "max_fps" ? e.max_fps : key == "spin_us" ? e.spin_us : e.anticipate_us;

@@ -135,7 +135,11 @@ Monitor::Snapshot Monitor::take() {
   s.t_ns = now_ns();
   s.process_cpu_ns = process_cpu_ns();
   read_cores(s.core_busy, s.core_total);
-  for (auto& t : g_.threads) s.thread_cpu.push_back(t.cpu_ns());
+  for (auto& t : g_.threads) {
+    s.thread_cpu.push_back(t.cpu_ns());
+    auto& run = s.thread_run_ns.emplace_back();
+    for (std::size_t i : t.nodes) run.push_back(t.node_run_ns ? t.node_run_ns[i] : 0);
+  }
   for (auto& n : g_.nodes) {
     s.run_ns.push_back(n.stats.run_ns());
     s.calls.push_back(n.stats.calls);
@@ -191,18 +195,22 @@ void Monitor::sample(bool log) {
   s.core_busy = shares(was.core_busy, was.core_total, now.core_busy, now.core_total);
   s.rss_bytes = process_rss_bytes();
   s.nodes.resize(g_.nodes.size());
-  // A thread's CPU time goes to its nodes in proportion to their wall time in the interval.
+  // A thread's CPU time goes to its nodes in proportion to their wall time on that thread in
+  // the interval: under the pool, a node that two workers ran gets a part of each.
   for (std::size_t k = 0; k < g_.threads.size(); ++k) {
     double dcpu = double(now.thread_cpu[k] - was.thread_cpu[k]);
     const auto& nodes = g_.threads[k].nodes;
+    const auto& run_now = now.thread_run_ns[k];
+    const auto& run_was = was.thread_run_ns[k];
     double run = 0;
-    for (std::size_t i : nodes) run += double(now.run_ns[i] - was.run_ns[i]);
-    for (std::size_t i : nodes) {
+    for (std::size_t j = 0; j < nodes.size(); ++j) run += double(run_now[j] - run_was[j]);
+    for (std::size_t j = 0; j < nodes.size(); ++j) {
+      std::size_t i = nodes[j];
       double part = nodes.size() == 1 ? dcpu
-                    : run > 0         ? dcpu * double(now.run_ns[i] - was.run_ns[i]) / run
+                    : run > 0         ? dcpu * double(run_now[j] - run_was[j]) / run
                                       : 0.0;
       node_cpu_ns[i] += part;
-      s.nodes[i].cpu_share = part / dt_ns;
+      s.nodes[i].cpu_share += part / dt_ns;
     }
   }
   for (std::size_t i = 0; i < g_.nodes.size(); ++i) {

@@ -47,6 +47,7 @@ class Monitor {
     std::int64_t t_ns = 0, process_cpu_ns = 0;
     std::vector<std::uint64_t> core_busy, core_total;
     std::vector<std::int64_t> thread_cpu;
+    std::vector<std::vector<std::uint64_t>> thread_run_ns;  // per thread, per node it may run
     std::vector<std::uint64_t> run_ns, calls, alloc_count;
     std::vector<std::int64_t> lifecycle_cpu;  // per node, start() + stop() so far
     std::vector<Histogram> latency;

@@ -6,6 +6,7 @@
 #include <map>
 
 #include "cycle_clock.hpp"
+#include "executor.hpp"
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
 #include "memory.hpp"
@@ -158,6 +159,7 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.out_edges.resize(t->spec.outputs().size());
     n.taps.resize(t->spec.outputs().size());
     n.max_fps = d.max_fps.value_or(0);
+    n.reentrant = t->spec.is_reentrant();
     n.on_error = d.on_error.value_or(decl.executor.on_error);
     for (std::size_t k = 0; k < t->spec.inputs().size(); ++k) n.stats.inputs.emplace_back();
     detail::mem::TagScope tag(n.mem_tag);
@@ -337,9 +339,7 @@ RunResult Pipeline::run(const RunOptions& options) {
   // creation orders it) rather than racing to make them inside libspdlog.
   spdlog::default_logger_raw();
   std::string kind = options.executor.value_or(im.graph.executor.kind);
-  if (kind != "sequential" && kind != "pipelined") {
-    throw Error(ErrorCode::kUsage, "unknown executor '" + kind + "' (sequential or pipelined)");
-  }
+  std::unique_ptr<detail::Executor> executor = detail::make_executor(kind);
   for (auto& n : im.graph.nodes) {
     for (std::size_t o = 0; o < n.out_edges.size(); ++o) {
       detail::ContextAccess::set_connected(*n.ctx, o,
@@ -350,14 +350,9 @@ RunResult Pipeline::run(const RunOptions& options) {
   auto& g = im.graph;
   g.accounting = options.accounting;
   g.trace = options.trace && options.accounting;
-  // The threads the monitor samples: one for everything, or one per node.
+  // The threads the monitor samples, as the executor lays them out.
   g.threads.clear();
-  if (kind == "pipelined") {
-    for (std::size_t i = 0; i < g.nodes.size(); ++i) g.threads.emplace_back().nodes.push_back(i);
-  } else {
-    auto& t = g.threads.emplace_back();
-    for (std::size_t i = 0; i < g.nodes.size(); ++i) t.nodes.push_back(i);
-  }
+  executor->plan_threads(g);
   im.threads_ready.store(true, std::memory_order_release);
   std::vector<std::size_t> sources;
   for (std::size_t i = 0; i < g.nodes.size(); ++i) {
@@ -370,8 +365,7 @@ RunResult Pipeline::run(const RunOptions& options) {
   RunResult r;
   if (detail::start_nodes(g, im.control)) {
     monitor.begin_run();
-    r = kind == "pipelined" ? detail::run_pipelined(g, im.control, options)
-                            : detail::run_sequential(g, im.control, options);
+    r = executor->run(g, im.control, options);
     monitor.end_run();
     detail::stop_nodes(g, im.control);
   }

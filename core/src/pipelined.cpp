@@ -12,122 +12,23 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
-#include <cerrno>
 #include <system_error>
 #include <thread>
 
 #if defined(__linux__)
-#include <linux/futex.h>
 #include <sched.h>
 #include <sys/prctl.h>
-#include <sys/syscall.h>
-#include <unistd.h>
 #endif
 
 #include "cycle_clock.hpp"
+#include "doorbell.hpp"
+#include "executor.hpp"
 #include "kestrel/clock.hpp"
 #include "runtime.hpp"
-
-#if defined(__x86_64__) || defined(__i386__)
-#include <immintrin.h>
-#define KESTREL_CPU_RELAX() _mm_pause()
-#elif defined(__aarch64__)
-#define KESTREL_CPU_RELAX() asm volatile("yield" ::: "memory")
-#else
-#define KESTREL_CPU_RELAX() std::this_thread::yield()
-#endif
 
 namespace kestrel::detail {
 
 namespace {
-
-// Sleeping on a 32-bit word until it changes from `expected`, and waking its sleeper: a
-// futex on Linux, so that a sleep can end at a steady-clock deadline (libstdc++'s atomic wait
-// has none, and skips the wake-up call for waiters it did not count). False when the
-// deadline passed.
-bool futex_wait(std::atomic<std::uint32_t>& word, std::uint32_t expected,
-                std::int64_t deadline_ns) {
-#if defined(__linux__)
-  timespec ts{static_cast<time_t>(deadline_ns / 1'000'000'000),
-              static_cast<long>(deadline_ns % 1'000'000'000)};
-  long r = syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(&word), FUTEX_WAIT_BITSET_PRIVATE,
-                   expected, deadline_ns > 0 ? &ts : nullptr, nullptr, FUTEX_BITSET_MATCH_ANY);
-  return !(r != 0 && errno == ETIMEDOUT);
-#else
-  (void)deadline_ns;  // no deadlines here: anticipation is off
-  word.wait(expected, std::memory_order_seq_cst);
-  return true;
-#endif
-}
-
-void futex_wake(std::atomic<std::uint32_t>& word) {
-#if defined(__linux__)
-  syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(&word), FUTEX_WAKE_PRIVATE, 1, nullptr,
-          nullptr, 0);
-#else
-  word.notify_one();
-#endif
-}
-
-// A worker's wake-up primitive. Anyone who may have made the worker's wait condition true
-// rings it; ringing costs one load unless the worker sleeps. seq_cst on `sleeping_` and on
-// the queue indices orders "publish, then check sleeping" against "announce sleep, then check
-// the condition", so a wake-up is never lost.
-class Doorbell {
- public:
-  static constexpr int kMinYields = 64;
-  void ring() {
-    if (sleeping_.load(std::memory_order_seq_cst)) {
-      epoch_.fetch_add(1, std::memory_order_seq_cst);
-      futex_wake(epoch_);
-    }
-  }
-  // Spins for `spin_ns`, then sleeps until rung. With `wake_at_ns` (steady clock, > 0) the
-  // sleep ends there at the latest, and the worker spins up to `then_spin_ns` for what it
-  // waits for before it sleeps again: a paced packet is met awake.
-  template <class Ready>
-  void wait(Ready ready, std::int64_t spin_ns, std::int64_t wake_at_ns = 0,
-            std::int64_t then_spin_ns = 0) {
-    if (spin(ready, spin_ns)) return;
-    for (;;) {
-      std::uint32_t e = epoch_.load(std::memory_order_seq_cst);
-      sleeping_.store(true, std::memory_order_seq_cst);
-      if (ready()) break;
-      bool rung = futex_wait(epoch_, e, wake_at_ns);
-      sleeping_.store(false, std::memory_order_seq_cst);
-      if (ready()) return;
-      if (!rung) {
-        wake_at_ns = 0;
-        if (spin(ready, then_spin_ns)) return;
-      }
-    }
-    sleeping_.store(false, std::memory_order_seq_cst);
-  }
-
- private:
-  // A short pause-spin catches a handoff already under way; then yield, so that with more
-  // workers than cores the thread about to produce gets this core, until the budget is
-  // spent. The budget counts yields as well as time: with more workers than cores a yield
-  // lasts as long as the others run, and a worker that slept after a few of them would need
-  // a futex wake-up (microseconds) for its next packet.
-  template <class Ready>
-  static bool spin(Ready& ready, std::int64_t spin_ns) {
-    if (spin_ns <= 0) return false;
-    for (int i = 0; i < 64; ++i) {
-      if (ready()) return true;
-      KESTREL_CPU_RELAX();
-    }
-    std::int64_t until = now_ns() + spin_ns;
-    for (int yields = 0;; ++yields) {
-      if (ready()) return true;
-      std::this_thread::yield();
-      if (yields >= kMinYields && now_ns() >= until) return false;
-    }
-  }
-
-  alignas(64) std::atomic<std::uint32_t> epoch_{0};
-  std::atomic<bool> sleeping_{false};
-};
 
 // Bounded SPSC ring. `block`: the producer waits for space. `latest`: a full queue drops its
 // oldest packet; since that moves the consumer's index, both sides take a small lock then.
@@ -268,8 +169,6 @@ struct Queues {
   bool finished(std::size_t e) const { return q[e]->closed() && q[e]->empty(); }
 };
 
-}  // namespace
-
 RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& options) {
   std::vector<std::unique_ptr<EdgeQueue>> edges;
   std::vector<std::unique_ptr<Worker>> workers;
@@ -339,7 +238,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   for (std::size_t i : g.order) {
     RtNode& n = g.nodes[i];
     if (n.source) {
-      double fps = n.max_fps > 0 ? n.max_fps : g.executor.max_fps;
+      double fps = source_fps(g, n);
       period[i] = fps > 0 ? static_cast<std::int64_t>(1e9 / fps) : 0;
       continue;
     }
@@ -353,13 +252,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   }
   const std::int64_t lead_ns = static_cast<std::int64_t>(g.executor.anticipate_us * 1000);
 #if defined(__linux__)
-  // The cores this process may run on (taskset, cgroups), not the machine's.
-  cpu_set_t cpus;
-  CPU_ZERO(&cpus);
-  std::size_t cores = sched_getaffinity(0, sizeof cpus, &cpus) == 0
-                          ? static_cast<std::size_t>(CPU_COUNT(&cpus))
-                          : std::thread::hardware_concurrency();
-  const bool anticipation = lead_ns > 0 && paced_workers > 0 && paced_workers <= cores;
+  const bool anticipation = lead_ns > 0 && paced_workers > 0 && paced_workers <= usable_cores();
 #else
   const bool anticipation = false;  // futex_wait has no deadline there
 #endif
@@ -378,7 +271,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     Worker& w = *workers[idx];
     g.threads[idx].enter();
     Queues qs{edges};
-    SourceClock clock(n.max_fps > 0 ? n.max_fps : g.executor.max_fps, options, t_start);
+    SourceClock clock(source_fps(g, n), options, t_start);
     SteadyFromCycles steady;
     punctual(idx);
     auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
@@ -394,15 +287,9 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
           now = woke;
         }
       }
-      ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, now});
-      refresh_latest(n, w.latest, qs);
-      ++clock.ticks;
-      ++n.stats.calls;
-      std::uint64_t t0 = CycleClock::now();
-      bool ok = call_process(n, control);
-      account_call(g, n, idx, g.threads[idx], steady, t0, CycleClock::now());
-      ContextAccess::clear_inputs(*n.ctx);
-      if (ok) deliver(n, control, emit);
+      begin_tick(n, clock, now, w.latest, qs);
+      bool failed = false;  // a source's error stops the run (or, with skip, the tick is lost)
+      run_call(g, n, idx, g.threads[idx], steady, control, CycleClock::now(), emit, failed);
       if (n.ctx->end_of_stream_requested()) break;
     }
     release_inputs(n);
@@ -434,7 +321,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
       // An abort: stop taking sets; what is queued stays there and is counted as dropped.
       if (control.aborting()) [[unlikely]]
         break;
-      SetState st = form_set(n, w.staged, w.latest, qs);
+      SetState st = form_set(n, *n.ctx, w.staged, w.latest, qs);
       if (st == SetState::kExhausted) break;
       if (st == SetState::kWaiting) {
         std::uint64_t c0 = CycleClock::now();
@@ -453,15 +340,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
         ContextAccess::clear_inputs(*n.ctx);
         continue;
       }
-      ++n.stats.calls;
-      std::uint64_t t0 = CycleClock::now();
-      bool ok = call_process(n, control);
-      account_call(g, n, idx, g.threads[idx], steady, t0, CycleClock::now());
-      ContextAccess::clear_inputs(*n.ctx);
-      if (ok)
-        deliver(n, control, emit);
-      else
-        failed = n.on_error == OnError::kStop;
+      run_call(g, n, idx, g.threads[idx], steady, control, CycleClock::now(), emit, failed);
     }
     release_inputs(n);
     close_outputs(n);
@@ -517,5 +396,24 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
   r.wall_ns = now_ns() - t_start;
   return r;
 }
+
+class Pipelined final : public Executor {
+ public:
+  // A thread per node: each thread's CPU time is its node's.
+  void plan_threads(RtGraph& g) override {
+    for (std::size_t i = 0; i < g.nodes.size(); ++i) {
+      auto& t = g.threads.emplace_back();
+      t.size_for(g.nodes.size());
+      t.nodes.push_back(i);
+    }
+  }
+  RunResult run(RtGraph& g, RunControl& control, const RunOptions& options) override {
+    return run_pipelined(g, control, options);
+  }
+};
+
+}  // namespace
+
+std::unique_ptr<Executor> make_pipelined() { return std::make_unique<Pipelined>(); }
 
 }  // namespace kestrel::detail

@@ -4,7 +4,13 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <thread>
 
+#if defined(__linux__)
+#include <sched.h>
+#endif
+
+#include "executor.hpp"
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
 #include "memory.hpp"
@@ -15,6 +21,7 @@ void RunControl::request_stop() {
   {
     std::lock_guard lock(mu_);
     stop_.store(true, std::memory_order_release);
+    if (stop_hook_) stop_hook_();
   }
   cv_.notify_all();
 }
@@ -25,6 +32,7 @@ void RunControl::request_abort() {
     abort_.store(true, std::memory_order_seq_cst);
     stop_.store(true, std::memory_order_release);
     if (abort_hook_) abort_hook_();
+    if (stop_hook_) stop_hook_();
   }
   cv_.notify_all();
 }
@@ -32,6 +40,52 @@ void RunControl::request_abort() {
 void RunControl::set_abort_hook(std::function<void()> hook) {
   std::lock_guard lock(mu_);
   abort_hook_ = std::move(hook);
+}
+
+void RunControl::set_stop_hook(std::function<void()> hook) {
+  std::lock_guard lock(mu_);
+  stop_hook_ = std::move(hook);
+}
+
+double source_fps(const RtGraph& g, const RtNode& n) {
+  return n.max_fps > 0 ? n.max_fps : g.executor.max_fps;
+}
+
+std::size_t usable_cores() {
+#if defined(__linux__)
+  cpu_set_t cpus;
+  CPU_ZERO(&cpus);
+  if (sched_getaffinity(0, sizeof cpus, &cpus) == 0) {
+    int n = CPU_COUNT(&cpus);
+    if (n > 0) return static_cast<std::size_t>(n);
+  }
+#endif
+  return std::max(1u, std::thread::hardware_concurrency());
+}
+
+std::unique_ptr<Executor> make_executor(const std::string& kind) {
+  if (kind == "sequential") return make_sequential();
+  if (kind == "pipelined") return make_pipelined();
+  if (kind == "pool") return make_pool();
+  throw Error(ErrorCode::kUsage, "unknown executor '" + kind + "' (sequential, pipelined or pool)");
+}
+
+std::string stall_message(const RtGraph& g, const char* executor,
+                          const std::vector<std::pair<std::size_t, std::size_t>>& full) {
+  std::string what;
+  for (auto [i, queued] : full) {
+    const RtEdge& e = g.edges[i];
+    const RtNode& to = g.nodes[e.to];
+    what += (what.empty() ? "'" : ", '") + to.id + "." +
+            ContextAccess::input_name(*to.ctx, e.to_port) + "' (" + std::to_string(queued) +
+            " queued)";
+  }
+  return std::string(executor) +
+         " executor: every source is held back by a full block queue that no node can take "
+         "from: " +
+         what +
+         "; each consumer waits for a matching packet on another input that cannot come (a "
+         "larger queue or policy latest on that input lets the run go on)";
 }
 
 bool RunControl::sleep_until(std::int64_t deadline_ns) {
@@ -103,15 +157,16 @@ void cache_single_input(RtNode& n) {
   n.single.reset();
   if (n.match_inputs.size() != 1 || !n.latest_inputs.empty()) return;
   std::size_t port = n.match_inputs.front();
-  n.single = RtNode::SingleInput{static_cast<std::size_t>(n.input_edge[port]),
-                                 &ContextAccess::input(*n.ctx, port), &n.stats.inputs[port]};
+  n.single = RtNode::SingleInput{static_cast<std::size_t>(n.input_edge[port]), port,
+                                 &n.stats.inputs[port]};
 }
 
-void process_failed(RtNode& n, RunControl& control, const std::exception& e) {
-  ++n.stats.errors;
-  ContextAccess::emitted(*n.ctx).clear();
+void process_failed(RtNode& n, Context& ctx, RunControl& control, const std::exception& e) {
+  // Two calls of a reentrant node may fail at once under the pool: a locked increment.
+  n.stats.errors.v.fetch_add(1, std::memory_order_relaxed);
+  ContextAccess::emitted(ctx).clear();
   std::string msg = "node '" + n.id + "' (type '" + n.type + "') failed in process at seq " +
-                    std::to_string(n.ctx->header().seq) + ": " + e.what();
+                    std::to_string(ctx.header().seq) + ": " + e.what();
   if (n.on_error == OnError::kSkip) {
     if (n.stats.errors <= 3) spdlog::warn("{} (on_error: skip, input set dropped)", msg);
   } else {

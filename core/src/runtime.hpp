@@ -1,4 +1,5 @@
-// The wired graph the executors run, and the pieces both executors share.
+// The wired graph the executors run, and the pieces every executor shares: above all the one
+// call path (form the input set, call, account, deliver) that all of them take.
 #pragma once
 
 #include <time.h>
@@ -118,6 +119,11 @@ struct ThreadSlot {
   bool alive = false;
   std::int64_t start_cpu_ns = 0, last_cpu_ns = 0;
   std::vector<std::size_t> nodes;
+  /// Wall time of each node's calls on this thread (indexed by node, sized for the graph):
+  /// the monitor splits the thread's CPU time between its nodes by these, so a node's CPU is
+  /// its own even where several threads run it.
+  std::unique_ptr<Counter[]> node_run_ns;
+  void size_for(std::size_t n_nodes) { node_run_ns = std::make_unique<Counter[]>(n_nodes); }
   /// Called on the thread itself.
   void enter();
   void leave();
@@ -143,14 +149,15 @@ struct RtNode {
   std::vector<std::vector<std::size_t>> out_edges;  // per output port
   std::vector<std::vector<TapFn>> taps;             // per output port
   /// The common case, resolved once wiring is done (see cache_single_input): one matched
-  /// input and no latest ones. Its edge, context slot and counters.
+  /// input and no latest ones. Its edge, port and counters.
   struct SingleInput {
-    std::size_t edge = 0;
-    Packet* slot = nullptr;
+    std::size_t edge = 0, port = 0;
     LiveInput* stats = nullptr;
   };
   std::optional<SingleInput> single;
   bool source = false;
+  /// Declared in its Spec: calls may overlap (the pool executor runs them on several workers).
+  bool reentrant = false;
   double max_fps = 0;
   OnError on_error = OnError::kStop;
   bool started = false;
@@ -212,6 +219,10 @@ class RunControl {
   /// Called (under a lock, from the aborting thread) by request_abort, to wake the executor's
   /// sleeping threads; cleared with an empty function before what it touches goes away.
   void set_abort_hook(std::function<void()> hook);
+  /// As the abort hook, called by every stop request (and so by fail and request_abort): a
+  /// worker asleep without a deadline sees a stop at once. It may be called from inside the
+  /// executor's own bookkeeping (a tap that throws): it must not take the executor's locks.
+  void set_stop_hook(std::function<void()> hook);
   /// Sleeps until `deadline_ns` (steady clock); false when a stop came first.
   bool sleep_until(std::int64_t deadline_ns);
   /// Records a failure (the first one wins) and stops the run.
@@ -225,8 +236,12 @@ class RunControl {
   mutable std::mutex mu_;
   std::condition_variable cv_;
   std::string error_;
-  std::function<void()> abort_hook_;
+  std::function<void()> abort_hook_, stop_hook_;
 };
+
+/// The rate a source is paced at: its own max_fps, else the executor's (0: unpaced).
+struct RtGraph;
+double source_fps(const RtGraph& g, const RtNode& n);
 
 /// Source ticks: when the next one is due, and whether limits end the stream.
 struct SourceClock {
@@ -240,18 +255,32 @@ struct SourceClock {
   std::int64_t take_due(std::int64_t now);
 };
 
-/// Reports what a failed process call threw (node id, type, seq) and honours on_error.
-void process_failed(RtNode& n, RunControl& control, const std::exception& e);
+// ---- The call path ------------------------------------------------------------------------
+//
+// Every executor runs a call in the same steps, so that accounting cannot differ between
+// them:
+//   1. form_set (or begin_tick for a source) puts the input set in the node's context;
+//   2. call_process calls the node, its allocations debited to it;
+//   3. account_call counts the call and records its wall time (on the node and on the thread
+//      that ran it), its latency and its trace event;
+//   4. finish_call clears the inputs and delivers what the node emitted, or reports the error.
+// run_call chains 2-4 for executors in which one thread owns the node. The pool holds its
+// lock around 1, 3 and 4 and not around 2: a reentrant node's calls overlap, and its
+// counters have one writer at a time.
 
-/// Calls process, catching what it throws, with allocations debited to the node; false
+/// Reports what a failed process call threw (node id, type, seq) and honours on_error.
+void process_failed(RtNode& n, Context& ctx, RunControl& control, const std::exception& e);
+
+/// Calls process on `ctx` (the node's context, or under the pool one of a reentrant node's
+/// sibling contexts), catching what it throws, with allocations debited to the node; false
 /// when the call failed. Inline: it runs on every hop.
-inline bool call_process(RtNode& n, RunControl& control) {
+inline bool call_process(RtNode& n, Context& ctx, RunControl& control) {
   mem::TagScope tag(n.mem_tag);
   try {
-    n.node->process(*n.ctx);
+    n.node->process(ctx);
     return true;
   } catch (const std::exception& e) {
-    process_failed(n, control, e);
+    process_failed(n, ctx, control, e);
     return false;
   }
 }
@@ -259,10 +288,11 @@ inline bool call_process(RtNode& n, RunControl& control) {
 /// Calls the taps of output `port` of `n`; a tap that throws stops the run, naming it.
 void call_taps(RtNode& n, std::size_t port, const Packet& packet, RunControl& control);
 
-/// Hands what the node emitted to its taps and to `push(edge, packet)`.
+/// Hands what the node emitted on `ctx` to its taps and to `push(edge, packet)`.
 template <class Push>
-[[gnu::always_inline]] inline void deliver(RtNode& n, RunControl& control, Push&& push) {
-  auto& emitted = ContextAccess::emitted(*n.ctx);
+[[gnu::always_inline]] inline void deliver(RtNode& n, Context& ctx, RunControl& control,
+                                           Push&& push) {
+  auto& emitted = ContextAccess::emitted(ctx);
   for (auto& [port, packet] : emitted) {
     ++n.stats.packets_out;
     if (!n.taps[port].empty()) call_taps(n, port, packet, control);
@@ -277,34 +307,68 @@ template <class Push>
   emitted.clear();
 }
 
-/// What both executors record after a process call of node `n` (index `index`) that started
-/// at cycle `t0` and ended at `t1`: wall time (and with it run time) always; with accounting
-/// the latency from the capture time of the header it processed, and the trace event. No
-/// clock is read here.
+/// Records a process call of node `n` (index `index`) on `ctx` that started at cycle `t0`
+/// and ended at `t1`, run by `thread`: the call, its wall time (and with it run time) always;
+/// with accounting the latency from the capture time of the header it processed, and the
+/// trace event. No clock is read here.
 [[gnu::always_inline]] inline void account_call(const RtGraph& g, RtNode& n, std::size_t index,
-                                                ThreadSlot& thread, SteadyFromCycles& steady,
-                                                std::uint64_t t0, std::uint64_t t1) {
+                                                const Context& ctx, ThreadSlot& thread,
+                                                SteadyFromCycles& steady, std::uint64_t t0,
+                                                std::uint64_t t1) {
+  ++n.stats.calls;
   std::uint64_t dt = CycleClock::to_ns(t1 - t0);
   n.stats.wall_ns.record(dt);
+  thread.node_run_ns[index] += dt;
   if (!g.accounting) return;
   std::int64_t end = steady.at(t1);
-  n.stats.latency_ns.record(latency_ns(end, n.ctx->header().capture_ns));
+  n.stats.latency_ns.record(latency_ns(end, ctx.header().capture_ns));
   thread.trace(g.trace, static_cast<std::uint32_t>(index), end - std::int64_t(dt), dt);
+}
+
+/// After the call: clears the inputs and delivers what the node emitted when it returned.
+/// True when it threw and its on_error is stop: the node then drains its inputs without
+/// processing them (the run is stopping).
+template <class Push>
+[[gnu::always_inline]] inline bool finish_call(RtNode& n, Context& ctx, bool ok,
+                                               RunControl& control, Push&& push) {
+  ContextAccess::clear_inputs(ctx);
+  if (ok) {
+    deliver(n, ctx, control, push);
+    return false;
+  }
+  return n.on_error == OnError::kStop;
+}
+
+/// Steps 2-4 on the node's own context, for a call that starts at cycle `t0`; returns the
+/// cycle count at its end. Sets `failed` as finish_call says.
+template <class Push>
+[[gnu::always_inline]] inline std::uint64_t run_call(const RtGraph& g, RtNode& n, std::size_t index,
+                                                     ThreadSlot& thread, SteadyFromCycles& steady,
+                                                     RunControl& control, std::uint64_t t0,
+                                                     Push&& push, bool& failed) {
+  bool ok = call_process(n, *n.ctx, control);
+  std::uint64_t t1 = CycleClock::now();
+  account_call(g, n, index, *n.ctx, thread, steady, t0, t1);
+  if (finish_call(n, *n.ctx, ok, control, push)) failed = true;
+  return t1;
 }
 
 enum class SetState { kReady, kWaiting, kExhausted };
 
 /// Forms the next input set of `n` from its queues: inputs of `sync: match` must agree on
 /// the source sequence number (older packets are dropped and counted), `latest` inputs take
-/// their newest value. `q` provides pop(edge, Packet&) and finished(edge).
+/// their newest value. The set goes into `ctx`: the node's context, or under the pool one of
+/// a reentrant node's sibling contexts. `q` provides pop(edge, Packet&) and finished(edge).
 template <class Queues>
-SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& latest, Queues& q) {
+SetState form_set(RtNode& n, Context& ctx, std::vector<Packet>& staged, std::vector<Packet>& latest,
+                  Queues& q) {
   if (n.single) {  // the common case, direct
     const RtNode::SingleInput& in = *n.single;
-    if (!q.pop(in.edge, *in.slot))
+    Packet& slot = ContextAccess::input(ctx, in.port);
+    if (!q.pop(in.edge, slot))
       return q.finished(in.edge) ? SetState::kExhausted : SetState::kWaiting;
     ++in.stats->received;
-    ContextAccess::begin(*n.ctx, in.slot->header);
+    ContextAccess::begin(ctx, slot.header);
     return SetState::kReady;
   }
   for (;;) {
@@ -344,8 +408,8 @@ SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& l
       }
     }
     if (dropped) continue;
-    ContextAccess::begin(*n.ctx, staged[n.match_inputs.front()].header);
-    for (std::size_t i : n.match_inputs) ContextAccess::input(*n.ctx, i) = std::move(staged[i]);
+    ContextAccess::begin(ctx, staged[n.match_inputs.front()].header);
+    for (std::size_t i : n.match_inputs) ContextAccess::input(ctx, i) = std::move(staged[i]);
     for (std::size_t i : n.latest_inputs) {
       auto e = static_cast<std::size_t>(n.input_edge[i]);
       Packet p;
@@ -353,7 +417,7 @@ SetState form_set(RtNode& n, std::vector<Packet>& staged, std::vector<Packet>& l
         ++n.stats.inputs[i].received;
         latest[i] = std::move(p);
       }
-      ContextAccess::input(*n.ctx, i) = latest[i];
+      ContextAccess::input(ctx, i) = latest[i];
     }
     return SetState::kReady;
   }
@@ -373,12 +437,24 @@ void refresh_latest(RtNode& n, std::vector<Packet>& latest, Queues& q) {
   }
 }
 
+/// Step 1 for a source: the tick's header (sequence number, capture time `now`) and the
+/// newest value of each back-edge input, in the source's context.
+template <class Queues>
+void begin_tick(RtNode& n, SourceClock& clock, std::int64_t now, std::vector<Packet>& latest,
+                Queues& q) {
+  ContextAccess::begin(*n.ctx, PacketHeader{clock.ticks, now});
+  refresh_latest(n, latest, q);
+  ++clock.ticks;
+}
+
+/// Why a run cannot go on: every source is held back by a full `block` queue (`full`:
+/// edges and how many they hold) that no node can take from.
+std::string stall_message(const RtGraph& g, const char* executor,
+                          const std::vector<std::pair<std::size_t, std::size_t>>& full);
+
 /// Calls start on every node in order; on failure stops those started and returns false.
 bool start_nodes(RtGraph& g, RunControl& control);
 /// Calls stop on every started node, in topological order.
 void stop_nodes(RtGraph& g, RunControl& control);
-
-RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& options);
-RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& options);
 
 }  // namespace kestrel::detail

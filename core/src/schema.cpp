@@ -157,11 +157,12 @@ json graph_schema(const Registry& registry) {
              {{"type", "object"},
               {"additionalProperties", false},
               {"properties",
-               {{"kind", {{"enum", {"sequential", "pipelined"}}}},
+               {{"kind", {{"enum", {"sequential", "pipelined", "pool"}}}},
                 {"max_fps", {{"type", "number"}, {"minimum", 0}}},
                 {"on_error", {{"enum", {"stop", "skip"}}}},
                 {"spin_us", {{"type", "number"}, {"minimum", 0}}},
-                {"anticipate_us", {{"type", "number"}, {"minimum", 0}}}}}}},
+                {"anticipate_us", {{"type", "number"}, {"minimum", 0}}},
+                {"threads", {{"type", "integer"}, {"minimum", 1}, {"maximum", 1024}}}}}}},
             {"nodes",
              {{"type", "array"}, {"minItems", 1}, {"items", {{"$ref", "#/definitions/node"}}}}}}},
           {"definitions", defs}};
@@ -174,6 +175,7 @@ json describe_plugins(const Registry& registry) {
            {"plugin", t->plugin},      {"plugin_version", t->plugin_version},
            {"file", t->file.string()}, {"inputs", json::array()},
            {"outputs", json::array()}, {"params", json::array()}};
+    j["reentrant"] = t->spec.is_reentrant();
     for (const auto& p : t->spec.inputs()) j["inputs"].push_back(port_json(p, true));
     for (const auto& p : t->spec.outputs()) j["outputs"].push_back(port_json(p, false));
     for (const auto& p : t->spec.params()) {

@@ -7,91 +7,14 @@
 #include <atomic>
 
 #include "cycle_clock.hpp"
+#include "executor.hpp"
 #include "kestrel/clock.hpp"
+#include "local_queue.hpp"
 #include "runtime.hpp"
 
 namespace kestrel::detail {
 
 namespace {
-
-// What a push did besides queueing the packet.
-enum class Pushed { kQueued, kDropped, kFull };
-
-// A growable ring of packets; one per edge. A `latest` queue at capacity drops its oldest
-// packet; a `block` queue that reaches its capacity reports it, and the executor then holds
-// back whatever would push into it (see Queues). A queue whose consumer has finished
-// discards what it is given. The common push is one compare.
-class LocalQueue {
- public:
-  LocalQueue(std::size_t capacity, Policy policy)
-      : cap_(capacity), latest_(policy == Policy::kLatest), ring_(4), mask_(3) {}
-  Pushed push(Packet&& p) {
-    if (size_ + 1 >= cap_) [[unlikely]]
-      return push_at_capacity(std::move(p));
-    append(std::move(p));
-    return Pushed::kQueued;
-  }
-  // The slot is left empty by the move: nothing to reset.
-  bool pop(Packet& out) {
-    if (size_ == 0) return false;
-    out = std::move(ring_[head_]);
-    head_ = (head_ + 1) & mask_;
-    --size_;
-    return true;
-  }
-  std::size_t size() const { return size_; }
-  std::size_t max_size() const { return max_size_; }
-  // A `block` queue at (or, after a call that emitted more than there was room for, over)
-  // its capacity.
-  bool full() const { return !latest_ && !gone_ && size_ >= cap_; }
-  // The consumer will never pop again: returns how many packets were queued, now discarded,
-  // and every later push is discarded too.
-  std::size_t consumer_gone() {
-    std::size_t n = size_;
-    while (size_ > 0) pop_front();
-    gone_ = true;
-    cap_ = 0;  // every push takes the slow path, which discards
-    return n;
-  }
-
- private:
-  Pushed push_at_capacity(Packet&& p) {
-    if (gone_) return Pushed::kDropped;  // the caller's packet goes with the emitted list
-    if (!latest_) {
-      append(std::move(p));
-      return Pushed::kFull;
-    }
-    Pushed r = Pushed::kQueued;
-    if (size_ >= cap_) {
-      pop_front();
-      r = Pushed::kDropped;
-    }
-    append(std::move(p));
-    return r;
-  }
-  void append(Packet&& p) {
-    if (size_ > mask_) grow();
-    ring_[(head_ + size_) & mask_] = std::move(p);
-    if (++size_ > max_size_) max_size_ = size_;
-  }
-  void pop_front() {
-    ring_[head_] = Packet{};
-    head_ = (head_ + 1) & mask_;
-    --size_;
-  }
-  void grow() {
-    std::vector<Packet> bigger(ring_.size() * 2);
-    for (std::size_t i = 0; i < size_; ++i) bigger[i] = std::move(ring_[(head_ + i) & mask_]);
-    ring_ = std::move(bigger);
-    mask_ = ring_.size() - 1;
-    head_ = 0;
-  }
-  std::size_t cap_;
-  bool latest_, gone_ = false;
-  std::vector<Packet> ring_;
-  std::size_t mask_;
-  std::size_t head_ = 0, size_ = 0, max_size_ = 0;
-};
 
 // An edge: its queue, whether its producer has finished, and the consuming input's counters.
 struct EdgeState {
@@ -166,8 +89,6 @@ struct Queues {
   }
 };
 
-}  // namespace
-
 RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& options) {
   Queues queues;
   for (const auto& e : g.edges) {
@@ -197,8 +118,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
   std::vector<Source> srcs;
   for (std::size_t s : sources) {
     RtNode& n = g.nodes[s];
-    double fps = n.max_fps > 0 ? n.max_fps : g.executor.max_fps;
-    srcs.push_back({s, &n, SourceClock(fps, options, t_start)});
+    srcs.push_back({s, &n, SourceClock(source_fps(g, n), options, t_start)});
   }
   std::size_t n_active = srcs.size();
 
@@ -261,7 +181,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
           step.state = Step::kActive;
         }
         for (;;) {
-          SetState st = form_set(n, *step.staged, *step.latest, queues);
+          SetState st = form_set(n, *n.ctx, *step.staged, *step.latest, queues);
           if (st != SetState::kReady) {
             if (st == SetState::kExhausted) {
               finish(step);
@@ -274,16 +194,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
             ContextAccess::clear_inputs(*n.ctx);
             continue;
           }
-          ++n.stats.calls;
-          bool ok = call_process(n, control);
-          std::uint64_t t = CycleClock::now();
-          account_call(g, n, step.index, thread, steady, t_prev, t);
-          t_prev = t;
-          ContextAccess::clear_inputs(*n.ctx);
-          if (ok)
-            deliver(n, control, push);
-          else
-            step.failed = n.on_error == OnError::kStop;
+          t_prev = run_call(g, n, step.index, thread, steady, control, t_prev, push, step.failed);
           if (queues.attention.load(std::memory_order_relaxed)) [[unlikely]] {
             if (control.aborting()) return t_prev;
             if (queues.any_full() && queues.holds_back(n)) {
@@ -303,19 +214,9 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
   // wait for packets on other inputs that cannot come. The pipelined executor would wait
   // forever; here the run ends with an error naming the queues.
   auto stalled = [&] {
-    std::string what;
-    for (std::size_t i : queues.full) {
-      const RtEdge& e = g.edges[i];
-      const RtNode& to = g.nodes[e.to];
-      what += (what.empty() ? "'" : ", '") + to.id + "." +
-              ContextAccess::input_name(*to.ctx, e.to_port) + "' (" +
-              std::to_string(queues.e[i].q.size()) + " queued)";
-    }
-    return "sequential executor: every source is held back by a full block queue that no node "
-           "can take from: " +
-           what +
-           "; each consumer waits for a matching packet on another input that cannot come (a "
-           "larger queue or policy latest on that input lets the run go on)";
+    std::vector<std::pair<std::size_t, std::size_t>> full;
+    for (std::size_t i : queues.full) full.emplace_back(i, queues.e[i].q.size());
+    return stall_message(g, "sequential", full);
   };
 
   // An abort is seen at the next call's end (see run_downstream); the hook is set before the
@@ -384,15 +285,9 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
       clock.next_due_ns = unpaced_due = std::max(now, unpaced_due);
     }
     source.turn = ++turns;
-    ContextAccess::begin(*src.ctx, PacketHeader{clock.ticks, now});
-    refresh_latest(src, latest[source.index], queues);
-    ++clock.ticks;
-    ++src.stats.calls;
-    bool ok = call_process(src, control);
-    std::uint64_t t1 = CycleClock::now();
-    account_call(g, src, source.index, thread, steady, t0, t1);
-    ContextAccess::clear_inputs(*src.ctx);
-    if (ok) deliver(src, control, push);
+    begin_tick(src, clock, now, latest[source.index], queues);
+    bool failed = false;  // a source's error stops the run (or, with skip, the tick is lost)
+    std::uint64_t t1 = run_call(g, src, source.index, thread, steady, control, t0, push, failed);
     if (src.ctx->end_of_stream_requested()) close_source(source);
     t0 = run_downstream(t1);
     queues.publish_depths();
@@ -418,5 +313,22 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
   r.wall_ns = now_ns() - t_start;
   return r;
 }
+
+class Sequential final : public Executor {
+ public:
+  // One thread runs every node: the monitor splits its CPU time by wall time per node.
+  void plan_threads(RtGraph& g) override {
+    auto& t = g.threads.emplace_back();
+    t.size_for(g.nodes.size());
+    for (std::size_t i = 0; i < g.nodes.size(); ++i) t.nodes.push_back(i);
+  }
+  RunResult run(RtGraph& g, RunControl& control, const RunOptions& options) override {
+    return run_sequential(g, control, options);
+  }
+};
+
+}  // namespace
+
+std::unique_ptr<Executor> make_sequential() { return std::make_unique<Sequential>(); }
 
 }  // namespace kestrel::detail

@@ -27,6 +27,7 @@ class Glvq final : public kestrel::Node {
         .required();
     s.param("target_class", "cap", "class reported as detections (when they are wired)");
     s.param<double>("min_score", 0.0, "least -mu of a detection").range(0, 1);
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     path_ = p.get<std::filesystem::path>("model");
@@ -46,10 +47,18 @@ class Glvq final : public kestrel::Node {
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::vision::FeatureSet>("features");
-    kestrel::vision::Classes classes;
-    classes.frame_size = in->frame_size;
-    kestrel::Detections dets;
-    dets.frame_size = in->frame_size;
+    // Pooled payloads: their vectors keep their capacity, and a class name assigned over an
+    // earlier one its characters.
+    auto classes = ctx.reuse<kestrel::vision::Classes>("classes");
+    classes->frame_size = in->frame_size;
+    classes->items.resize(in->items.size());
+    std::shared_ptr<kestrel::Detections> dets;  // null: nobody reads them
+    if (ctx.connected("detections")) {
+      dets = ctx.reuse<kestrel::Detections>("detections");
+      dets->frame_size = in->frame_size;
+      dets->items.clear();
+      dets->items.reserve(in->items.size());  // every window may be a target: never grows later
+    }
     const long k = model_.prototypes.cols();
     for (std::size_t i = 0; i < in->items.size(); ++i) {
       const auto& item = in->items[i];
@@ -62,17 +71,35 @@ class Glvq final : public kestrel::Node {
       }
       auto v = model_.classify(item.values);
       cv::Rect2f shape = i < in->shapes.size() ? in->shapes[i] : cv::Rect2f();
-      classes.items.push_back(
-          {v.label, model_.classes[std::size_t(v.label)], v.d1, v.mu, item.roi, shape});
-      if (v.label == target_ && -v.mu >= min_score_) {
+      auto& c = classes->items[i];
+      c.label = v.label;
+      c.name = model_.classes[std::size_t(v.label)];
+      c.distance = v.d1;
+      c.mu = v.mu;
+      c.roi = item.roi;
+      c.shape = shape;
+      if (dets && v.label == target_ && -v.mu >= min_score_) {
         cv::Rect2f box = shape.empty() ? cv::Rect2f(item.roi) : shape;
-        dets.items.push_back({v.label, target_name_, -v.mu, box});
+        dets->items.emplace_back();
+        kestrel::Detection& d = dets->items.back();
+        d.label = v.label;
+        d.name = target_name_;
+        d.score = -v.mu;
+        d.box = box;
       }
     }
-    std::stable_sort(dets.items.begin(), dets.items.end(),
-                     [](const auto& a, const auto& b) { return a.score > b.score; });
     ctx.emit("classes", std::move(classes));
-    if (ctx.connected("detections")) ctx.emit("detections", std::move(dets));
+    if (dets) {
+      // Insertion sort, stable as std::stable_sort but without its buffer: a frame has a
+      // handful of detections.
+      auto& items = dets->items;
+      for (std::size_t i = 1; i < items.size(); ++i) {
+        for (std::size_t j = i; j > 0 && items[j].score > items[j - 1].score; --j) {
+          std::swap(items[j], items[j - 1]);
+        }
+      }
+      ctx.emit("detections", std::move(dets));
+    }
   }
 
  private:

@@ -36,6 +36,7 @@ class Ccd final : public kestrel::Node {
         .choices({"fixed_point", "centroid"});
     s.param("align", "none", "rotate the bins so the farthest direction is first")
         .choices({"none", "max"});
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     bins_ = p.get<int>("bins");
@@ -53,10 +54,13 @@ class Ccd final : public kestrel::Node {
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::vision::Patches>("patches");
-    kestrel::vision::FeatureSet out;
-    out.frame_size = in->frame_size;
-    out.items.resize(in->images.size());
-    out.shapes.resize(in->images.size());
+    // A pooled FeatureSet (its vectors keep their capacity, each item its `bins` values) and
+    // this context's contour buffers: a steady stream allocates nothing.
+    auto out = ctx.reuse<kestrel::vision::FeatureSet>("features");
+    auto& work = ctx.scratch<kestrel::vision::BlobWork>();
+    out->frame_size = in->frame_size;
+    out->items.resize(in->images.size());
+    out->shapes.resize(in->images.size());
     for (std::size_t i = 0; i < in->images.size(); ++i) {
       const cv::Mat& m = in->images[i];
       if (m.type() != CV_8UC1) {
@@ -71,14 +75,16 @@ class Ccd final : public kestrel::Node {
                                  ") lies outside patch " + std::to_string(i) + " (" +
                                  std::to_string(m.cols) + "x" + std::to_string(m.rows) + ")");
       }
-      auto& item = out.items[i];
+      auto& item = out->items[i];
       item.values.resize(bins_);
       item.roi = in->rois[i];
-      auto blob = kestrel::vision::ccd(m, f, bins_, norm_, item.values.data(), centroid_, align_);
-      if (blob) {
-        out.shapes[i] = cv::Rect2f(float(blob->box.x + item.roi.x), float(blob->box.y + item.roi.y),
-                                   float(blob->box.width), float(blob->box.height));
-      }
+      item.label = -1;
+      const kestrel::vision::Blob* blob =
+          kestrel::vision::ccd(m, f, bins_, norm_, item.values.data(), work, centroid_, align_);
+      out->shapes[i] =
+          blob ? cv::Rect2f(float(blob->box.x + item.roi.x), float(blob->box.y + item.roi.y),
+                            float(blob->box.width), float(blob->box.height))
+               : cv::Rect2f();
     }
     ctx.emit("features", std::move(out));
   }

@@ -17,32 +17,39 @@ class Crop final : public kestrel::Node {
     s.input<kestrel::Rois>("rois").optional().doc("regions; unwired: the whole image");
     s.output<kestrel::vision::Patches>("patches").doc("one patch per region");
     s.param<bool>("copy", false, "copy the pixels instead of sharing the frame's");
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override { copy_ = p.get<bool>("copy"); }
   void process(kestrel::Context& ctx) override {
     auto image = ctx.input<kestrel::Image>("image");
     auto rois = ctx.input<kestrel::Rois>("rois");
     const cv::Rect frame(cv::Point(0, 0), image->mat.size());
-    kestrel::vision::Patches out;
-    out.frame_size = frame.size();
-    out.encoding = image->encoding;
-    auto add = [&](const cv::Rect& r) {
-      cv::Rect clipped = r & frame;
+    // A pooled Patches: its vectors keep their capacity and, with `copy`, its patches their
+    // blocks (Recycle dropped any a reader still shares).
+    auto out = ctx.reuse<kestrel::vision::Patches>("patches");
+    out->frame_size = frame.size();
+    out->encoding = image->encoding;
+    out->source = copy_ ? nullptr : image;
+    const std::size_t n = rois ? rois->boxes.size() : 1;
+    out->images.resize(n);
+    out->rois.resize(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      cv::Rect clipped = (rois ? rois->boxes[i] : frame) & frame;
       if (clipped.empty()) {
         throw kestrel::Error(kestrel::ErrorCode::kNode,
-                             "region " + std::to_string(out.rois.size()) + " lies outside the " +
+                             "region " + std::to_string(i) + " lies outside the " +
                                  std::to_string(frame.width) + "x" + std::to_string(frame.height) +
                                  " frame");
       }
       cv::Mat view = image->mat(clipped);
-      out.images.push_back(copy_ ? view.clone() : view);
-      out.rois.push_back(clipped);
-    };
-    if (rois) {
-      out.images.reserve(rois->boxes.size());
-      for (const auto& r : rois->boxes) add(r);
-    } else {
-      add(frame);
+      cv::Mat& patch = out->images[i];
+      if (!copy_) {
+        patch = view;
+      } else {
+        if (patch.isSubmatrix()) patch.release();  // copy into a block of its own, never a view
+        view.copyTo(patch);
+      }
+      out->rois[i] = clipped;
     }
     ctx.emit("patches", std::move(out));
   }

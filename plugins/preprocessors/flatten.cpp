@@ -19,6 +19,7 @@ class Flatten final : public kestrel::Node {
     s.param<int>("width", 0, "resize to this width first; 0: keep").range(0, 4096);
     s.param<int>("height", 0, "resize to this height first; 0: keep").range(0, 4096);
     s.param<double>("scale", 1.0 / 255.0, "factor applied to every value").range(-1e6, 1e6);
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     size_ = {p.get<int>("width"), p.get<int>("height")};
@@ -29,18 +30,24 @@ class Flatten final : public kestrel::Node {
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");
-    cv::Mat m = in->mat;
-    if (size_.width && m.size() != size_) cv::resize(m, m, size_, 0, 0, cv::INTER_AREA);
-    cv::Mat f;
-    m.convertTo(f, CV_32F, scale_);
-    f = f.reshape(1, 1);  // also makes a continuous copy when m was a view
-    if (!f.isContinuous()) f = f.clone();
-    kestrel::vision::FeatureSet out;
-    out.frame_size = in->mat.size();
-    out.items.resize(1);
-    out.items[0].values = Eigen::Map<const Eigen::VectorXf>(f.ptr<float>(), f.cols);
-    out.items[0].roi = cv::Rect(cv::Point(0, 0), in->mat.size());
-    out.shapes.resize(1);
+    // This context's buffers: the resized image and its float copy, kept between calls.
+    cv::Mat& resized = ctx.scratch<cv::Mat>(0);
+    cv::Mat& f = ctx.scratch<cv::Mat>(1);
+    const cv::Mat* m = &in->mat;
+    if (size_.width && m->size() != size_) {
+      cv::resize(*m, resized, size_, 0, 0, cv::INTER_AREA);
+      m = &resized;
+    }
+    m->convertTo(f, CV_32F, scale_);  // into a block of its own: continuous even from a view
+    auto out = ctx.reuse<kestrel::vision::FeatureSet>("features");
+    out->frame_size = in->mat.size();
+    out->items.resize(1);
+    auto& item = out->items[0];
+    item.values =
+        Eigen::Map<const Eigen::VectorXf>(f.ptr<float>(), Eigen::Index(f.total()) * f.channels());
+    item.roi = cv::Rect(cv::Point(0, 0), in->mat.size());
+    item.label = -1;
+    out->shapes.assign(1, cv::Rect2f());
     ctx.emit("features", std::move(out));
   }
 

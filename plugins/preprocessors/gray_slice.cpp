@@ -16,6 +16,7 @@ class GraySlice final : public kestrel::Node {
     s.output<kestrel::Image>("mask").doc("mono8, 255 inside [low, high]");
     s.param<int>("low", 0, "lowest gray level kept").range(0, 255);
     s.param<int>("high", 90, "highest gray level kept").range(0, 255);
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     low_ = p.get<int>("low");
@@ -32,8 +33,16 @@ class GraySlice final : public kestrel::Node {
       throw kestrel::Error(kestrel::ErrorCode::kNode,
                            "gray_slice takes mono8, not " + in->encoding);
     }
-    kestrel::Image out{cv::Mat(), "mono8"};
-    cv::inRange(in->mat, cv::Scalar(low_), cv::Scalar(high_), out.mat);
+    auto out = ctx.reuse<kestrel::Image>("mask");  // a frame of the same size keeps its block
+    out->mat.create(in->mat.size(), CV_8UC1);
+    // cv::inRange's result, without the heap buffer it takes for scalar bounds at every call.
+    const auto lo = static_cast<unsigned char>(low_), hi = static_cast<unsigned char>(high_);
+    for (int y = 0; y < in->mat.rows; ++y) {
+      const unsigned char* src = in->mat.ptr<unsigned char>(y);
+      unsigned char* dst = out->mat.ptr<unsigned char>(y);
+      for (int x = 0; x < in->mat.cols; ++x) dst[x] = src[x] >= lo && src[x] <= hi ? 255 : 0;
+    }
+    out->encoding = "mono8";
     ctx.emit("mask", std::move(out));
   }
 

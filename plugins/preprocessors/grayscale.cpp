@@ -13,6 +13,7 @@ class Grayscale final : public kestrel::Node {
         "  {\"id\": \"gray\", \"type\": \"grayscale\", \"inputs\": {\"image\": \"camera.image\"}}");
     s.input<kestrel::Image>("image").doc("bgr8, rgb8 or mono8");
     s.output<kestrel::Image>("image").doc("mono8");
+    s.reentrant();
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");
@@ -25,8 +26,9 @@ class Grayscale final : public kestrel::Node {
     else
       throw kestrel::Error(kestrel::ErrorCode::kNode,
                            "grayscale takes bgr8, rgb8 or mono8, not " + in->encoding);
-    kestrel::Image out{cv::Mat(), "mono8"};
-    cv::cvtColor(in->mat, out.mat, code);
+    auto out = ctx.reuse<kestrel::Image>("image");  // a frame of the same size keeps its block
+    cv::cvtColor(in->mat, out->mat, code);
+    out->encoding = "mono8";
     ctx.emit("image", std::move(out));
   }
 };

@@ -2,8 +2,15 @@
 #include <kestrel/plugin.hpp>
 #include <kestrel/vision/grid.hpp>
 #include <stdexcept>
+#include <vector>
 
 namespace {
+
+// The windows of the last frame size a context saw: computed again only when it changes.
+struct Layout {
+  cv::Size size;
+  std::vector<kestrel::vision::GridWindow> windows;
+};
 
 // AR.Drone paper, "Grid Check" (Figure 12): instead of sliding a window over the whole
 // 176x144 frame, check 19 windows of 70x70 in levels 0-2 from the centre outward.
@@ -33,6 +40,7 @@ class GridCheck final : public kestrel::Node {
     s.param<int>("levels", 2, "rings around the centre window").range(0, 8);
     s.param<double>("early_exit", 0.0, "target score that skips the outer levels; 0: off")
         .range(0, 1);
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     window_ = p.get<int>("window");
@@ -42,34 +50,36 @@ class GridCheck final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto frame = ctx.input<kestrel::Image>("image");
     cv::Size size = frame->mat.size();
-    if (size != size_) {
+    Layout& layout = ctx.scratch<Layout>();
+    if (size != layout.size) {
       try {
-        layout_ = kestrel::vision::grid_layout(size, window_, levels_);
+        layout.windows = kestrel::vision::grid_layout(size, window_, levels_);
       } catch (const std::invalid_argument& e) {
         throw kestrel::Error(kestrel::ErrorCode::kNode, e.what());
       }
-      size_ = size;
+      layout.size = size;
     }
     int last_level = levels_;
     auto previous = ctx.input<kestrel::Detections>("detections");
     if (early_exit_ > 0 && previous && !previous->items.empty() &&
         previous->items.front().score >= early_exit_) {
-      last_level = level_near(previous->items.front().box);
+      last_level = level_near(layout, previous->items.front().box);
     }
-    kestrel::Rois out;
-    out.frame_size = size;
-    for (const auto& w : layout_) {
-      if (w.level <= last_level) out.boxes.push_back(w.box);
+    auto out = ctx.reuse<kestrel::Rois>("rois");  // its vector keeps its capacity
+    out->frame_size = size;
+    out->boxes.clear();
+    for (const auto& w : layout.windows) {
+      if (w.level <= last_level) out->boxes.push_back(w.box);
     }
     ctx.emit("rois", std::move(out));
   }
 
  private:
-  int level_near(const cv::Rect2f& target) const {
+  int level_near(const Layout& layout, const cv::Rect2f& target) const {
     cv::Point2f c(target.x + target.width / 2, target.y + target.height / 2);
     float best = 1e30f;
     int level = levels_;
-    for (const auto& w : layout_) {
+    for (const auto& w : layout.windows) {
       float dx = w.box.x + w.box.width / 2.0f - c.x, dy = w.box.y + w.box.height / 2.0f - c.y;
       if (dx * dx + dy * dy < best) best = dx * dx + dy * dy, level = w.level;
     }
@@ -78,8 +88,6 @@ class GridCheck final : public kestrel::Node {
 
   int window_ = 70, levels_ = 2;
   double early_exit_ = 0;
-  cv::Size size_;
-  std::vector<kestrel::vision::GridWindow> layout_;
 };
 
 }  // namespace

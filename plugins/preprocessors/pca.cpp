@@ -1,8 +1,22 @@
+// Eigen's matrix product packs its operands into a buffer of about 256 KB here (200 x 360 by
+// 360 x 19), taken from the heap at every call above Eigen's 128 KB stack limit. Raised for
+// this file, the buffer goes on the stack: same blocking, same sums, no allocation per frame.
+// No other file of this plugin multiplies float matrices, so no other copy of the product
+// code with the default limit can stand in for this one.
+#define EIGEN_STACK_ALLOCATION_LIMIT (1 << 20)
+
 #include <kestrel/plugin.hpp>
 #include <kestrel/vision/glvq_model.hpp>
 #include <kestrel/vision/types.hpp>
 
 namespace {
+
+// A context's matrices, kept between calls: the features, centred, and their projection.
+// They only grow: a frame with fewer windows (grid_check's early exit) uses their first
+// columns instead of reallocating them.
+struct Work {
+  Eigen::MatrixXf x, centred, z;
+};
 
 // AR.Drone paper, Section 2 (Figure 4): features reduced by the PCA eigenvectors stored at
 // training (the paper's eig_vec.csv; here the model file glvq_train writes).
@@ -20,6 +34,7 @@ class Pca final : public kestrel::Node {
         .existing_file()
         .required();
     s.param<int>("components", 0, "components kept; 0: all the model holds").range(0, 100000);
+    s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     path_ = p.get<std::filesystem::path>("model");
@@ -39,7 +54,15 @@ class Pca final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::vision::FeatureSet>("features");
     const long d = model_.feature_dim(), n = long(in->items.size());
-    Eigen::MatrixXf x(d, n);
+    Work& w = ctx.scratch<Work>();
+    if (w.x.rows() != d || w.x.cols() < n) {
+      w.x.resize(d, n);
+      w.centred.resize(d, n);
+      w.z.resize(k_, n);
+    }
+    auto x = w.x.leftCols(n);
+    auto centred = w.centred.leftCols(n);
+    auto z = w.z.leftCols(n);
     for (long i = 0; i < n; ++i) {
       const auto& v = in->items[std::size_t(i)].values;
       if (v.size() != d) {
@@ -50,13 +73,17 @@ class Pca final : public kestrel::Node {
       }
       x.col(i) = v;
     }
-    Eigen::MatrixXf z = model_.project(x, k_);
-    kestrel::vision::FeatureSet out;  // rois, labels and shapes stay; values are projected
-    out.frame_size = in->frame_size;
-    out.shapes = in->shapes;
-    out.items.resize(in->items.size());
+    // GlvqModel::project's U_k (x - mean), evaluated into this context's matrices.
+    centred = x.colwise() - model_.mean;
+    z.noalias() = model_.basis.topRows(k_) * centred;
+    // Rois, labels and shapes stay; values are projected. Pooled: the vectors keep their
+    // capacity and each item its k values.
+    auto out = ctx.reuse<kestrel::vision::FeatureSet>("features");
+    out->frame_size = in->frame_size;
+    out->shapes = in->shapes;
+    out->items.resize(in->items.size());
     for (long i = 0; i < n; ++i) {
-      auto& item = out.items[std::size_t(i)];
+      auto& item = out->items[std::size_t(i)];
       item.values = z.col(i);
       item.roi = in->items[std::size_t(i)].roi;
       item.label = in->items[std::size_t(i)].label;

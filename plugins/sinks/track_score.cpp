@@ -1,4 +1,5 @@
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <kestrel/plugin.hpp>
 #include <vector>
@@ -63,11 +64,20 @@ class TrackScore final : public kestrel::Node {
   }
   void stop() override {
     if (!frames_) return;
-    kestrel::log(kestrel::LogLevel::kInfo, "track_score '" + id_ + "': " + summary_.dump());
+    nlohmann::json summary;
+    for (const Metric& m : metrics()) summary[m.name] = m.value;
+    kestrel::log(kestrel::LogLevel::kInfo,
+                 "track_score '" + context().node_id() + "': " + summary.dump());
   }
 
  private:
-  void publish(kestrel::Context& ctx) {
+  struct Metric {
+    const char* name;
+    nlohmann::json value;
+  };
+  // The metrics so far, in name order. Numbers only, so building them allocates nothing and
+  // publishing them every frame costs no allocation either.
+  std::array<Metric, 7> metrics() const {
     // p95 from a histogram of 0.25 px bins (the upper edge of the bin holding it), so a long
     // run costs no more per frame than a short one.
     double mean = errors_ ? error_sum_ / double(errors_) : 0, p95 = 0;
@@ -79,15 +89,16 @@ class TrackScore final : public kestrel::Node {
         break;
       }
     }
-    summary_ = {{"frames", frames_},
-                {"in_view_fraction", double(in_view_) / double(frames_)},
-                {"center_error_mean_px", mean},
-                {"center_error_p95_px", p95},
-                {"precision", detections_ ? double(correct_) / double(detections_) : 0.0},
-                {"recall", in_view_ ? double(correct_) / double(in_view_) : 0.0},
-                {"target_error_mean_px", correct_ ? target_error_sum_ / double(correct_) : 0.0}};
-    for (auto it = summary_.begin(); it != summary_.end(); ++it) ctx.metric(it.key(), it.value());
-    id_ = ctx.node_id();
+    return {{{"center_error_mean_px", mean},
+             {"center_error_p95_px", p95},
+             {"frames", frames_},
+             {"in_view_fraction", double(in_view_) / double(frames_)},
+             {"precision", detections_ ? double(correct_) / double(detections_) : 0.0},
+             {"recall", in_view_ ? double(correct_) / double(in_view_) : 0.0},
+             {"target_error_mean_px", correct_ ? target_error_sum_ / double(correct_) : 0.0}}};
+  }
+  void publish(kestrel::Context& ctx) {
+    for (Metric& m : metrics()) ctx.metric(m.name, std::move(m.value));
   }
 
   static constexpr double kBin = 0.25;
@@ -98,8 +109,6 @@ class TrackScore final : public kestrel::Node {
   std::int64_t errors_ = 0;
   double error_sum_ = 0;
   std::vector<std::int64_t> histogram_ = std::vector<std::int64_t>(16384);
-  nlohmann::json summary_;
-  std::string id_;
 };
 
 }  // namespace

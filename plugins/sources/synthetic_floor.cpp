@@ -124,12 +124,9 @@ class SyntheticFloor final : public kestrel::Node {
     const double t = n * dt_;
     if (n > 0) step(ctx, t);
     double gain = 1.0 + drift_ * std::sin(2 * kPi * t / drift_period_);
-    cv::Mat frame = world_->render(camera_, size_, &cap_, gain, noise_, noise);
-    emit_frame(ctx, frame);
-    kestrel::Detections truth;
-    truth.frame_size = size_;
-    truth.items.push_back({0, "cap", 1.0f, world_->cap_box(camera_, size_, cap_)});
-    ctx.emit("truth", std::move(truth));
+    emit_frame(ctx, camera_, size_, &cap_, gain, noise);
+    cv::Rect2f box = world_->cap_box(camera_, size_, cap_);
+    emit_truth(ctx, size_, &box);
   }
 
  private:
@@ -174,13 +171,28 @@ class SyntheticFloor final : public kestrel::Node {
     camera_ += camera_velocity_ * dt_;
   }
 
-  void emit_frame(kestrel::Context& ctx, cv::Mat& frame) {
+  // Renders into the port's pooled image, so a steady stream of frames reuses their blocks.
+  void emit_frame(kestrel::Context& ctx, cv::Point2d centre, cv::Size size, const CapPose* cap,
+                  double gain, cv::RNG& noise) {
+    auto image = ctx.reuse<kestrel::Image>("image");
     if (mono_) {
-      cv::cvtColor(frame, frame, cv::COLOR_BGR2GRAY);
-      ctx.emit("image", kestrel::Image{frame, "mono8"});
+      world_->render(centre, size, cap, gain, noise_, noise, bgr_, work_);
+      cv::cvtColor(bgr_, image->mat, cv::COLOR_BGR2GRAY);
+      image->encoding = "mono8";
     } else {
-      ctx.emit("image", kestrel::Image{frame, "bgr8"});
+      world_->render(centre, size, cap, gain, noise_, noise, image->mat, work_);
+      image->encoding = "bgr8";
     }
+    ctx.emit("image", std::move(image));
+  }
+
+  // The cap's true box, or no item (a patch without the cap).
+  void emit_truth(kestrel::Context& ctx, cv::Size size, const cv::Rect2f* box) {
+    auto truth = ctx.reuse<kestrel::Detections>("truth");
+    truth->frame_size = size;
+    truth->items.clear();
+    if (box) truth->items.push_back({0, "cap", 1.0f, *box});
+    ctx.emit("truth", std::move(truth));
   }
 
   void emit_patch(kestrel::Context& ctx, cv::RNG& noise) {
@@ -201,12 +213,9 @@ class SyntheticFloor final : public kestrel::Node {
           d.position + cv::Point2d(r.uniform(-jitter_m, jitter_m), r.uniform(-jitter_m, jitter_m));
     }
     double gain = 1.0 + drift_ * r.uniform(-1, 1);
-    cv::Mat patch = world_->render(centre, size, cap ? &pose : nullptr, gain, noise_, noise);
-    emit_frame(ctx, patch);
-    kestrel::Detections truth;
-    truth.frame_size = size;
-    if (cap) truth.items.push_back({0, "cap", 1.0f, world_->cap_box(centre, size, pose)});
-    ctx.emit("truth", std::move(truth));
+    emit_frame(ctx, centre, size, cap ? &pose : nullptr, gain, noise);
+    cv::Rect2f box = cap ? world_->cap_box(centre, size, pose) : cv::Rect2f();
+    emit_truth(ctx, size, cap ? &box : nullptr);
     ctx.emit("label", kestrel::vision::Label{cap ? 0 : 1, cap ? "cap" : "other"});
   }
 
@@ -222,6 +231,8 @@ class SyntheticFloor final : public kestrel::Node {
   kestrel::vision::SceneSettings scene_;
 
   std::unique_ptr<kestrel::vision::FloorScene> world_;
+  kestrel::vision::RenderWork work_;  // a source's calls never overlap: members will do
+  cv::Mat bgr_;                       // mono8: the frame before conversion
   std::unique_ptr<kestrel::vision::SplitMix64> rng_;
   CapPose cap_;
   cv::Point2d camera_, camera_velocity_, walk_velocity_;

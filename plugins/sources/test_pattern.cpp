@@ -41,19 +41,27 @@ class TestPattern final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto n = static_cast<std::int64_t>(ctx.header().seq);
     if (count_ > 0 && n >= count_) return ctx.end_of_stream();
-    cv::Mat frame;
+    // Into the port's pooled image (and this node's buffers): a steady stream allocates
+    // nothing.
+    auto out = ctx.reuse<kestrel::Image>("image");
+    const bool bgr = encoding_ == "bgr8";
+    cv::Mat& frame = bgr ? gray_ : out->mat;
     if (checker_) {
-      frame = (n % 2) ? cv::Mat(255 - base_) : base_.clone();
+      if (n % 2) {
+        cv::subtract(cv::Scalar(255), base_, frame);
+      } else {
+        base_.copyTo(frame);
+      }
     } else {
       // uint8 wraps modulo 256 only through a wider type: shift in 16 bits, then mask.
-      cv::Mat wide;
-      base_.convertTo(wide, CV_16U);
-      wide += cv::Scalar(double((speed_ * n) % 256));
-      cv::Mat low = wide & cv::Scalar(255);
-      low.convertTo(frame, CV_8U);
+      base_.convertTo(wide_, CV_16U);
+      cv::add(wide_, cv::Scalar(double((speed_ * n) % 256)), wide_);
+      cv::bitwise_and(wide_, cv::Scalar(255), wide_);
+      wide_.convertTo(frame, CV_8U);
     }
-    if (encoding_ == "bgr8") cv::cvtColor(frame, frame, cv::COLOR_GRAY2BGR);
-    ctx.emit("image", kestrel::Image{frame, encoding_});
+    if (bgr) cv::cvtColor(gray_, out->mat, cv::COLOR_GRAY2BGR);
+    out->encoding = encoding_;
+    ctx.emit("image", std::move(out));
   }
 
  private:
@@ -63,6 +71,7 @@ class TestPattern final : public kestrel::Node {
   std::string encoding_;
   int speed_ = 1;
   cv::Mat base_;
+  cv::Mat wide_, gray_;  // work buffers: a source's calls never overlap
 };
 
 }  // namespace

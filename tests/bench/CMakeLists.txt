@@ -1,5 +1,5 @@
 # Benchmarks: built with the tests, run by tests/bench/*.sh (never as ctest: timings are
-# not tests).
+# not tests). cores.sh runs the kestrel runner alone.
 add_executable(chain_bench chain_bench.cpp)
 target_link_libraries(chain_bench PRIVATE kestrel_core)
 add_dependencies(chain_bench kestrel_testnodes)
@@ -8,7 +8,8 @@ find_package(benchmark REQUIRED)
 add_executable(micro_bench micro_bench.cpp)
 target_link_libraries(micro_bench PRIVATE kestrel_core benchmark::benchmark benchmark::benchmark_main)
 
-# The cap detector against a hand-written loop over the same functions (issue: within 10%).
+# The cap detector against a hand-written loop over the same functions (issue #11: within 3%),
+# and under the pool against a hand-written two-thread loop.
 set(KESTREL_BENCH_PLUGIN_DIR ${CMAKE_CURRENT_BINARY_DIR}/plugins)
 kestrel_add_plugin(kestrel_bench_nodes NO_INSTALL SOURCES bench_replay.cpp
   OUTPUT_DIRECTORY ${KESTREL_BENCH_PLUGIN_DIR})

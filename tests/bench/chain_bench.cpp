@@ -1,9 +1,9 @@
 // Pass-through chain under a Kestrel executor: source -> K x test_pass -> sink, carrying one
 // shared 640x480x3 frame. Prints one line of figures for tests/bench/passthrough.sh.
 //
-//   chain_bench --executor sequential|pipelined --k K --frames N [--latency]
-//               [--spin-us US] [--anticipate-us US] [--queue CAPACITY] [--no-accounting]
-//               [--image]
+//   chain_bench --executor sequential|pipelined|pool --k K --frames N [--latency]
+//               [--spin-us US] [--anticipate-us US] [--threads N] [--queue CAPACITY]
+//               [--no-accounting] [--image]
 //
 // Throughput: unpaced, ns per hop = run wall time / (N * (K + 1)), K + 1 edges a frame.
 // Latency (--latency): source paced at 1 kHz, one frame in flight; capture-to-last-stage
@@ -21,7 +21,7 @@ int main(int argc, char** argv) {
   int k = 1;
   long frames = 100000;
   bool latency = false;
-  std::string spin, queue = "16", anticipate;  // unset: the executor's defaults
+  std::string spin, queue = "16", anticipate, threads;  // unset: the executor's defaults
   bool accounting = true, image = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
@@ -37,6 +37,8 @@ int main(int argc, char** argv) {
       spin = argv[++i];
     else if (a == "--anticipate-us" && i + 1 < argc)
       anticipate = argv[++i];
+    else if (a == "--threads" && i + 1 < argc)
+      threads = argv[++i];
     else if (a == "--queue" && i + 1 < argc)
       queue = argv[++i];
     else if (a == "--no-accounting")
@@ -49,7 +51,8 @@ int main(int argc, char** argv) {
     }
   }
   std::string tuning = (spin.empty() ? "" : R"(, "spin_us": )" + spin) +
-                       (anticipate.empty() ? "" : R"(, "anticipate_us": )" + anticipate);
+                       (anticipate.empty() ? "" : R"(, "anticipate_us": )" + anticipate) +
+                       (threads.empty() ? "" : R"(, "threads": )" + threads);
   std::string g = R"({"name": "chain", "executor": {"kind": ")" + executor + "\"" + tuning +
                   R"(, "max_fps": )" + (latency ? "1000" : "0") + R"(}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": )" +

@@ -675,7 +675,7 @@ TEST(MemoryTags, RunningOutIsAnErrorAtLoadNamingHowMany) {
   EXPECT_NO_THROW(alive.push_back(kestrel::Pipeline::from_decl(decl, kestrel::test::registry())));
 }
 
-INSTANTIATE_TEST_SUITE_P(Both, Accounting, testing::Values("sequential", "pipelined"),
+INSTANTIATE_TEST_SUITE_P(All, Accounting, testing::Values("sequential", "pipelined", "pool"),
                          [](const auto& info) { return info.param; });
 
 }  // namespace

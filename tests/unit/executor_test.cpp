@@ -396,23 +396,27 @@ TEST_P(Executors, FullBlockQueueHoldsItsSourceBack) {
 
 // Two joins, each waiting on a branch that never emits, with their other inputs' queues full:
 // no node can ever take from them. The pipelined executor would wait forever (as it would on
-// any such graph); the sequential one ends the run with an error naming the queues.
-TEST(Sequential, EverySourceHeldBackIsAnErrorNamingTheQueues) {
-  auto p = load(R"({"executor": {"kind": "sequential"}, "nodes": [
+// any such graph); the sequential and pool ones end the run with an error naming the queues.
+TEST_P(Executors, EverySourceHeldBackIsAnErrorNamingTheQueues) {
+  if (GetParam() == "pipelined") GTEST_SKIP() << "the pipelined executor waits on such a graph";
+  auto p = load(R"({"nodes": [
     {"id": "a", "type": "test_counter", "params": {"count": 1000}},
     {"id": "b", "type": "test_counter", "params": {"count": 1000}},
     {"id": "none_a", "type": "test_gate", "inputs": {"value": "a.value"}, "params": {"every": 0}},
     {"id": "none_b", "type": "test_gate", "inputs": {"value": "b.value"}, "params": {"every": 0}},
     {"id": "j1", "type": "test_add", "inputs": {"a": {"from": "a.value", "queue": 4}, "b": "none_b.value"}},
     {"id": "j2", "type": "test_add", "inputs": {"a": "none_a.value", "b": {"from": "b.value", "queue": 4}}}]})");
-  auto r = p->run();
+  auto r = p->run(opts());
   EXPECT_FALSE(r.ok);
-  EXPECT_EQ(r.error,
-            "sequential executor: every source is held back by a full block queue that no node "
-            "can take from: 'j1.a' (4 queued), 'j2.b' (4 queued); each consumer waits for a "
-            "matching packet on another input that cannot come (a larger queue or policy latest "
-            "on that input lets the run go on)");
-  EXPECT_EQ(r.find("a")->calls, 5u);  // 1 staged and 4 queued, then held back
+  EXPECT_EQ(
+      r.error,
+      GetParam() +
+          " executor: every source is held back by a full block queue that no node "
+          "can take from: 'j1.a' (4 queued), 'j2.b' (4 queued); each consumer waits for a "
+          "matching packet on another input that cannot come (a larger queue or policy latest "
+          "on that input lets the run go on)");
+  // 1 staged and 4 queued, then held back (the pool may stage a's first packet in j1 or not)
+  EXPECT_EQ(r.find("a")->calls, 5u);
   EXPECT_EQ(r.find("b")->calls, 5u);
   EXPECT_EQ(r.find("j1")->calls, 0u);
   EXPECT_EQ(r.find("j1")->inputs[0].dropped, 5u);  // all of a's, counted
@@ -518,7 +522,7 @@ TEST(Pipeline, TapOnUnknownPortSuggests) {
   EXPECT_THROW(p->run(), kestrel::Error);  // a pipeline runs once
 }
 
-INSTANTIATE_TEST_SUITE_P(Both, Executors, testing::Values("sequential", "pipelined"),
+INSTANTIATE_TEST_SUITE_P(All, Executors, testing::Values("sequential", "pipelined", "pool"),
                          [](const auto& info) { return info.param; });
 
 }  // namespace

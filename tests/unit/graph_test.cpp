@@ -122,7 +122,8 @@ TEST(GraphLoad, ShapeErrors) {
               HasSubstr("/nodes/0/parms: unknown node key 'parms' (did you mean 'params'?)"));
   EXPECT_THAT(
       graph_error(R"({"executor": {"kind": "parallel"}, "nodes": []})"),
-      HasSubstr("/executor/kind: expected \"sequential\" or \"pipelined\", got \"parallel\""));
+      HasSubstr(
+          "/executor/kind: expected \"sequential\", \"pipelined\" or \"pool\", got \"parallel\""));
   EXPECT_THAT(graph_error(R"({"executor": {"anticipate_us": -5}, "nodes": []})"),
               HasSubstr("/executor/anticipate_us: expected a number >= 0, got -5"));
   EXPECT_THAT(graph_error(R"({"executor": {"anticipate": 5}, "nodes": []})"),
@@ -410,10 +411,11 @@ TEST(GraphSet, NodeKeysAndExecutorKeys) {
 
   EXPECT_EQ(graph_error(kChain, {"executor.maxfps=1"}),
             "--set 'executor.maxfps=1': no executor key 'maxfps' (did you mean 'max_fps'?); "
-            "executor keys: kind, max_fps, on_error, spin_us, anticipate_us");
-  EXPECT_EQ(graph_error(kChain, {"executor.kind=parallel"}),
-            "--set 'executor.kind=parallel': expected \"sequential\" or \"pipelined\", got "
-            "\"parallel\"");
+            "executor keys: kind, max_fps, on_error, spin_us, anticipate_us, threads");
+  EXPECT_EQ(
+      graph_error(kChain, {"executor.kind=parallel"}),
+      "--set 'executor.kind=parallel': expected \"sequential\", \"pipelined\" or \"pool\", got "
+      "\"parallel\"");
   EXPECT_EQ(graph_error(kChain, {"src.max_fps=-1"}),
             "--set 'src.max_fps=-1': expected a number > 0, got -1");
   EXPECT_EQ(graph_error(kChain, {"src.on_error=ignore"}),

@@ -14,22 +14,35 @@
 #include <vector>
 
 #include "kestrel/api.hpp"
+#include "kestrel/buffer_pool.hpp"
 #include "kestrel/packet.hpp"
 
 namespace kestrel {
 
 namespace detail {
 struct ContextAccess;
-}
+struct NodeShared;
+template <class T>
+inline constexpr char kScratchKey = 0;  // its address names T among a context's scratch
+template <class T>
+struct IsSharedPtr : std::false_type {};
+template <class T>
+struct IsSharedPtr<std::shared_ptr<T>> : std::true_type {};
+}  // namespace detail
 
 /// The inputs of the current input set, the outputs a node emits, and the header of the
-/// current packet. Made by the executor, one per node, reused for every call.
+/// current packet. Made by the executor, one per node, reused for every call; a node that
+/// declares Spec::reentrant() may get one per overlapping call (sibling contexts, which share
+/// the node's output pools and metrics).
 ///
 /// Ports are named as in the node's Spec; a name that is not declared, or a payload type
 /// other than the port's, throws Error naming the node and the port.
 class KESTREL_API Context {
  public:
   Context(std::string node_id, const class Spec& spec);
+  ~Context();
+  Context(const Context&) = delete;
+  Context& operator=(const Context&) = delete;
 
   /// The payload on input `port` in this set, or null when the port is unwired or (for a
   /// `sync: latest` or back-edge input) nothing has arrived yet.
@@ -53,11 +66,59 @@ class KESTREL_API Context {
   void emit(std::string_view port, std::shared_ptr<const T> value) {
     emit_payload(output_index(port, type_name<T>()), std::move(value));
   }
-  /// Emits a new payload on output `port`; it is moved into a shared packet.
-  template <class T, class = std::enable_if_t<!std::is_pointer_v<std::decay_t<T>>>>
+  /// Emits an object from reuse() (or any other shared_ptr) once filled: the packet shares
+  /// it, so the node must not change it after this call.
+  template <class T, class = std::enable_if_t<!std::is_const_v<T>>>
+  void emit(std::string_view port, std::shared_ptr<T> value) {
+    emit(port, std::shared_ptr<const T>(std::move(value)));
+  }
+  /// Emits a new payload on output `port`: it is moved (or copied) into an object of the
+  /// port's pool, so in steady state the packet allocates nothing of its own.
+  template <class T, class = std::enable_if_t<!std::is_pointer_v<std::decay_t<T>> &&
+                                              !detail::IsSharedPtr<std::decay_t<T>>::value>>
   void emit(std::string_view port, T&& value) {
     using V = std::decay_t<T>;
-    emit(port, std::shared_ptr<const V>(std::make_shared<V>(std::forward<T>(value))));
+    if constexpr (std::is_default_constructible_v<V> && std::is_assignable_v<V&, T&&>) {
+      const std::size_t i = output_index(port, type_name<V>());
+      std::shared_ptr<V> p = pool(i).template take<V>();
+      *p = std::forward<T>(value);
+      emit_payload(i, std::move(p));
+    } else {
+      emit(port, std::shared_ptr<const V>(std::make_shared<V>(std::forward<T>(value))));
+    }
+  }
+  /// An object for output `port` from the port's pool, to fill and then emit with
+  /// `emit(port, std::move(ptr))`. It is the object of a packet that every reader has dropped,
+  /// with its buffers: a cv::Mat keeps its block when create() asks the same size and type,
+  /// a std::vector or Eigen vector its capacity, so a node that emits the same shape every
+  /// call allocates nothing in steady state. Its content is stale (the previous user's):
+  /// overwrite all of it. Buffers that anything else may still share are dropped first (see
+  /// Recycle). The port's type is checked as emit checks it.
+  /// @code
+  /// auto out = ctx.reuse<kestrel::Image>("mask");
+  /// cv::inRange(in->mat, lo_, hi_, out->mat);  // create()s the same size: no allocation
+  /// out->encoding = "mono8";
+  /// ctx.emit("mask", std::move(out));
+  /// @endcode
+  template <class T>
+  std::shared_ptr<T> reuse(std::string_view port) {
+    return pool(output_index(port, type_name<T>())).template take<T>();
+  }
+  /// Working storage kept between calls: the i-th T of this context, default-constructed on
+  /// first use and kept until the context goes. Each overlapping call of a reentrant node has
+  /// its own context, so a reentrant node keeps its work buffers here instead of in members.
+  /// @code
+  /// cv::Mat& gray = ctx.scratch<cv::Mat>();  // the same Mat at every call of this context
+  /// @endcode
+  template <class T>
+  T& scratch(std::size_t i = 0) {
+    const void* key = &detail::kScratchKey<T>;
+    for (const ScratchSlot& s : scratch_) {
+      if (s.key == key && s.index == i) return *static_cast<T*>(s.object);
+    }
+    auto made = std::make_unique<T>();
+    add_scratch(key, i, made.get(), [](void* p) { delete static_cast<T*>(p); });
+    return *made.release();
   }
   /// Passes the packet on input `in` to output `out` unchanged (no copy, header kept).
   void forward(std::string_view in, std::string_view out) {
@@ -102,6 +163,14 @@ class KESTREL_API Context {
     bool connected = false;
     mutable const char* type_seen = nullptr;
   };
+  struct ScratchSlot {
+    const void* key;
+    std::size_t index;
+    void* object;
+    void (*destroy)(void*);
+  };
+  struct SiblingOf {};
+  Context(const Context& primary, SiblingOf);
 
   // Port names are short and usually string literals, types are interned, and this runs on
   // every call of every node: compare eight, then four bytes at a time, not byte by byte nor
@@ -163,6 +232,8 @@ class KESTREL_API Context {
     emitted_.emplace_back(static_cast<std::uint32_t>(port),
                           Packet{header_, std::move(payload), outputs_[port].type});
   }
+  detail::PortPool& pool(std::size_t port) { return *pools_[port]; }
+  void add_scratch(const void* key, std::size_t index, void* object, void (*destroy)(void*));
   [[noreturn]] void fail_empty(std::string_view port) const;
   [[noreturn]] void fail_port(const char* what, std::string_view port, std::string_view type) const;
 
@@ -172,8 +243,10 @@ class KESTREL_API Context {
   std::vector<InputSlot> inputs_;
   std::vector<OutputSlot> outputs_;
   std::vector<std::pair<std::uint32_t, Packet>> emitted_;
-  mutable std::mutex metrics_mu_;
-  std::map<std::string, nlohmann::json, std::less<>> metrics_;
+  // Beside outputs_, not in OutputSlot: a 64-byte slot keeps find_output's index a shift.
+  std::vector<detail::PortPool*> pools_;
+  std::shared_ptr<detail::NodeShared> shared_;  // pools and metrics, one per node
+  std::vector<ScratchSlot> scratch_;
   bool run_failed_ = false;
 };
 

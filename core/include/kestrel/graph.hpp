@@ -53,13 +53,16 @@ struct NodeDecl {
 };
 
 struct ExecutorDecl {
-  std::string kind = "sequential";  ///< "sequential" or "pipelined"
+  std::string kind = "sequential";  ///< "sequential", "pipelined" or "pool"
   double max_fps = 0;               ///< 0: unpaced
   OnError on_error = OnError::kStop;
-  double spin_us = 20;  ///< pipelined: how long an idle worker spins before it sleeps
+  /// pipelined and pool: how long an idle worker spins before it sleeps
+  double spin_us = 20;
   /// pipelined: how long before a paced packet is due its worker wakes to meet it spinning
   /// (0: off); only where the paced workers are no more than the cores.
   double anticipate_us = 50;
+  /// pool: how many workers; 0: the cores this process may use (sched_getaffinity).
+  unsigned threads = 0;
 };
 
 /// How deep objects and arrays may nest in a graph file (and a `--set` value): deeper is an

@@ -27,8 +27,10 @@ struct NodeAccess;
 ///
 /// Threading rule: the executor never calls one node's methods concurrently, but successive
 /// calls may come from different threads (pipelined executor: always the node's own worker;
-/// sequential: the one thread). A node owns no threads and does no timing or pacing of its
-/// own: the executor schedules, paces and measures.
+/// sequential: the one thread; pool: any worker). The one exception is a node whose Spec
+/// declares reentrant(): the pool may run two of its process calls at once, each on its own
+/// Context (keep work buffers in Context::scratch, not in members). A node owns no threads
+/// and does no timing or pacing of its own: the executor schedules, paces and measures.
 ///
 /// A node is a source in a graph when none of its inputs is wired (back edges aside): the
 /// executor then calls process once per tick, and the node ends the stream with

@@ -120,6 +120,14 @@ struct KESTREL_API PortSpec {
 class KESTREL_API Spec {
  public:
   Spec& doc(std::string text);
+  /// process() changes no state of the node (members, files, devices), so the pool executor
+  /// may run two calls of it at once, each with its own Context: a reentrant node keeps its
+  /// work buffers in Context::scratch, not in members. Off by default: the calls of a node
+  /// that does not declare it never overlap.
+  Spec& reentrant(bool on = true) {
+    reentrant_ = on;
+    return *this;
+  }
 
   template <class T>
   PortSpec& input(std::string name) {
@@ -149,6 +157,8 @@ class KESTREL_API Spec {
   }
 
   const std::string& doc_text() const { return doc_; }
+  /// Whether the node declared reentrant().
+  bool is_reentrant() const { return reentrant_; }
   const std::vector<PortSpec>& inputs() const { return inputs_; }
   const std::vector<PortSpec>& outputs() const { return outputs_; }
   const std::vector<ParamSpec>& params() const { return params_; }
@@ -169,6 +179,7 @@ class KESTREL_API Spec {
   std::string doc_;
   std::vector<PortSpec> inputs_, outputs_;
   std::vector<ParamSpec> params_;
+  bool reentrant_ = false;
 };
 
 }  // namespace kestrel

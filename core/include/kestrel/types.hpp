@@ -7,9 +7,21 @@
 #include <string>
 #include <vector>
 
+#include "kestrel/buffer_pool.hpp"
 #include "kestrel/packet.hpp"
 
 namespace kestrel {
+
+/// For Recycle<T>::prepare of a type holding a Mat: drops `m`'s block when anything else may
+/// still share it (a shallow copy or an ROI a reader kept after dropping the packet; a Mat
+/// over memory it does not own), so that the next create() allocates a fresh one instead of
+/// writing into it. A block the Mat alone holds is kept for create() to reuse.
+inline void release_if_shared(cv::Mat& m) {
+  if (!m.data) return;
+  // Acquire: pairs with the release of the reader's decrement, so that its last read of the
+  // pixels happens before the next writer's.
+  if (!m.u || __atomic_load_n(&m.u->refcount, __ATOMIC_ACQUIRE) > 1) m.release();
+}
 
 /// A frame. `encoding` names the layout: "bgr8", "rgb8", "mono8", "mono16", "f32".
 struct Image {
@@ -67,6 +79,20 @@ struct Pose {
 };
 
 }  // namespace kestrel
+
+// A pooled payload's Mats are dropped when shared (see Recycle): the others keep their blocks.
+template <>
+struct kestrel::Recycle<kestrel::Image> {
+  static void prepare(kestrel::Image& v) { kestrel::release_if_shared(v.mat); }
+};
+template <>
+struct kestrel::Recycle<kestrel::Depth> {
+  static void prepare(kestrel::Depth& v) { kestrel::release_if_shared(v.metres); }
+};
+template <>
+struct kestrel::Recycle<kestrel::Detections> {
+  static void prepare(kestrel::Detections& v) { kestrel::release_if_shared(v.heat_map); }
+};
 
 KESTREL_TYPE(kestrel::Image, "image");
 KESTREL_TYPE(kestrel::Depth, "depth");

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstdlib>
 #include <numbers>
 #include <opencv2/imgproc.hpp>
 
@@ -14,23 +16,27 @@ constexpr double kPi = std::numbers::pi;
 constexpr int kShift = 4;  // sub-pixel bits for fillPoly
 constexpr double kSub = 1 << kShift;
 
-std::vector<cv::Point> to_fixed(const std::vector<cv::Point2d>& pts) {
-  std::vector<cv::Point> out;
-  out.reserve(pts.size());
-  for (auto& p : pts) out.emplace_back(int(std::lround(p.x * kSub)), int(std::lround(p.y * kSub)));
-  return out;
+// Calls f with the n + 1 points of an elliptic arc, from angle `from` to `to`.
+template <class F>
+void for_each_ellipse_point(cv::Point2d c, double a, double b, double rot, double from, double to,
+                            int n, F&& f) {
+  for (int i = 0; i <= n; ++i) {
+    double t = from + (to - from) * i / n;
+    double x = a * std::cos(t), y = b * std::sin(t);
+    f(cv::Point2d(c.x + x * std::cos(rot) - y * std::sin(rot),
+                  c.y - (x * std::sin(rot) + y * std::cos(rot))));  // screen y is down
+  }
 }
 
 std::vector<cv::Point2d> ellipse_points(cv::Point2d c, double a, double b, double rot, double from,
                                         double to, int n) {
   std::vector<cv::Point2d> pts;
-  for (int i = 0; i <= n; ++i) {
-    double t = from + (to - from) * i / n;
-    double x = a * std::cos(t), y = b * std::sin(t);
-    pts.emplace_back(c.x + x * std::cos(rot) - y * std::sin(rot),
-                     c.y - (x * std::sin(rot) + y * std::cos(rot)));  // screen y is down
-  }
+  for_each_ellipse_point(c, a, b, rot, from, to, n, [&](cv::Point2d p) { pts.push_back(p); });
   return pts;
+}
+
+cv::Point to_fixed(cv::Point2d p) {
+  return {int(std::lround(p.x * kSub)), int(std::lround(p.y * kSub))};
 }
 
 // The corners of a w x h rectangle centred on the origin.
@@ -50,6 +56,38 @@ std::vector<cv::Point2d> placed(cv::Point2d c, double rot, const std::vector<cv:
                      c.y + p.x * std::sin(rot) + p.y * std::cos(rot));
   }
   return out;
+}
+
+// cv::circle(img, centre, radius, colour, FILLED, LINE_AA, kShift), pixel for pixel, with the
+// outline in `work` instead of the two lists cv::circle grows at every call: the steps of
+// OpenCV's EllipseEx (the outline at 16 fractional bits, then a convex fill).
+void fill_circle(cv::Mat& img, cv::Point centre, int radius, const cv::Scalar& colour,
+                 RenderWork& work) {
+  constexpr int kXyShift = 16;
+  constexpr std::int64_t kXyOne = std::int64_t(1) << kXyShift;
+  const std::int64_t cx = std::int64_t(centre.x) << (kXyShift - kShift);
+  const std::int64_t cy = std::int64_t(centre.y) << (kXyShift - kShift);
+  const std::int64_t r = std::abs(std::int64_t(radius) << (kXyShift - kShift));
+  int delta = int((r + (kXyOne >> 1)) >> kXyShift);
+  delta = delta < 3 ? 90 : delta < 10 ? 30 : delta < 15 ? 18 : 5;
+  cv::ellipse2Poly(cv::Point2d(double(cx), double(cy)), cv::Size2d(double(r), double(r)), 0, 0, 360,
+                   delta, work.outline);
+  work.polygon.clear();
+  std::int64_t px = -1, py = -1;  // OpenCV's 0xFFFFFFFFFFFFFFFF
+  for (const cv::Point2d& q : work.outline) {
+    std::int64_t x = std::int64_t(cvRound(q.x / double(kXyOne))) << kXyShift;
+    std::int64_t y = std::int64_t(cvRound(q.y / double(kXyOne))) << kXyShift;
+    x += cvRound(q.x - double(x));
+    y += cvRound(q.y - double(y));
+    if (x != px || y != py) {
+      work.polygon.emplace_back(int(x), int(y));
+      px = x;
+      py = y;
+    }
+  }
+  if (work.polygon.size() == 1) work.polygon.assign(2, cv::Point(int(cx), int(cy)));
+  cv::fillConvexPoly(img, work.polygon.data(), int(work.polygon.size()), colour, cv::LINE_AA,
+                     kXyShift);
 }
 
 }  // namespace
@@ -153,18 +191,23 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
     }
     if (!clear || radius > reach) continue;
     for (auto& p : poly) p = to_px(p);
-    std::vector<std::vector<cv::Point>> polys{to_fixed(poly)};
+    std::vector<std::vector<cv::Point>> polys(1);
+    for (auto& p : poly) polys[0].push_back(to_fixed(p));
     cv::fillPoly(texture_, polys, color, cv::LINE_AA, kShift);
     distractors_.push_back({c, radius});
   }
 }
 
-std::vector<std::vector<cv::Point2d>> FloorScene::cap_shapes(const CapPose& cap) const {
+template <class F>
+void FloorScene::cap_shape(const CapPose& cap, int shape, F&& f) const {
   // Seen from above: the round crown and, in front of it, the visor, a half ellipse reaching
   // 0.7 crown radii beyond the crown, 1.6 radii wide.
   const double r = s_.cap_diameter_m / 2;
-  return {ellipse_points(cap.position, r, r, 0, 0, 2 * kPi, 48),
-          ellipse_points(cap.position, r * 1.7, r * 0.8, cap.heading, -kPi / 2, kPi / 2, 24)};
+  if (shape == 0) {
+    for_each_ellipse_point(cap.position, r, r, 0, 0, 2 * kPi, 48, f);
+  } else {
+    for_each_ellipse_point(cap.position, r * 1.7, r * 0.8, cap.heading, -kPi / 2, kPi / 2, 24, f);
+  }
 }
 
 cv::Point2d FloorScene::to_view(cv::Point2d p, cv::Point2d centre_m, cv::Size size) const {
@@ -174,47 +217,61 @@ cv::Point2d FloorScene::to_view(cv::Point2d p, cv::Point2d centre_m, cv::Size si
 
 cv::Rect2f FloorScene::cap_box(cv::Point2d centre_m, cv::Size size, const CapPose& cap) const {
   double x0 = 1e300, y0 = 1e300, x1 = -1e300, y1 = -1e300;
-  for (auto& shape : cap_shapes(cap)) {
-    for (auto& p : shape) {
+  for (int shape = 0; shape < 2; ++shape) {
+    cap_shape(cap, shape, [&](cv::Point2d p) {
       auto v = to_view(p, centre_m, size);
       x0 = std::min(x0, v.x), y0 = std::min(y0, v.y);
       x1 = std::max(x1, v.x), y1 = std::max(y1, v.y);
-    }
+    });
   }
   return cv::Rect2f(float(x0), float(y0), float(x1 - x0), float(y1 - y0));
 }
 
 cv::Mat FloorScene::render(cv::Point2d centre_m, cv::Size size, const CapPose* cap, double gain,
                            double noise_sigma, cv::RNG& rng) const {
+  RenderWork work;
+  cv::Mat out;
+  render(centre_m, size, cap, gain, noise_sigma, rng, out, work);
+  return out;
+}
+
+void FloorScene::render(cv::Point2d centre_m, cv::Size size, const CapPose* cap, double gain,
+                        double noise_sigma, cv::RNG& rng, cv::Mat& out, RenderWork& work) const {
   const double ppm = s_.pixels_per_metre;
   cv::Point2f at(float((centre_m.x + s_.world_m / 2) * ppm - 0.5),
                  float((centre_m.y + s_.world_m / 2) * ppm - 0.5));
-  cv::Mat view;
+  cv::Mat& view = work.view;
   cv::getRectSubPix(texture_, size, at, view);
   if (cap) {
-    std::vector<std::vector<cv::Point>> polys;
-    for (auto& shape : cap_shapes(*cap)) {
-      for (auto& p : shape) p = to_view(p, centre_m, size);
-      polys.push_back(to_fixed(shape));
-    }
-    for (auto& poly : polys) {  // one by one: their union, not their even-odd difference
-      cv::fillPoly(view, std::vector<std::vector<cv::Point>>{poly}, cv::Scalar(40, 34, 30),
-                   cv::LINE_AA, kShift);
+    // One by one: their union, not their even-odd difference.
+    for (int shape = 0; shape < 2; ++shape) {
+      work.polygon.clear();
+      cap_shape(*cap, shape, [&](cv::Point2d p) {
+        work.polygon.push_back(to_fixed(to_view(p, centre_m, size)));
+      });
+      const cv::Point* points = work.polygon.data();
+      const int count = int(work.polygon.size());
+      cv::fillPoly(view, &points, &count, 1, cv::Scalar(40, 34, 30), cv::LINE_AA, kShift);
     }
     // A lighter button on top of the crown, too small to change the silhouette.
     auto c = to_view(cap->position, centre_m, size);
-    cv::circle(view, cv::Point(int(c.x * kSub), int(c.y * kSub)), int(0.012 * ppm * kSub),
-               cv::Scalar(70, 64, 60), cv::FILLED, cv::LINE_AA, kShift);
+    fill_circle(view, cv::Point(int(c.x * kSub), int(c.y * kSub)), int(0.012 * ppm * kSub),
+                cv::Scalar(70, 64, 60), work);
   }
-  cv::Mat out;
-  view.convertTo(out, CV_16S, gain);
+  view.convertTo(work.wide, CV_16S, gain);
   if (noise_sigma > 0) {
-    cv::Mat noise(out.size(), out.type());
-    rng.fill(noise, cv::RNG::NORMAL, 0, noise_sigma);
-    out += noise;
+    work.noise.create(size, CV_16SC3);
+    // In runs of 90 pixels: RNG::fill keeps the normal samples of up to 90 pixels of 3
+    // channels in its stack buffer and takes a heap block for more. The samples come from the
+    // generator one after another either way, so the noise is the same.
+    cv::Mat flat = work.noise.reshape(3, 1);
+    for (int x = 0; x < flat.cols; x += 90) {
+      cv::Mat run = flat.colRange(x, std::min(flat.cols, x + 90));
+      rng.fill(run, cv::RNG::NORMAL, 0, noise_sigma);
+    }
+    work.wide += work.noise;
   }
-  out.convertTo(out, CV_8U);
-  return out;
+  work.wide.convertTo(out, CV_8U);
 }
 
 }  // namespace kestrel::vision

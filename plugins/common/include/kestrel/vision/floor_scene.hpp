@@ -30,6 +30,17 @@ struct Distractor {
   double radius_m = 0;   ///< radius of its bounding circle
 };
 
+/// The buffers of FloorScene::render, kept from frame to frame by the caller: once they have
+/// the frame's size, rendering allocates nothing of its own (OpenCV's anti-aliased polygon
+/// filling still builds its edge lists on the heap at every call).
+struct RenderWork {
+  cv::Mat view;                      ///< the floor under the camera, bgr8, the cap drawn on it
+  cv::Mat wide;                      ///< view times the gain, CV_16SC3, then plus the noise
+  cv::Mat noise;                     ///< CV_16SC3
+  std::vector<cv::Point> polygon;    ///< a cap shape in fixed-point view pixels
+  std::vector<cv::Point2d> outline;  ///< the button's outline
+};
+
 /// Pixels per metre on the floor for a camera at `altitude_m` with horizontal field of view
 /// `hfov_deg` and an image `width` pixels wide.
 double floor_pixels_per_metre(double altitude_m, double hfov_deg, int width);
@@ -44,6 +55,10 @@ class FloorScene {
   /// null, brightness scaled by `gain` and Gaussian noise of `noise_sigma` gray levels.
   cv::Mat render(cv::Point2d centre_m, cv::Size size, const CapPose* cap, double gain,
                  double noise_sigma, cv::RNG& rng) const;
+  /// The same frame into `out` (made bgr8 of `size`; a Mat of that size and type that shares
+  /// its block with nothing is written in place), with `work`'s buffers.
+  void render(cv::Point2d centre_m, cv::Size size, const CapPose* cap, double gain,
+              double noise_sigma, cv::RNG& rng, cv::Mat& out, RenderWork& work) const;
 
   /// The cap's bounding box in the pixels of a view centred over `centre_m`.
   cv::Rect2f cap_box(cv::Point2d centre_m, cv::Size size, const CapPose& cap) const;
@@ -54,7 +69,10 @@ class FloorScene {
   const SceneSettings& settings() const { return s_; }
 
  private:
-  std::vector<std::vector<cv::Point2d>> cap_shapes(const CapPose& cap) const;  // world m
+  // Calls f(point) for every point, in world metres, of the cap's crown (shape 0) or visor
+  // (shape 1).
+  template <class F>
+  void cap_shape(const CapPose& cap, int shape, F&& f) const;
 
   SceneSettings s_;
   cv::Mat texture_;  // bgr8, world_m * pixels_per_metre square

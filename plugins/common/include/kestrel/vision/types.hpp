@@ -6,6 +6,7 @@
 #pragma once
 
 #include <kestrel/types.hpp>
+#include <memory>
 #include <opencv2/core.hpp>
 #include <string>
 #include <vector>
@@ -18,6 +19,11 @@ struct Patches {
   std::vector<cv::Rect> rois;   ///< where each patch lies in the frame
   cv::Size frame_size;
   std::string encoding = "mono8";
+  /// The frame the views are cut from (crop's input payload), or null. It keeps that pooled
+  /// frame from going back to its pool before this object's views are dropped: a frame whose
+  /// pixels a free Patches object still shared would lose its block there (Recycle), and a
+  /// steady stream would allocate a frame every time.
+  std::shared_ptr<const void> source;
 };
 
 /// Feature vectors of one frame's patches (or of one whole image), in patch order.
@@ -53,6 +59,16 @@ struct Classes {
 };
 
 }  // namespace kestrel::vision
+
+// A pooled Patches may still share pixels with a reader's copy of a patch or with its source
+// frame: drop the views (and the frame) before the object is filled again.
+template <>
+struct kestrel::Recycle<kestrel::vision::Patches> {
+  static void prepare(kestrel::vision::Patches& p) {
+    for (cv::Mat& m : p.images) kestrel::release_if_shared(m);
+    p.source.reset();
+  }
+};
 
 KESTREL_TYPE(kestrel::vision::Patches, "vision.patches");
 KESTREL_TYPE(kestrel::vision::FeatureSet, "vision.features");
