@@ -120,6 +120,7 @@ class Pool final : public Executor {
   std::int64_t earliest_timer() const;
   void wake_one();
   void wake_all();
+  void wake(Worker& w);
   bool halted() const { return halt_ || control_->aborting(); }
   std::string stall() const;
 
@@ -137,7 +138,9 @@ class Pool final : public Executor {
   std::vector<Worker*> sleepers_;
   std::deque<Worker> workers_;
   std::size_t done_ = 0, running_ = 0, timed_ = 0;
-  bool timekeeper_ = false;  // a worker sleeps until the earliest paced tick
+  // The worker asleep until the earliest paced tick, and that tick's time.
+  Worker* keeper_ = nullptr;
+  std::int64_t keeper_deadline_ = 0;
   bool stop_seen_ = false, halt_ = false;
 };
 
@@ -249,12 +252,23 @@ std::int64_t Pool::earliest_timer() const {
   return due;
 }
 
+// The most recent sleeper (its caches are the warmest), but not the one keeping time while
+// another can come: the keeper would hand its deadline to a sleeper that has none.
 void Pool::wake_one() {
   if (sleepers_.empty()) return;
-  Worker* w = sleepers_.back();  // the most recent: its caches are the warmest
-  sleepers_.pop_back();
+  auto it = sleepers_.end() - 1;
+  if (*it == keeper_ && sleepers_.size() > 1) --it;
+  Worker* w = *it;
+  sleepers_.erase(it);
   w->listed = false;
   w->wake();
+}
+
+void Pool::wake(Worker& w) {
+  if (!w.listed) return;
+  sleepers_.erase(std::find(sleepers_.begin(), sleepers_.end(), &w));
+  w.listed = false;
+  w.wake();
 }
 
 void Pool::wake_all() {
@@ -287,7 +301,10 @@ void Pool::work(Worker& w) {
         if (!tasks_[s].done && tasks_[s].running == 0) finish(tasks_[s]);
       }
     }
-    if (halted() || done_ == tasks_.size()) break;
+    if (halted() || done_ == tasks_.size()) {
+      wake_all();  // the others see it too, whatever woke this worker
+      break;
+    }
     if (timed_ > 0) release_timers(now_ns());
 
     Task* t = nullptr;
@@ -314,10 +331,9 @@ void Pool::work(Worker& w) {
       }
       // Sleep: until woken, or (one worker) until the earliest paced tick.
       std::int64_t deadline = 0;
-      bool keeper = false;
-      if (timed_ > 0 && !timekeeper_) {
-        deadline = earliest_timer();
-        keeper = timekeeper_ = true;
+      if (timed_ > 0 && !keeper_) {
+        deadline = keeper_deadline_ = earliest_timer();
+        keeper_ = &w;
       }
       w.listed = true;
       sleepers_.push_back(&w);
@@ -325,12 +341,14 @@ void Pool::work(Worker& w) {
       w.bell.wait_until([&] { return w.wanted.load(std::memory_order_seq_cst); },
                         deadline > 0 ? 0 : spin_ns_, deadline);
       lock.lock();
-      if (keeper) timekeeper_ = false;
+      if (keeper_ == &w) keeper_ = nullptr;
       if (w.listed) {
         sleepers_.erase(std::find(sleepers_.begin(), sleepers_.end(), &w));
         w.listed = false;
       }
-      w.wanted.store(false, std::memory_order_relaxed);
+      // An exchange, not a store: a stop hook's message that came since is either read here
+      // (and with it the stop) or left for the next wait to see.
+      w.wanted.exchange(false, std::memory_order_acq_rel);
       continue;
     }
     t->queued = false;
@@ -349,6 +367,8 @@ void Pool::work(Worker& w) {
         if (clock.next_due_ns > now) {
           t->timed = true;
           ++timed_;
+          // A keeper asleep until a later tick wakes to sleep until this one.
+          if (keeper_ && clock.next_due_ns < keeper_deadline_) wake(*keeper_);
           continue;
         }
         clock.take_due(now);
@@ -377,7 +397,9 @@ void Pool::work(Worker& w) {
     ++t->running;
     ++running_;
     evaluate(*t);  // a reentrant node may take its next set on another worker
-    if (!heap_.empty() || !ready_sources_.empty()) wake_one();
+    // More is ready: a sleeper takes it. A tick is pending and nobody keeps time (the keeper
+    // was woken for work): a sleeper wakes to keep it.
+    if (!heap_.empty() || !ready_sources_.empty() || (timed_ > 0 && !keeper_)) wake_one();
     lock.unlock();
 
     std::uint64_t t0 = CycleClock::now();
