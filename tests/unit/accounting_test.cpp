@@ -248,8 +248,14 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
     for (std::size_t i = 1; i < spans.size(); ++i)
       EXPECT_LE(spans[i - 1].second, spans[i].first + 0.01);
   }
-  // The executor's threads and the start()/stop() track.
-  EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 4u : 2u);
+  // The executor's threads and the start()/stop() track: one per node (pipelined), the one
+  // thread (sequential), or the pool's workers that ran a call (at least one).
+  if (GetParam() == "pool") {
+    EXPECT_GE(by_thread.size(), 2u);
+    EXPECT_LE(by_thread.size(), 1u + std::max(1u, std::thread::hardware_concurrency()));
+  } else {
+    EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 4u : 2u);
+  }
 }
 
 // start() and stop() are accounted per node (wall, CPU, allocations), in the process's phases,
