@@ -10,7 +10,7 @@ root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
 bench="$build/bin/chain_bench"
 median() { sort -n | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
-frame_ns() { "$bench" "$@" 2>/dev/null | sed -E 's/.*ns_per_frame=([0-9]+).*/\1/'; }
+frame_ns() { "$bench" "$@" 2>/dev/null | sed -nE 's/.*ns_per_frame=([0-9]+).*/\1/p'; }
 printf '%-36s %14s %14s %8s\n' "graph" "on ns/frame" "off ns/frame" "on/off"
 for exe in sequential pipelined; do
   for what in "passthrough K=10" "image pipeline"; do
