@@ -68,9 +68,6 @@ class Doorbell {
       futex_wake(epoch_);
     }
   }
-  // Spins for `spin_ns`, then sleeps until rung. With `wake_at_ns` (steady clock, > 0) the
-  // sleep ends there at the latest, and the worker spins up to `then_spin_ns` for what it
-  // waits for before it sleeps again: a paced packet is met awake.
   /// Spins for `spin_ns`, then sleeps until rung with `ready()` true, or until `deadline_ns`
   /// (steady clock; 0: none). False when the deadline came first.
   template <class Ready>
@@ -89,23 +86,14 @@ class Doorbell {
       if (!rung) return false;
     }
   }
+  // Spins for `spin_ns`, then sleeps until rung. With `wake_at_ns` (steady clock, > 0) the
+  // sleep ends there at the latest, and the worker spins up to `then_spin_ns` for what it
+  // waits for before it sleeps again: a paced packet is met awake.
   template <class Ready>
   void wait(Ready ready, std::int64_t spin_ns, std::int64_t wake_at_ns = 0,
             std::int64_t then_spin_ns = 0) {
-    if (spin(ready, spin_ns)) return;
-    for (;;) {
-      std::uint32_t e = epoch_.load(std::memory_order_seq_cst);
-      sleeping_.store(true, std::memory_order_seq_cst);
-      if (ready()) break;
-      bool rung = futex_wait(epoch_, e, wake_at_ns);
-      sleeping_.store(false, std::memory_order_seq_cst);
-      if (ready()) return;
-      if (!rung) {
-        wake_at_ns = 0;
-        if (spin(ready, then_spin_ns)) return;
-      }
-    }
-    sleeping_.store(false, std::memory_order_seq_cst);
+    if (wait_until(ready, spin_ns, wake_at_ns)) return;
+    wait_until(ready, then_spin_ns, 0);  // no deadline: returns once ready
   }
 
  private:
