@@ -337,9 +337,12 @@ void Pool::work(Worker& w) {
       }
       w.listed = true;
       sleepers_.push_back(&w);
+      // Spin only while a call is in flight: its end may bring work within the spin. With
+      // none, only a tick or a stop can, and spinning would be CPU that no node used (the
+      // monitor would split it between the nodes that ran on this worker).
+      const std::int64_t spin = deadline > 0 || running_ == 0 ? 0 : spin_ns_;
       lock.unlock();
-      w.bell.wait_until([&] { return w.wanted.load(std::memory_order_seq_cst); },
-                        deadline > 0 ? 0 : spin_ns_, deadline);
+      w.bell.wait_until([&] { return w.wanted.load(std::memory_order_seq_cst); }, spin, deadline);
       lock.lock();
       if (keeper_ == &w) keeper_ = nullptr;
       if (w.listed) {
