@@ -479,17 +479,23 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
   control.set_stop_hook([this] {
     for (Worker& w : workers_) w.wake();
   });
-  std::vector<std::thread> threads;
-  threads.reserve(workers_n_);
-  try {
-    for (std::size_t k = 0; k < workers_n_; ++k) {
-      threads.emplace_back([this, k, paced] {
+  // Paced ticks are met within a microsecond of their deadline, not up to 50 us late.
+  auto punctual = [paced] {
 #if defined(__linux__)
-        // Paced ticks are met within a microsecond of their deadline, not up to 50 us late.
-        if (paced) prctl(PR_SET_TIMERSLACK, 1000UL, 0UL, 0UL, 0UL);
+    if (paced) prctl(PR_SET_TIMERSLACK, 1000UL, 0UL, 0UL, 0UL);
 #else
-        (void)paced;
+    (void)paced;
 #endif
+  };
+  // Worker 0 is the calling thread, as under the sequential executor: one thread fewer, and
+  // with one worker the pool runs every call where sequential would (the same thread, and so
+  // the same malloc arena and the same caches).
+  std::vector<std::thread> threads;
+  threads.reserve(workers_n_ - 1);
+  try {
+    for (std::size_t k = 1; k < workers_n_; ++k) {
+      threads.emplace_back([this, k, punctual] {
+        punctual();
         work(workers_[k]);
       });
     }
@@ -497,9 +503,18 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
                  workers_n_);
   } catch (const std::exception& e) {  // system_error, or bad_alloc for the thread's state
     // The workers that started stop the sources and drain; the run reports the error.
-    control.fail("cannot start pool worker " + std::to_string(threads.size() + 1) + " of " +
+    control.fail("cannot start pool worker " + std::to_string(threads.size() + 2) + " of " +
                  std::to_string(workers_n_) + ": " + e.what());
   }
+#if defined(__linux__)
+  const int slack = prctl(PR_GET_TIMERSLACK, 0UL, 0UL, 0UL, 0UL);
+#endif
+  punctual();
+  work(workers_[0]);
+#if defined(__linux__)
+  if (paced && slack > 0)
+    prctl(PR_SET_TIMERSLACK, static_cast<unsigned long>(slack), 0UL, 0UL, 0UL);
+#endif
   for (auto& t : threads) t.join();
   control.set_stop_hook({});
 

@@ -21,7 +21,7 @@ json bound(const ParamSpec& p, double v) {
 
 json param_schema(const ParamSpec& p) {
   json s;
-  json bounds;
+  json bounds = json::object();  // empty where unbounded: update() refuses a null
   if (p.min) bounds["minimum"] = bound(p, *p.min);
   if (p.max) bounds["maximum"] = bound(p, *p.max);
   switch (p.type) {
