@@ -3,6 +3,10 @@ project(Kestrel VERSION 0.1.0 DESCRIPTION "Dataflow framework for real-time visi
         LANGUAGES CXX)
 
 option(KESTREL_BUILD_TESTS "Build the tests, test plugins and benchmarks" ON)
+# Each translation unit spends most of a Debug compile parsing json, OpenCV, Eigen and spdlog:
+# precompiled once per target they take a clean build (make test's three) well under half the
+# time. Off by default, where ccache (which would need its pch sloppiness) does the same job.
+option(KESTREL_PCH "Precompile the common heavy headers of each target" OFF)
 set(KESTREL_SANITIZE "" CACHE STRING "Sanitizers: empty, 'address' (ASan+UBSan) or 'thread' (TSan)")
 set_property(CACHE KESTREL_SANITIZE PROPERTY STRINGS "" address thread)
 
@@ -34,13 +38,20 @@ set(KESTREL_PLUGIN_SUBDIR ${CMAKE_INSTALL_LIBDIR}/kestrel/plugins)
 set(KESTREL_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/${KESTREL_PLUGIN_SUBDIR})
 
 find_package(Threads REQUIRED)
-find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio dnn)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(Boost 1.74 REQUIRED COMPONENTS filesystem)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+
+# Precompiles `ARGN` (headers, <...> or "...") for `target` when KESTREL_PCH is on.
+function(kestrel_precompile target)
+  if(KESTREL_PCH)
+    target_precompile_headers(${target} PRIVATE ${ARGN})
+  endif()
+endfunction()
 
 add_subdirectory(core)
 include(core/cmake/KestrelPlugin.cmake)

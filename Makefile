@@ -2,7 +2,11 @@
 # themselves (.ci/install-deps), build with -j2 and run.
 BUILD ?= build
 JOBS ?= 2
-CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=RelWithDebInfo
+# -g1 (line tables, no variables): enough for profiles and sanitizer stacks, and a third less
+# compile time than -g. KESTREL_PCH precompiles each target's heavy headers.
+FAST_BUILD = -DKESTREL_PCH=ON
+CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O2 -g1 -DNDEBUG" \
+  $(FAST_BUILD)
 
 .PHONY: all deps build demo test test-unit test-asan test-tsan bench install schema clean
 
@@ -26,13 +30,14 @@ test-unit: build
 	cd $(BUILD) && ctest --output-on-failure --timeout 600 -j$(JOBS)
 
 test-asan: deps
-	cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=Debug -DKESTREL_SANITIZE=address
+	cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=Debug -DKESTREL_SANITIZE=address $(FAST_BUILD)
 	cmake --build build-asan -j$(JOBS)
 	cd build-asan && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
 	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 ctest --output-on-failure --timeout 600 -j$(JOBS)
 
 test-tsan: deps
-	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread
+	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread \
+	  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" $(FAST_BUILD)
 	cmake --build build-tsan -j$(JOBS) --target executor_test pool_test buffer_pool_test accounting_test
 	cd build-tsan && TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1 \
 	  ctest --output-on-failure --timeout 600 -L 'executor|accounting'

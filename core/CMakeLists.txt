@@ -47,6 +47,9 @@ target_link_libraries(kestrel_core
   PUBLIC opencv_core Eigen3::Eigen nlohmann_json::nlohmann_json Boost::headers Threads::Threads
   PRIVATE spdlog::spdlog PkgConfig::HTTPLIB ${CMAKE_DL_LIBS})
 
+kestrel_precompile(kestrel_core <kestrel/plugin.hpp> <spdlog/spdlog.h> <filesystem> <map> <mutex>
+  <thread>)
+
 add_executable(kestrel cli/main.cpp)
 target_link_libraries(kestrel PRIVATE kestrel_core spdlog::spdlog)
 # The runner finds libkestrel in ../lib, in the build tree and in an install alike.

@@ -16,6 +16,7 @@ kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
   plugins/testnodes/test_slow.cpp
   plugins/testnodes/test_throw.cpp
   LINK opencv_imgproc)
+kestrel_precompile(kestrel_testnodes <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 
 # Broken plugins, each alone in its folder, for the registry's error paths.
 set(KESTREL_BAD_PLUGIN_DIR ${CMAKE_CURRENT_BINARY_DIR}/bad_plugins)
@@ -37,16 +38,28 @@ set(KESTREL_TEST_DEFINES
 # Seconds a single test may take before ctest kills it.
 set(KESTREL_TEST_TIMEOUT 180)
 
+# What every unit test links: the helpers of test_util.hpp, compiled once for all of them.
+add_library(kestrel_test_util STATIC unit/test_util.cpp)
+target_link_libraries(kestrel_test_util PUBLIC kestrel_core GTest::gmock GTest::gtest)
+target_compile_definitions(kestrel_test_util PUBLIC ${KESTREL_TEST_DEFINES}
+  $<$<BOOL:${KESTREL_SANITIZE}>:KESTREL_SANITIZED>)
+# With KESTREL_PCH the tests share one precompiled header (gtest, gmock and the core's). The
+# library and the tests are built with the compiler's default code model (PIE on Debian), not
+# the project's -fPIC, so that the header precompiled for one is valid for the others.
+set_target_properties(kestrel_test_util PROPERTIES POSITION_INDEPENDENT_CODE OFF)
+kestrel_precompile(kestrel_test_util <gmock/gmock.h> <gtest/gtest.h> <kestrel/plugin.hpp>
+  <kestrel/testing.hpp> <nlohmann/json.hpp> <filesystem> <fstream> <thread>)
+
 function(kestrel_unit_test name)
   set(src unit/${name}.cpp)
   if(name MATCHES "_fuzz_test$")
     set(src fuzz/${name}.cpp)
   endif()
-  add_executable(${name} ${src} unit/test_util.cpp)
-  target_link_libraries(${name} PRIVATE kestrel_core GTest::gmock GTest::gtest GTest::gtest_main)
-  target_compile_definitions(${name} PRIVATE ${KESTREL_TEST_DEFINES})
-  if(KESTREL_SANITIZE)
-    target_compile_definitions(${name} PRIVATE KESTREL_SANITIZED)
+  add_executable(${name} ${src})
+  set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE OFF)
+  target_link_libraries(${name} PRIVATE kestrel_test_util GTest::gtest_main)
+  if(KESTREL_PCH)
+    target_precompile_headers(${name} REUSE_FROM kestrel_test_util)
   endif()
   add_dependencies(${name} kestrel_testnodes wrong_abi duplicate_node no_nodes not_a_plugin kestrel)
   # The executor and accounting tests run on the test nodes alone, so the TSan build, which
@@ -87,12 +100,36 @@ kestrel_unit_test(sources_test unit)
 kestrel_unit_test(mission_nodes_test unit)
 kestrel_unit_test(cap_mission_test mission)
 kestrel_unit_test(allocations_test unit)
+kestrel_unit_test(crack_preprocessors_test unit)
+target_link_libraries(crack_preprocessors_test PRIVATE kestrel_vision)
+kestrel_unit_test(crack_segmenter_test unit)
+target_link_libraries(crack_segmenter_test PRIVATE kestrel_vision)
+kestrel_unit_test(crack_source_test unit)
+target_link_libraries(crack_source_test PRIVATE kestrel_vision)
+kestrel_unit_test(segmentation_score_test unit)
+kestrel_unit_test(inspection_nodes_test unit)
+kestrel_unit_test(crack_mission_test mission)
+target_link_libraries(inspection_nodes_test PRIVATE opencv_imgcodecs)
 foreach(t vision_test sources_test mission_nodes_test cap_mission_test allocations_test)
   target_link_libraries(${t} PRIVATE kestrel_vision opencv_imgcodecs)
 endforeach()
 target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)
 
-add_subdirectory(bench)
+# The cnn node on committed tiny models; CnnTool.TrainTinyModel trains a fresh one with
+# tools/train_cnn.py (seconds) and runs CnnParity on it. It skips (77) where /usr/bin/python3
+# has no torch.
+kestrel_unit_test(cnn_test unit)
+target_link_libraries(cnn_test PRIVATE kestrel_vision opencv_imgcodecs opencv_imgproc)
+add_test(NAME CnnTool.TrainTinyModel
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tools/train_cnn_tiny.sh ${PROJECT_SOURCE_DIR}
+    $<TARGET_FILE:cnn_test> ${CMAKE_CURRENT_BINARY_DIR}/cnn_tiny)
+set_tests_properties(CnnTool.TrainTinyModel PROPERTIES LABELS unit TIMEOUT 120
+  SKIP_RETURN_CODE 77)
+
+# The benchmarks time optimised code: a sanitizer build has no use for them.
+if(NOT KESTREL_SANITIZE)
+  add_subdirectory(bench)
+endif()
 
 # Graph files against the committed schema, with ajv (installed by .ci/install-deps).
 set(KESTREL_AJV ${PROJECT_SOURCE_DIR}/build/tools/node_modules/.bin/ajv CACHE FILEPATH "ajv-cli")
@@ -100,11 +137,18 @@ add_test(NAME Schema.GraphFilesValidate
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/graphs/check_schema.sh ${PROJECT_SOURCE_DIR} ${KESTREL_AJV})
 set_tests_properties(Schema.GraphFilesValidate PROPERTIES LABELS core)
 
-# Every shipped graph runs as it is.
+# Every shipped graph runs as it is, but for the runner arguments KESTREL_GRAPH_ARGS_<name>
+# adds. Under sanitizers (a Debug build, ten times slower) the crack data set is written with
+# 40 patches a seed and the inspection runs 20 of its 200 frames.
+if(KESTREL_SANITIZE)
+  set(KESTREL_GRAPH_ARGS_make_crack_dataset --frames 40)
+  set(KESTREL_GRAPH_ARGS_crack_inspection --frames 20)
+endif()
 file(GLOB KESTREL_SHIPPED_GRAPHS ${PROJECT_SOURCE_DIR}/graphs/*.json)
 foreach(graph ${KESTREL_SHIPPED_GRAPHS})
   get_filename_component(name ${graph} NAME_WE)
-  add_test(NAME Graphs.${name} COMMAND kestrel run ${graph} --log-level warn)
+  add_test(NAME Graphs.${name}
+    COMMAND kestrel run ${graph} --log-level warn ${KESTREL_GRAPH_ARGS_${name}})
   set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)
 endforeach()
 # Under sanitizers the training graph is left to CapMission.RetrainingFromTheGraphs..., which
@@ -115,6 +159,11 @@ endif()
 # The data-set graph writes data/cap, which the training and evaluation graphs read.
 set_tests_properties(Graphs.make_cap_dataset PROPERTIES FIXTURES_SETUP cap_dataset)
 set_tests_properties(Graphs.train_cap_glvq Graphs.eval_cap_glvq PROPERTIES FIXTURES_REQUIRED cap_dataset)
+# The crack data-set graph writes data/crack, which the CNN evaluation graph reads.
+set_tests_properties(Graphs.make_crack_dataset PROPERTIES FIXTURES_SETUP crack_dataset)
+if(TEST Graphs.eval_crack_cnn)
+  set_tests_properties(Graphs.eval_crack_cnn PROPERTIES FIXTURES_REQUIRED crack_dataset)
+endif()
 
 # cmake --install into a fresh prefix gives a runner that works on its own.
 add_test(NAME Install.RunnerWorksFromPrefix

@@ -1,2 +1,3 @@
 # Classifiers: features in, classes and detections out.
-kestrel_vision_plugin(kestrel_classifiers SOURCES glvq.cpp)
+kestrel_vision_plugin(kestrel_classifiers SOURCES cnn.cpp glvq.cpp
+  LINK opencv_dnn opencv_imgproc)

@@ -5,6 +5,8 @@
 add_library(kestrel_vision SHARED
   src/atomic_file.cpp
   src/ccd.cpp
+  src/crack_scene.cpp
+  src/crack_segment.cpp
   src/floor_scene.cpp
   src/glvq_model.cpp
   src/grid.cpp
@@ -17,6 +19,7 @@ target_include_directories(kestrel_vision PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(kestrel_vision PUBLIC kestrel_core opencv_core opencv_imgproc Eigen3::Eigen)
+kestrel_precompile(kestrel_vision <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 install(TARGETS kestrel_vision EXPORT KestrelTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 
@@ -25,4 +28,5 @@ function(kestrel_vision_plugin name)
   kestrel_add_plugin(${name} ${ARGN})
   target_link_libraries(${name} PRIVATE kestrel_vision)
   set_target_properties(${name} PROPERTIES INSTALL_RPATH "$ORIGIN/../..")
+  kestrel_precompile(${name} <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 endfunction()

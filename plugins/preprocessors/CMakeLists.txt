@@ -1,4 +1,6 @@
 # Preprocessors: image in, image, regions, patches or features out.
 kestrel_vision_plugin(kestrel_preprocessors
-  SOURCES ccd.cpp crop.cpp flatten.cpp grayscale.cpp gray_slice.cpp grid_check.cpp pca.cpp
+  SOURCES blur.cpp canny.cpp ccd.cpp contours.cpp crack_segmenter.cpp crop.cpp flatten.cpp
+          grayscale.cpp gray_slice.cpp grid_check.cpp mask_overlay.cpp morphology.cpp pca.cpp
+          threshold.cpp
   LINK opencv_imgproc)

@@ -32,7 +32,9 @@ class ImageWriter final : public kestrel::Node {
         "none is ever half-written; a failed write fails the run. Every file written is\n"
         "listed in dir/.kestrel-image_writer.list; with `clear`, the listed files that have\n"
         "this node's naming (prefix, format) are deleted first, and nothing else. With\n"
-        "`overlay`, the optional inputs are drawn on a copy. Metrics: files, cleared.\n"
+        "`overlay`, the optional inputs are drawn on a copy; with `every` N, only the images of\n"
+        "sequence numbers divisible by N are written. `durable` false skips the fsyncs (a file\n"
+        "is still renamed into place whole; a power cut may lose it). Metrics: files, cleared.\n"
         "  {\"id\": \"save\", \"type\": \"image_writer\",\n"
         "   \"inputs\": {\"image\": \"camera.image\", \"label\": \"camera.label\"},\n"
         "   \"params\": {\"dir\": \"../data/cap/train\", \"mode\": \"classes\"}}");
@@ -45,6 +47,10 @@ class ImageWriter final : public kestrel::Node {
     s.param("format", "png", "image format").choices({"png", "jpg", "bmp", "pgm", "ppm"});
     s.param<bool>("overlay", false, "draw the overlay inputs");
     s.param<bool>("clear", false, "first delete the files image_writer listed as written here");
+    s.param<bool>("durable", true,
+                  "fsync each file and its folder; false for data sets a run can make again");
+    s.param<int>("every", 1, "write the images of every Nth sequence number (seq % N == 0)")
+        .range(1, 1 << 30);
   }
   void configure(const kestrel::Params& p) override {
     dir_ = p.get<fs::path>("dir");
@@ -53,6 +59,8 @@ class ImageWriter final : public kestrel::Node {
     format_ = p.get<std::string>("format");
     overlay_ = p.get<bool>("overlay");
     clear_ = p.get<bool>("clear");
+    every_ = static_cast<std::uint64_t>(p.get<int>("every"));
+    durable_ = p.get<bool>("durable");
     if (dir_.empty()) throw kestrel::Error(kestrel::ErrorCode::kParam, "dir is required");
   }
   ~ImageWriter() override {
@@ -79,6 +87,8 @@ class ImageWriter final : public kestrel::Node {
     manifest_fd_ = -1;
   }
   void process(kestrel::Context& ctx) override {
+    // By sequence number, not by arrival: runs that drop frames still write the same ones.
+    if (ctx.header().seq % every_ != 0) return;
     auto image = ctx.input<kestrel::Image>("image");
     fs::path folder = dir_;
     if (classes_) {
@@ -109,13 +119,16 @@ class ImageWriter final : public kestrel::Node {
     // Listed before it exists: a crash in between leaves a name that a clear skips.
     list(classes_ ? fs::path(folder.filename()) / name : fs::path(name));
     kestrel::vision::write_file_atomic(
-        file, std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
+        file, std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()),
+        durable_);
     ctx.metric("files", ++files_);
   }
 
  private:
   fs::path dir_;
   bool classes_ = false, overlay_ = false, clear_ = false;
+  std::uint64_t every_ = 1;
+  bool durable_ = true;
   std::string prefix_, format_;
   // Whether `rel` (a manifest line) has this node's naming: [<label>/]<prefix><digits>.<format>,
   // inside dir.

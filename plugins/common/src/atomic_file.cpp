@@ -38,18 +38,21 @@ fs::path part_path(const fs::path& target) {
          ("." + target.stem().string() + ".part" + target.extension().string());
 }
 
-void commit_part(const fs::path& part, const fs::path& target) {
-  int fd = ::open(part.c_str(), O_RDONLY | O_CLOEXEC);
-  int err = fd < 0 ? errno : 0;
-  if (fd >= 0 && ::fsync(fd) != 0) err = errno;
-  if (fd >= 0) ::close(fd);
+void commit_part(const fs::path& part, const fs::path& target, bool durable) {
+  int err = 0;
+  if (durable) {
+    int fd = ::open(part.c_str(), O_RDONLY | O_CLOEXEC);
+    err = fd < 0 ? errno : 0;
+    if (fd >= 0 && ::fsync(fd) != 0) err = errno;
+    if (fd >= 0) ::close(fd);
+  }
   if (!err && ::rename(part.c_str(), target.c_str()) != 0) err = errno;
   if (err) {
     ::unlink(part.c_str());
     io_error(target, "write", err);
   }
   // The new file is in place; a folder that cannot be synced leaves it there, named.
-  if ((err = sync_folder(target))) io_error(target, "sync the folder of", err);
+  if (durable && (err = sync_folder(target))) io_error(target, "sync the folder of", err);
 }
 
 AtomicFile::AtomicFile(fs::path target) : target_(std::move(target)) {
@@ -116,17 +119,17 @@ void AtomicFile::flush() {
   buffer_.clear();
 }
 
-void AtomicFile::commit() {
+void AtomicFile::commit(bool durable) {
   flush();
   // A device or FIFO may not sync; its writes were checked.
-  if (::fsync(fd_) != 0 && !(in_place_ && (errno == EINVAL || errno == EROFS))) {
+  if (durable && ::fsync(fd_) != 0 && !(in_place_ && (errno == EINVAL || errno == EROFS))) {
     fail("write", errno);
   }
   int fd = fd_;
   fd_ = -1;
   if (::close(fd) != 0) fail("write", errno);
   done_ = true;
-  if (!in_place_) commit_part(part_, target_);
+  if (!in_place_) commit_part(part_, target_, durable);
 }
 
 void AtomicFile::discard() noexcept {
@@ -142,10 +145,10 @@ void log_discarded(std::string_view who, const fs::path& target) {
       std::string(who) + ": the run failed; '" + target.string() + "' left as it was");
 }
 
-void write_file_atomic(const fs::path& target, std::string_view bytes) {
+void write_file_atomic(const fs::path& target, std::string_view bytes, bool durable) {
   AtomicFile f(target);
   f.write(bytes);
-  f.commit();
+  f.commit(durable);
 }
 
 }  // namespace kestrel::vision

@@ -15,8 +15,11 @@ std::filesystem::path part_path(const std::filesystem::path& target);
 /// Moves a complete part file (one an encoder wrote itself) over `target`: fsync the part,
 /// rename, fsync the folder, so that after a power cut the target is the old file or the new
 /// one. On failure the part is removed, `target` left as it was, and kestrel::Error (kIo)
-/// names the target and strerror(errno).
-void commit_part(const std::filesystem::path& part, const std::filesystem::path& target);
+/// names the target and strerror(errno). Not `durable`: no fsync, only the rename, which
+/// readers still see as atomic (for files a run can make again, such as data sets: an fsync
+/// costs ~10 ms a file here).
+void commit_part(const std::filesystem::path& part, const std::filesystem::path& target,
+                 bool durable = true);
 
 /// A file written to its part file and renamed over `target` only by commit(): a failed write
 /// (ENOSPC, EFBIG, EIO), a failed run or a crash never replaces a good `target` with a partial
@@ -43,8 +46,8 @@ class AtomicFile {
   void write(std::string_view bytes);
   /// Writes the buffer through to the kernel.
   void flush();
-  /// flush, fsync, close, then commit_part over the target.
-  void commit();
+  /// flush, fsync (if `durable`), close, then commit_part over the target.
+  void commit(bool durable = true);
   /// Closes and removes the part file; the target is left as it was. Never throws.
   void discard() noexcept;
 
@@ -65,6 +68,7 @@ class AtomicFile {
 void log_discarded(std::string_view who, const std::filesystem::path& target);
 
 /// Writes `bytes` as the whole of `target`, atomically (AtomicFile in one go).
-void write_file_atomic(const std::filesystem::path& target, std::string_view bytes);
+void write_file_atomic(const std::filesystem::path& target, std::string_view bytes,
+                       bool durable = true);
 
 }  // namespace kestrel::vision

@@ -50,11 +50,31 @@ struct WindowClass {
   float mu = 0;        ///< GLVQ relative distance (d1 - d2) / (d1 + d2), in [-1, 0]
   cv::Rect roi;        ///< the window, in frame pixels
   cv::Rect2f shape;    ///< the shape's box, in frame pixels (empty: none)
+  /// Per class of the model, the classifier's probability (cnn: softmax, sums to 1); empty
+  /// for a classifier that gives none (glvq).
+  std::vector<float> scores;
 };
 
 /// Verdicts on every feature vector of one frame, in input order.
 struct Classes {
   std::vector<WindowClass> items;
+  cv::Size frame_size;
+};
+
+/// One border of a mask's region (or of a hole in it), with its measures.
+struct Contour {
+  std::vector<cv::Point> points;  ///< every border pixel, in tracing order
+  double area = 0;  ///< cv::contourArea: the polygon through the border pixels' centres
+  cv::Rect box;     ///< bounding box of the points
+  int parent = -1;  ///< a hole's: index of the region's outer border in the same list
+  bool hole = false;
+  float score = 0;       ///< a scorer's value for it (crack_segmenter's discriminator), else 0
+  bool accepted = true;  ///< whether that scorer kept it; true where nothing scored it
+};
+
+/// The contours of one frame's mask.
+struct Contours {
+  std::vector<Contour> items;
   cv::Size frame_size;
 };
 
@@ -74,3 +94,4 @@ KESTREL_TYPE(kestrel::vision::Patches, "vision.patches");
 KESTREL_TYPE(kestrel::vision::FeatureSet, "vision.features");
 KESTREL_TYPE(kestrel::vision::Label, "vision.label");
 KESTREL_TYPE(kestrel::vision::Classes, "vision.classes");
+KESTREL_TYPE(kestrel::vision::Contours, "vision.contours");
