@@ -58,8 +58,13 @@ try:
 except ImportError:  # the ctest treats exit code 77 as "skipped"
     print("train_cnn.py: PyTorch is not installed (Debian: python3-torch)", file=sys.stderr)
     sys.exit(77)
-import onnx
-from PIL import Image
+try:
+    import onnx
+    from PIL import Image
+except ImportError as e:  # the ctest treats exit code 77 as "skipped"
+    print(f"train_cnn.py: {e.name} is not installed (Debian: python3-torch python3-onnx "
+          "python3-pil python3-matplotlib)", file=sys.stderr)
+    sys.exit(77)
 
 PATCH = 64
 
@@ -400,7 +405,10 @@ def main():
     plan = [(f"fc{w}", w) for w in args.widths] + ([("gap", None)] if args.gap else [])
     results, models = {}, {}
     for tag, width in plan:
-        torch.manual_seed(args.seed)  # the same initial draw whatever came before
+        # The same initial draw and augmentation whatever came before.
+        torch.manual_seed(args.seed)
+        random.seed(args.seed)
+        np.random.seed(args.seed)
         net = FcNet(width, len(classes)) if width else GapNet(len(classes))
         history = train(net, x, y, xv, yv, args, tag)
         path = os.path.join(args.out, f"{args.name}_{tag}.onnx")

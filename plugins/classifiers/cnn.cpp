@@ -216,9 +216,15 @@ class Cnn final : public kestrel::Node {
     auto size = p.get<std::vector<double>>("input_size");
     if (size.empty()) size = meta_numbers("kestrel.input_size");
     if (!size.empty()) {
-      if (size.size() != 2 || size[0] < 1 || size[1] < 1) {
+      // The metadata's values have not been through the param's range: check them alike.
+      auto whole = [](double v) {
+        return std::isfinite(v) && v >= 1 && v <= 65536 && v == std::floor(v);
+      };
+      if (size.size() != 2 || !whole(size[0]) || !whole(size[1])) {
         throw kestrel::Error(kestrel::ErrorCode::kParam,
-                             where_ + "input_size must be [width, height] of positive integers");
+                             where_ +
+                                 "input_size must be [width, height], whole numbers from 1 "
+                                 "to 65536");
       }
       input_size_ = cv::Size(int(size[0]), int(size[1]));
     } else if (!frame_mode_) {
@@ -231,12 +237,21 @@ class Cnn final : public kestrel::Node {
     if (mean.size() > 4) {
       throw kestrel::Error(kestrel::ErrorCode::kParam, where_ + "mean has more than 4 channels");
     }
+    for (double m : mean) {
+      if (!std::isfinite(m))
+        throw kestrel::Error(kestrel::ErrorCode::kParam, where_ + "mean must be finite numbers");
+    }
     for (std::size_t i = 0; i < 4; ++i)
       mean_[int(i)] = mean.empty() ? 0.0 : mean[std::min(i, mean.size() - 1)];
     scale_ = p.get<double>("scale");
     if (scale_ == 0) {
       auto s = meta_numbers("kestrel.scale");
       scale_ = s.empty() ? 1.0 / 255 : s[0];
+      if (s.size() > 1 || !std::isfinite(scale_) || scale_ <= 0) {
+        throw kestrel::Error(kestrel::ErrorCode::kParam,
+                             where_ + "model '" + path_.string() +
+                                 "': metadata kestrel.scale must be one finite number above 0");
+      }
     }
     const std::string swap = p.get<std::string>("swap_rb");
     auto it = meta.find("kestrel.swap_rb");
@@ -259,7 +274,12 @@ class Cnn final : public kestrel::Node {
     cam_threshold_ = float(p.get<double>("cam_threshold"));
     refine_dark_ = p.get<std::string>("refine") == "dark";
     dark_offset_ = p.get<double>("dark_offset");
-    background_size_ = p.get<int>("background_size") | 1;
+    background_size_ = p.get<int>("background_size");
+    if (background_size_ % 2 == 0) {
+      throw kestrel::Error(
+          kestrel::ErrorCode::kParam,
+          where_ + "background_size must be odd, not " + std::to_string(background_size_));
+    }
     min_area_ = p.get<int>("min_area");
     min_blob_ = p.get<int>("min_blob");
     frame_scale_ = p.get<double>("frame_scale");
@@ -333,8 +353,28 @@ class Cnn final : public kestrel::Node {
 
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");
+    if (in->mat.empty()) throw kestrel::Error(kestrel::ErrorCode::kNode, where_ + "empty image");
+    // Views of the input must not outlive the call, a throw included: a pooled frame still
+    // shared when its producer reuses it loses its block (Recycle), and a steady stream would
+    // allocate.
+    struct DropViews {
+      Cnn& self;
+      const cv::Mat& input;
+      ~DropViews() {
+        self.gray_or_color_.release();
+        if (self.gray_.data == input.data) self.gray_.release();
+      }
+    } drop{*this, in->mat};
     to_channels(*in);
     if (frame_mode_) {
+      const cv::Size scaled(int(std::lround(in->mat.cols * frame_scale_)),
+                            int(std::lround(in->mat.rows * frame_scale_)));
+      if (scaled.width < 1 || scaled.height < 1) {
+        throw kestrel::Error(kestrel::ErrorCode::kNode,
+                             where_ + "a " + std::to_string(in->mat.cols) + "x" +
+                                 std::to_string(in->mat.rows) + " frame at frame_scale " +
+                                 std::to_string(frame_scale_) + " has no pixel left");
+      }
       // The net's cost grows with the pixels; the map it gives is coarse at any scale, and
       // the mask's pixels come from the full-size frame (refine dark).
       if (frame_scale_ != 1.0) {
@@ -376,10 +416,6 @@ class Cnn final : public kestrel::Node {
     c.shape = cv::Rect2f();
     ctx.emit("classes", std::move(classes));
     if (frame_mode_) emit_cam(ctx, *in);
-    // Views of the input must not outlive the call: a pooled frame still shared when its
-    // producer reuses it loses its block (Recycle), and a steady stream would allocate.
-    gray_or_color_.release();
-    if (gray_.data == in->mat.data) gray_.release();
   }
 
   void stop() override {

@@ -4,3 +4,5 @@ kestrel_vision_plugin(kestrel_preprocessors
           grayscale.cpp gray_slice.cpp grid_check.cpp mask_overlay.cpp morphology.cpp pca.cpp
           threshold.cpp
   LINK opencv_imgproc)
+# pca.cpp sets Eigen's stack limit before it includes Eigen: no precompiled header for it.
+set_source_files_properties(pca.cpp PROPERTIES SKIP_PRECOMPILE_HEADERS ON)

@@ -101,19 +101,27 @@ class CrackSegmenter final : public kestrel::Node {
     auto in = ctx.input<kestrel::Image>("image");
     const cv::Mat& gray = kv::gray_of(*in, ctx.scratch<cv::Mat>(), "crack_segmenter");
     static const cv::Mat kNone;
-    const cv::Mat& colour = in->mat.channels() == 3 ? in->mat : kNone;
+    // The colour panels of `debug` are bgr8: an rgb8 frame is swapped into a scratch first.
+    const cv::Mat* colour = &kNone;
+    if (in->encoding == "bgr8") {
+      colour = &in->mat;
+    } else if (in->encoding == "rgb8" && ctx.connected("debug")) {
+      cv::Mat& bgr = ctx.scratch<cv::Mat>(1);
+      cv::cvtColor(in->mat, bgr, cv::COLOR_RGB2BGR);
+      colour = &bgr;
+    }
     auto& work = ctx.scratch<kv::CrackWork>();
     const bool debug = ctx.connected("debug");
     kv::CrackSteps* steps = debug ? &ctx.scratch<kv::CrackSteps>() : nullptr;
     std::shared_ptr<kv::Contours> candidates;
     if (ctx.connected("candidates")) candidates = ctx.reuse<kv::Contours>("candidates");
     auto mask = ctx.reuse<kestrel::Image>("mask");  // a frame of the same size keeps its block
-    kv::segment_cracks(gray, colour, s_, work, mask->mat, candidates.get(), steps);
+    kv::segment_cracks(gray, *colour, s_, work, mask->mat, candidates.get(), steps);
     mask->encoding = "mono8";
     ctx.metric("otsu_level", work.otsu_level);
     ctx.metric("candidates", work.candidates);
     ctx.metric("accepted", work.accepted);
-    if (debug) emit_debug(ctx, gray, colour, *steps);
+    if (debug) emit_debug(ctx, gray, *colour, *steps);
     if (candidates) ctx.emit("candidates", std::move(candidates));
     ctx.emit("mask", std::move(mask));
   }

@@ -3,6 +3,12 @@
 // this file, the buffer goes on the stack: same blocking, same sums, no allocation per frame.
 // No other file of this plugin multiplies float matrices, so no other copy of the product
 // code with the default limit can stand in for this one.
+// Nothing may include Eigen before this line, a precompiled header included: the limit
+// would then be Eigen's default, with no error (plugins/preprocessors/CMakeLists.txt keeps
+// this file out of the plugin's precompiled header).
+#ifdef EIGEN_WORLD_VERSION
+#error "Eigen was included before EIGEN_STACK_ALLOCATION_LIMIT was set"
+#endif
 #define EIGEN_STACK_ALLOCATION_LIMIT (1 << 20)
 
 #include <kestrel/plugin.hpp>

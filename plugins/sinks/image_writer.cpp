@@ -33,8 +33,10 @@ class ImageWriter final : public kestrel::Node {
         "listed in dir/.kestrel-image_writer.list; with `clear`, the listed files that have\n"
         "this node's naming (prefix, format) are deleted first, and nothing else. With\n"
         "`overlay`, the optional inputs are drawn on a copy; with `every` N, only the images of\n"
-        "sequence numbers divisible by N are written. `durable` false skips the fsyncs (a file\n"
-        "is still renamed into place whole; a power cut may lose it). Metrics: files, cleared.\n"
+        "sequence numbers divisible by N are written. `durable` false skips the two fsyncs per\n"
+        "file (~10 ms each here) for one syncfs at the end of the run: a file is still renamed\n"
+        "into place whole, but a power cut during the run may leave one empty. Metrics:\n"
+        "files, cleared.\n"
         "  {\"id\": \"save\", \"type\": \"image_writer\",\n"
         "   \"inputs\": {\"image\": \"camera.image\", \"label\": \"camera.label\"},\n"
         "   \"params\": {\"dir\": \"../data/cap/train\", \"mode\": \"classes\"}}");
@@ -48,7 +50,7 @@ class ImageWriter final : public kestrel::Node {
     s.param<bool>("overlay", false, "draw the overlay inputs");
     s.param<bool>("clear", false, "first delete the files image_writer listed as written here");
     s.param<bool>("durable", true,
-                  "fsync each file and its folder; false for data sets a run can make again");
+                  "fsync each file and its folder; false: one syncfs at the end (data sets)");
     s.param<int>("every", 1, "write the images of every Nth sequence number (seq % N == 0)")
         .range(1, 1 << 30);
   }
@@ -85,6 +87,16 @@ class ImageWriter final : public kestrel::Node {
   void stop() override {
     if (manifest_fd_ >= 0) ::close(manifest_fd_);
     manifest_fd_ = -1;
+    // Not durable: the files of the run are synced together, once, at its end.
+    if (!durable_ && files_ > 0) {
+      int fd = ::open(dir_.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+      int err = fd < 0 || ::syncfs(fd) != 0 ? errno : 0;
+      if (fd >= 0) ::close(fd);
+      if (err) {
+        throw kestrel::Error(kestrel::ErrorCode::kIo,
+                             "cannot sync '" + dir_.string() + "': " + std::strerror(err));
+      }
+    }
   }
   void process(kestrel::Context& ctx) override {
     // By sequence number, not by arrival: runs that drop frames still write the same ones.

@@ -6,8 +6,9 @@
 # Usage: train_cnn_tiny.sh SOURCE_DIR CNN_TEST_BINARY WORK_DIR
 set -euo pipefail
 src=$1 test_bin=$2 work=$3
-if ! /usr/bin/python3 -c "import torch, onnx" 2>/dev/null; then
-  echo "skipped: /usr/bin/python3 has no torch or onnx (Debian: python3-torch python3-onnx)"
+if ! /usr/bin/python3 -c "import torch, onnx, numpy, PIL, matplotlib" 2>/dev/null; then
+  echo "skipped: /usr/bin/python3 lacks torch, onnx, numpy, PIL or matplotlib (Debian:"
+  echo "python3-torch python3-onnx python3-matplotlib)"
   exit 77
 fi
 rm -rf "$work"

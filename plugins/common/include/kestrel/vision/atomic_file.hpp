@@ -16,8 +16,8 @@ std::filesystem::path part_path(const std::filesystem::path& target);
 /// rename, fsync the folder, so that after a power cut the target is the old file or the new
 /// one. On failure the part is removed, `target` left as it was, and kestrel::Error (kIo)
 /// names the target and strerror(errno). Not `durable`: no fsync, only the rename, which
-/// readers still see as atomic (for files a run can make again, such as data sets: an fsync
-/// costs ~10 ms a file here).
+/// readers still see as atomic; after a power cut the target may be empty, so the caller
+/// syncs later (image_writer: one syncfs at the end of a run; an fsync costs ~10 ms a file).
 void commit_part(const std::filesystem::path& part, const std::filesystem::path& target,
                  bool durable = true);
 
