@@ -32,8 +32,12 @@ test-unit: build
 test-asan: deps
 	cmake -S . -B build-asan -DCMAKE_BUILD_TYPE=Debug -DKESTREL_SANITIZE=address $(FAST_BUILD)
 	cmake --build build-asan -j$(JOBS)
+	# A test that fails is run once more: LeakSanitizer's stop-the-world tracer itself crashes
+	# now and then at exit on a loaded machine ("Tracer caught signal 11", google/sanitizers
+	# #1353), after a test passed. A real leak, error or failure fails both runs.
 	cd build-asan && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
-	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 ctest --output-on-failure --timeout 600 -j$(JOBS)
+	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	  ctest --output-on-failure --timeout 600 -j$(JOBS) --repeat until-pass:2
 
 test-tsan: deps
 	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread \

@@ -41,6 +41,16 @@ set(KESTREL_TEST_TIMEOUT 180)
 # What every unit test links: the helpers of test_util.hpp, compiled once for all of them.
 add_library(kestrel_test_util STATIC unit/test_util.cpp)
 target_link_libraries(kestrel_test_util PUBLIC kestrel_core GTest::gmock GTest::gtest)
+# Under LeakSanitizer a test that loads every plugin crashed at exit ("Tracer caught signal
+# 11"): cv::dnn's libraries (libprotobuf, libgfortran, libGLdispatch) brought the libraries
+# with thread-local storage that the plugins pull in by dlopen past glibc's spare slots, glibc
+# grew the threads' TLS vectors, and LeakSanitizer then read a stale one. Loaded with the test
+# binary instead (the OpenCV modules the plugins link, and with them GDAL, FFmpeg, protobuf),
+# their TLS is set up at start. --no-as-needed: the tests call nothing of them themselves.
+if(KESTREL_SANITIZE STREQUAL "address")
+  target_link_libraries(kestrel_test_util PUBLIC
+    -Wl,--no-as-needed opencv_dnn opencv_videoio opencv_imgcodecs -Wl,--as-needed)
+endif()
 target_compile_definitions(kestrel_test_util PUBLIC ${KESTREL_TEST_DEFINES}
   $<$<BOOL:${KESTREL_SANITIZE}>:KESTREL_SANITIZED>)
 # With KESTREL_PCH the tests share one precompiled header (gtest, gmock and the core's). The
