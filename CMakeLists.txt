@@ -3,9 +3,10 @@ project(Kestrel VERSION 0.1.0 DESCRIPTION "Dataflow framework for real-time visi
         LANGUAGES CXX)
 
 option(KESTREL_BUILD_TESTS "Build the tests, test plugins and benchmarks" ON)
-# Each translation unit spends most of a Debug compile parsing json, OpenCV, Eigen and spdlog:
-# precompiled once per target they take a clean build (make test's three) well under half the
-# time. Off by default, where ccache (which would need its pch sloppiness) does the same job.
+# A translation unit spends ~40% of a Debug compile parsing json, OpenCV, Eigen and spdlog:
+# precompiled once per target, the test nodes' clean Debug build took a third less CPU. On in
+# the Makefile's trees; off by default, where ccache (which would need its pch sloppiness)
+# does the same job for rebuilds.
 option(KESTREL_PCH "Precompile the common heavy headers of each target" OFF)
 set(KESTREL_SANITIZE "" CACHE STRING "Sanitizers: empty, 'address' (ASan+UBSan) or 'thread' (TSan)")
 set_property(CACHE KESTREL_SANITIZE PROPERTY STRINGS "" address thread)
