@@ -294,12 +294,26 @@ CrackScene::CrackScene(const CrackSceneSettings& settings) : s_(settings) {
   cv::RNG(stream(s_.seed, 0, 2)).fill(noise_, cv::RNG::NORMAL, 0, 1);
 }
 
-void CrackScene::begin(cv::Size size) {
-  for (cv::Mat* m : {&dark_, &light_}) {
+CrackScene::Layers CrackScene::begin(SplitMix64& r, cv::Size size, cv::Mat& truth,
+                                     cv::Mat& distractors, bool patch) {
+  for (cv::Mat* m : {&dark_, &light_, &truth, &distractors}) {
     m->create(size, CV_8U);
     m->setTo(0);
   }
   shaded_ = false;
+  return Layers{r,
+                dark_,
+                light_,
+                shade_,
+                shaded_,
+                truth,
+                distractors,
+                blob_,
+                stain_,
+                s_.crack_width_min,
+                s_.crack_width_max,
+                s_.branch_rate,
+                patch};
 }
 
 // Writes `image` from the texture at `texture_at`, the layers, the lighting (gain times a
@@ -337,24 +351,7 @@ void CrackScene::compose(cv::Size size, cv::Point texture_at, cv::Point noise_at
 void CrackScene::frame(std::uint64_t index, bool bgr, CrackFrame& out) {
   const cv::Size size = s_.size;
   SplitMix64 r(stream(s_.seed, index, 3));
-  begin(size);
-  for (cv::Mat* m : {&out.truth, &out.distractors}) {
-    m->create(size, CV_8U);
-    m->setTo(0);
-  }
-  Layers l{r,
-           dark_,
-           light_,
-           shade_,
-           shaded_,
-           out.truth,
-           out.distractors,
-           blob_,
-           stain_,
-           s_.crack_width_min,
-           s_.crack_width_max,
-           s_.branch_rate,
-           false};
+  Layers l = begin(r, size, out.truth, out.distractors, false);
   cv::Point texture_at(int(r.below(texture_.cols - size.width + 1)),
                        int(r.below(texture_.rows - size.height + 1)));
   cv::Point noise_at(int(r.below(texture_.cols - size.width + 1)),
@@ -396,24 +393,7 @@ void CrackScene::patch(std::uint64_t index, bool crack, const CrackPatchSettings
   SplitMix64 r(stream(s_.seed, index, 4));
   const int side = int(std::ceil(p.size * kCanvas)) + 2;
   const cv::Size canvas(side, side);
-  begin(canvas);
-  for (cv::Mat* m : {&truth_, &distractors_}) {
-    m->create(canvas, CV_8U);
-    m->setTo(0);
-  }
-  Layers l{r,
-           dark_,
-           light_,
-           shade_,
-           shaded_,
-           truth_,
-           distractors_,
-           blob_,
-           stain_,
-           s_.crack_width_min,
-           s_.crack_width_max,
-           s_.branch_rate,
-           true};
+  Layers l = begin(r, canvas, truth_, distractors_, true);
   const cv::Point2d centre(side / 2.0, side / 2.0);
   const double j = p.jitter_px;
   cv::Point texture_at(int(r.below(texture_.cols - side + 1)),

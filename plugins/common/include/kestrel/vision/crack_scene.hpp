@@ -10,6 +10,8 @@
 
 namespace kestrel::vision {
 
+class SplitMix64;
+
 /// What a scene draws. Counts are per frame: each frame draws a uniform number in
 /// [min, max] of cracks and in [0, N] of each distractor kind.
 struct CrackSceneSettings {
@@ -65,7 +67,9 @@ class CrackScene {
 
  private:
   struct Layers;
-  void begin(cv::Size size);
+  /// Clears the layers, `truth` and `distractors` for a render of `size` (a patch canvas with
+  /// `patch`), and returns what draws into them with `r`.
+  Layers begin(SplitMix64& r, cv::Size size, cv::Mat& truth, cv::Mat& distractors, bool patch);
   void compose(cv::Size size, cv::Point texture_at, cv::Point noise_at, double gain,
                cv::Vec2d slope, double noise_sigma, bool bgr, cv::Mat& image);
 
