@@ -503,6 +503,22 @@ std::vector<std::size_t> topological_order(const GraphDecl& g) {
   return order;  // shorter than nodes when there is a cycle
 }
 
+std::string rule_problem(const RuleSpec& rule, const json& params) {
+  std::string why;
+  try {
+    if (rule.holds(Params("", params))) return "";
+  } catch (const std::exception& e) {
+    why = std::string(": ") + e.what();
+  }
+  std::string values;
+  for (const auto& name : rule.params) {
+    auto it = params.find(name);
+    if (it == params.end()) continue;
+    values += (values.empty() ? ": " : ", ") + name + " is " + show(*it);
+  }
+  return "breaks rule '" + rule.text + "'" + (why.empty() ? values : why);
+}
+
 namespace {
 
 // Why the resolved path `v` of a path param of kind `kind` cannot be what the node reads, or "".
@@ -570,11 +586,27 @@ nlohmann::json check_params(const Spec& spec, const json& given, const fs::path&
       }
     }
   }
+  if (problems.empty()) {
+    for (const RuleSpec& r : spec.rules()) {
+      std::string why = rule_problem(r, filled);
+      if (why.empty()) continue;
+      // At the first param of the rule the file sets, so the message points into it.
+      std::string key;
+      for (const auto& name : r.params) {
+        if (given.contains(name)) {
+          key = name;
+          break;
+        }
+      }
+      problems.push_back({key, why});
+    }
+  }
   return filled;
 }
 
 bool about_node(const std::string& why) {
-  return why.rfind("no param", 0) == 0 || why.rfind("needs param", 0) == 0;
+  return why.rfind("no param", 0) == 0 || why.rfind("needs param", 0) == 0 ||
+         why.rfind("breaks rule", 0) == 0;
 }
 
 void validate_params(NodeDecl& n, const NodeType& t, const GraphDecl& g, Problems& p) {

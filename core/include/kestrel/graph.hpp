@@ -156,6 +156,10 @@ KESTREL_API nlohmann::json resolve_params(const Spec& spec, const nlohmann::json
                                           const std::string& node_id,
                                           const std::filesystem::path& base_dir);
 
+/// Empty when `params` (checked, defaults filled in) keep `rule`, else why not:
+/// "breaks rule 'low <= high': low is 200, high is 90".
+KESTREL_API std::string rule_problem(const RuleSpec& rule, const nlohmann::json& params);
+
 /// The ids of `graph`'s nodes in an order where each comes after its forward inputs.
 KESTREL_API std::vector<std::size_t> topological_order(const GraphDecl& graph);
 
