@@ -102,6 +102,7 @@ kestrel_unit_test(pool_test executor)
 kestrel_unit_test(cli_test cli)
 kestrel_unit_test(accounting_test accounting)
 kestrel_unit_test(buffer_pool_test executor)
+kestrel_unit_test(live_params_test executor)
 kestrel_unit_test(harness_test unit)
 kestrel_unit_test(preprocessors_test unit)
 kestrel_unit_test(graph_fuzz_test fuzz)
@@ -124,6 +125,7 @@ foreach(t vision_test sources_test mission_nodes_test cap_mission_test allocatio
   target_link_libraries(${t} PRIVATE kestrel_vision opencv_imgcodecs)
 endforeach()
 target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)
+target_link_libraries(live_params_test PRIVATE PkgConfig::HTTPLIB)
 
 # The cnn node on committed tiny models; CnnTool.TrainTinyModel trains a fresh one with
 # tools/train_cnn.py (seconds) and runs CnnParity on it. It skips (77) where /usr/bin/python3

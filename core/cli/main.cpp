@@ -72,6 +72,8 @@ const std::map<std::string, std::string> kCommandHelp = {
   --trace FILE             write every node call as a Chrome trace (opens in Perfetto)
   --html FILE              write a self-contained HTML page with plots over time
   --metrics [HOST:]PORT    serve Prometheus metrics at /metrics (loopback unless HOST given)
+  --control [HOST:]PORT    live params: GET /params, POST /params/NODE/PARAM with the value
+                           as the body (loopback unless HOST given)
   --no-accounting          skip per-node CPU, memory and latency (for overhead benchmarks)
   --plugin-path DIR, --log-level LEVEL, --log-file PATH
 The folders of --report, --trace and --html are created, and each file is checked
@@ -129,7 +131,7 @@ struct Args {
   std::vector<std::string> positional, sets, plugin_paths;
   std::optional<std::uint64_t> frames;
   std::optional<double> duration;
-  std::optional<std::string> executor, log_file, report, trace, html, metrics, dir;
+  std::optional<std::string> executor, log_file, report, trace, html, metrics, control, dir;
   double stats_interval = 5;
   bool accounting = true;
   std::string log_level = "info";
@@ -183,6 +185,7 @@ const std::map<std::string, std::optional<std::string> Args::*> kStringFlags = {
     {"--trace", &Args::trace},
     {"--html", &Args::html},
     {"--metrics", &Args::metrics},
+    {"--control", &Args::control},
     {"--dir", &Args::dir}};
 
 Args parse_args(int argc, char** argv) {
@@ -445,6 +448,11 @@ int cmd_run(const Args& a) {
     metrics = std::make_unique<kestrel::MetricsServer>(*pipeline, *a.metrics);
     spdlog::info("metrics at http://{}:{}/metrics", metrics->host(), metrics->port());
   }
+  std::unique_ptr<kestrel::ControlServer> control;
+  if (a.control) {
+    control = std::make_unique<kestrel::ControlServer>(*pipeline, *a.control);
+    spdlog::info("live params at http://{}:{}/params", control->host(), control->port());
+  }
 
   signals.attach(*pipeline);
   kestrel::RunResult r;
@@ -577,15 +585,43 @@ int cmd_plugins(const Args& a) {
     std::printf("  %s\n", t["doc"].get<std::string>().c_str());
     if (t.value("reentrant", false))
       std::printf("  reentrant: the pool executor may run two of its calls at once\n");
+    // A port's caps in a few words: "[mono8, bgr8; 176x144]", "[as image; mono8]".
+    auto caps = [](const nlohmann::json& p) {
+      std::vector<std::string> parts;
+      if (p.contains("follows")) parts.push_back("as " + p["follows"].get<std::string>());
+      auto field = [&](const char* key, const char* what) {
+        if (!p.contains(key)) return;
+        const auto& v = p[key];
+        if (v.is_string()) {
+          parts.push_back(std::string(what) + " from params");
+        } else if (v.is_array() && std::string(key) == "size") {
+          parts.push_back(v[0].dump() + "x" + v[1].dump());
+        } else if (v.is_array()) {
+          std::string e;
+          for (const auto& x : v) e += (e.empty() ? "" : "|") + x.get<std::string>();
+          parts.push_back(e);
+        } else {
+          parts.push_back(v.dump() + " values");
+        }
+      };
+      field("encodings", "encoding");
+      field("size", "size");
+      field("length", "length");
+      std::string s;
+      for (const auto& x : parts) s += (s.empty() ? "" : "; ") + x;
+      return s.empty() ? s : " [" + s + "]";
+    };
     for (const auto& p : t["inputs"]) {
-      std::printf("  in  %-12s %-12s%s%s %s\n", p["name"].get<std::string>().c_str(),
+      std::printf("  in  %-12s %-12s%s%s%s %s\n", p["name"].get<std::string>().c_str(),
                   p["type"].get<std::string>().c_str(),
                   p["optional"].get<bool>() ? " optional" : "",
-                  p["sync"] == "latest" ? " latest" : "", p["doc"].get<std::string>().c_str());
+                  p["sync"] == "latest" ? " latest" : "", caps(p).c_str(),
+                  p["doc"].get<std::string>().c_str());
     }
     for (const auto& p : t["outputs"]) {
-      std::printf("  out %-12s %-12s %s\n", p["name"].get<std::string>().c_str(),
-                  p["type"].get<std::string>().c_str(), p["doc"].get<std::string>().c_str());
+      std::printf("  out %-12s %-12s%s %s\n", p["name"].get<std::string>().c_str(),
+                  p["type"].get<std::string>().c_str(), caps(p).c_str(),
+                  p["doc"].get<std::string>().c_str());
     }
     for (const auto& p : t["params"]) {
       std::string range;
@@ -596,10 +632,12 @@ int cmd_plugins(const Args& a) {
       if (p.contains("choices")) range += " one of " + p["choices"].dump();
       if (p.contains("exists")) range += " (an existing " + p["exists"].get<std::string>() + ")";
       std::string value = p.contains("default") ? "= " + p["default"].dump() : "required";
+      if (p.value("live", false)) range += " live";
       std::printf("  param %-12s %s %s%s  %s\n", p["name"].get<std::string>().c_str(),
                   p["type"].get<std::string>().c_str(), value.c_str(), range.c_str(),
                   p["doc"].get<std::string>().c_str());
     }
+    for (const auto& r : t["rules"]) std::printf("  rule  %s\n", r.get<std::string>().c_str());
     std::printf("\n");
   }
   return kOk;

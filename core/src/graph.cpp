@@ -653,6 +653,195 @@ std::string describe_cycle(const GraphDecl& g, const std::vector<bool>& in_cycle
   return s + names.front();
 }
 
+// ---- Caps: what flows on each edge, worked out before the first frame ----------------------
+
+// A port's caps with, for each known field, the output port that fixed it and the nodes that
+// passed it on since (follows), for messages that name both ends of a mismatch.
+struct Traced {
+  Caps caps;
+  struct Origin {
+    std::string port;  // "camera.image"
+    std::string where;  // "graph.json:4:5: /nodes/0"
+    std::vector<std::string> via;
+  };
+  Origin encodings, size, length;
+};
+
+std::string one_of(const std::vector<std::string>& list) {
+  if (list.size() == 1) return list.front();
+  return "one of " + list_names(list);
+}
+
+std::string size_text(const Caps& c) {
+  return std::to_string(c.width) + "x" + std::to_string(c.height);
+}
+
+std::string origin_text(const Traced::Origin& o) {
+  std::string s = "'" + o.port + "' (" + o.where + ")";
+  if (o.via.empty()) return s;
+  s += ", passed on by ";
+  for (std::size_t i = 0; i < o.via.size(); ++i) {
+    s += (i == 0 ? "" : i + 1 == o.via.size() ? " and " : ", ") + ("'" + o.via[i] + "'");
+  }
+  return s;
+}
+
+// Why caps arriving at an input (`got`) cannot meet what it declares (`want`), or "".
+std::string caps_problem(const Traced& got, const Caps& want, const std::string& consumer) {
+  const Caps& c = got.caps;
+  std::string why;
+  if (!c.encodings.empty() && !want.encodings.empty()) {
+    bool overlap = std::any_of(c.encodings.begin(), c.encodings.end(), [&](const std::string& e) {
+      return std::find(want.encodings.begin(), want.encodings.end(), e) != want.encodings.end();
+    });
+    if (!overlap) {
+      why += "'" + consumer + "' takes " + one_of(want.encodings) + ", but gets " +
+             one_of(c.encodings) + " from " + origin_text(got.encodings);
+    }
+  }
+  if (c.width > 0 && want.width > 0 && (c.width != want.width || c.height != want.height)) {
+    why += (why.empty() ? "" : "; ") + ("'" + consumer + "' takes " + size_text(want) +
+                                        " images, but gets " + size_text(c) + " from " +
+                                        origin_text(got.size));
+  }
+  if (c.length > 0 && want.length > 0 && c.length != want.length) {
+    why += (why.empty() ? "" : "; ") +
+           ("'" + consumer + "' takes vectors of " + std::to_string(want.length) +
+            " values, but gets " + std::to_string(c.length) + " from " +
+            origin_text(got.length));
+  }
+  return why;
+}
+
+// What an input really sees: what arrives, narrowed by what it accepts (the encodings it
+// would refuse at run time cannot pass on).
+Traced narrowed(Traced got, const Caps& want) {
+  if (!want.encodings.empty()) {
+    if (got.caps.encodings.empty()) {
+      got.caps.encodings = want.encodings;
+      got.encodings = {};
+    } else {
+      std::vector<std::string> both;
+      for (const auto& e : got.caps.encodings) {
+        if (std::find(want.encodings.begin(), want.encodings.end(), e) != want.encodings.end())
+          both.push_back(e);
+      }
+      got.caps.encodings = std::move(both);
+    }
+  }
+  if (got.caps.width == 0 && want.width > 0) {
+    got.caps.width = want.width;
+    got.caps.height = want.height;
+    got.size = {};
+  }
+  if (got.caps.length == 0 && want.length > 0) {
+    got.caps.length = want.length;
+    got.length = {};
+  }
+  return got;
+}
+
+// Works the caps out in topological order and checks every edge, back edges last (their
+// producer comes later). Only nodes whose type is known and whose params passed take part;
+// an edge with an unknown end is not checked.
+void check_caps(const GraphDecl& g, const std::vector<const NodeType*>& types,
+                const std::vector<bool>& params_ok, const std::vector<std::size_t>& order,
+                Problems& p) {
+  std::map<std::string, std::size_t> index;
+  for (std::size_t i = 0; i < g.nodes.size(); ++i) index.emplace(g.nodes[i].id, i);
+  std::vector<std::vector<Traced>> outs(g.nodes.size());
+  std::vector<std::vector<Caps>> wants(g.nodes.size());
+  std::vector<bool> done(g.nodes.size(), false);
+  auto arriving = [&](const InputDecl& in) -> const Traced* {
+    auto it = index.find(in.from_node);
+    if (it == index.end() || !done[it->second]) return nullptr;
+    const Spec& ps = types[it->second]->spec;
+    for (std::size_t k = 0; k < ps.outputs().size(); ++k) {
+      if (ps.outputs()[k].name == in.from_port) return &outs[it->second][k];
+    }
+    return nullptr;
+  };
+  auto check = [&](std::size_t i, const InputDecl& in, const PortSpec& port, const Caps& want) {
+    const Traced* got = arriving(in);
+    if (!got || port.type == kAnyType) return;
+    std::string why = caps_problem(*got, want, g.nodes[i].id + "." + in.port);
+    if (!why.empty()) p.add(in.json_path, why);
+  };
+  for (std::size_t i : order) {
+    if (!types[i] || !params_ok[i]) continue;
+    const NodeDecl& n = g.nodes[i];
+    const Spec& spec = types[i]->spec;
+    const Params params(n.id, n.params);
+    std::vector<Caps> want;
+    std::vector<Traced> out(spec.outputs().size());
+    try {
+      for (const auto& in : spec.inputs()) want.push_back(in.caps(params));
+      for (std::size_t k = 0; k < spec.outputs().size(); ++k) {
+        out[k].caps = spec.outputs()[k].caps(params);
+      }
+    } catch (const std::exception& e) {
+      p.add(n.json_path + "/params", "node '" + n.id + "' (type '" + n.type +
+                                         "') failed to work out its ports' caps: " + e.what());
+      continue;
+    }
+    std::vector<Traced> seen(spec.inputs().size());
+    for (const auto& in : n.inputs) {
+      const PortSpec* port = spec.find_input(in.port);
+      if (!port) continue;
+      const std::size_t k = static_cast<std::size_t>(port - spec.inputs().data());
+      if (!in.back_edge) check(i, in, *port, want[k]);
+      const Traced* got = in.back_edge ? nullptr : arriving(in);
+      seen[k] = narrowed(got ? *got : Traced{}, want[k]);
+    }
+    const std::string where = g.at(n.json_path);
+    const std::string at = where.substr(0, where.size() - 2);  // without the ": "
+    for (std::size_t k = 0; k < spec.outputs().size(); ++k) {
+      const PortSpec& o = spec.outputs()[k];
+      Traced& t = out[k];
+      const Traced::Origin here{n.id + "." + o.name, at, {}};
+      Traced base;
+      if (!o.follows_input.empty()) {
+        const PortSpec* in = spec.find_input(o.follows_input);
+        base = seen[static_cast<std::size_t>(in - spec.inputs().data())];
+        for (Traced::Origin* f : {&base.encodings, &base.size, &base.length}) {
+          if (!f->port.empty()) f->via.push_back(n.id);
+        }
+      }
+      if (t.caps.encodings.empty()) {
+        t.caps.encodings = base.caps.encodings;
+        t.encodings = base.encodings;
+      } else {
+        t.encodings = here;
+      }
+      if (t.caps.width == 0) {
+        t.caps.width = base.caps.width;
+        t.caps.height = base.caps.height;
+        t.size = base.size;
+      } else {
+        t.size = here;
+      }
+      if (t.caps.length == 0) {
+        t.caps.length = base.caps.length;
+        t.length = base.length;
+      } else {
+        t.length = here;
+      }
+    }
+    outs[i] = std::move(out);
+    wants[i] = std::move(want);
+    done[i] = true;
+  }
+  for (std::size_t i : order) {
+    if (!done[i]) continue;
+    const Spec& spec = types[i]->spec;
+    for (const auto& in : g.nodes[i].inputs) {
+      const PortSpec* port = spec.find_input(in.port);
+      if (!in.back_edge || !port) continue;
+      check(i, in, *port, wants[i][static_cast<std::size_t>(port - spec.inputs().data())]);
+    }
+  }
+}
+
 }  // namespace
 
 json resolve_params(const Spec& spec, const json& given, const std::string& node_id,
@@ -796,6 +985,8 @@ void validate(GraphDecl& g, const Registry& registry, const ConfigureFn& configu
       for (auto i : order) left[i] = false;
       p.add("/nodes", "cycle without a back edge: " + describe_cycle(g, left) +
                           "; mark one of its inputs \"back_edge\": true");
+    } else {
+      check_caps(g, types, params_ok, order, p);
     }
   }
   if (!p.list.empty()) throw GraphError(std::move(p.list));

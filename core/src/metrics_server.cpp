@@ -387,51 +387,130 @@ class BoundedServer final : public httplib::Server {
   std::vector<std::thread> workers_;
 };
 
-}  // namespace
-
-struct MetricsServer::Impl {
+// One listening server and its accept thread: what MetricsServer and ControlServer share.
+struct Listener {
   BoundedServer server;
   std::thread thread;
   std::string host;
   int port = 0;
+
+  // Binds `address` ("HOST:PORT", or a bare port on loopback) for `what` ("--metrics").
+  void bind(const std::string& address, const char* flag, const char* what) {
+    auto colon = address.rfind(':');
+    std::string h = colon == std::string::npos ? "127.0.0.1" : address.substr(0, colon);
+    std::string port_text = colon == std::string::npos ? address : address.substr(colon + 1);
+    int p = -1;
+    try {
+      std::size_t used = 0;
+      p = std::stoi(port_text, &used);
+      if (used != port_text.size()) p = -1;
+    } catch (const std::exception&) {
+    }
+    if (p < 0 || p > 65535 || h.empty()) {
+      throw Error(ErrorCode::kUsage,
+                  std::string(flag) + " expects HOST:PORT or PORT, got '" + address + "'");
+    }
+    host = h;
+    port = p == 0 ? server.bind_to_any_port(host) : (server.bind_to_port(host, p) ? p : -1);
+    if (port <= 0) {
+      throw Error(ErrorCode::kIo, "cannot listen on " + host + ":" + port_text + " for " + what);
+    }
+    server.widen_backlog();
+    server.launch();
+    thread = std::thread([this] { server.listen_after_bind(); });
+  }
+  ~Listener() {
+    server.stop();
+    if (thread.joinable()) thread.join();
+    server.halt();
+  }
+};
+
+void answer_json(httplib::Response& res, int status, const nlohmann::json& body) {
+  res.status = status;
+  res.set_content(body.dump() + "\n", "application/json");
+}
+
+// "/params/slice/high" -> {"slice", "high"}; percent-escapes are already decoded by httplib.
+std::vector<std::string> path_parts(const std::string& path) {
+  std::vector<std::string> parts;
+  std::size_t at = 0;
+  while (at < path.size()) {
+    std::size_t next = path.find('/', at);
+    if (next == std::string::npos) next = path.size();
+    if (next > at) parts.push_back(path.substr(at, next - at));
+    at = next + 1;
+  }
+  return parts;
+}
+
+}  // namespace
+
+struct MetricsServer::Impl {
+  Listener listener;
 };
 
 MetricsServer::MetricsServer(const Pipeline& pipeline, const std::string& address)
     : impl_(std::make_unique<Impl>()) {
-  auto colon = address.rfind(':');
-  std::string host = colon == std::string::npos ? "127.0.0.1" : address.substr(0, colon);
-  std::string port = colon == std::string::npos ? address : address.substr(colon + 1);
-  int p = -1;
-  try {
-    std::size_t used = 0;
-    p = std::stoi(port, &used);
-    if (used != port.size()) p = -1;
-  } catch (const std::exception&) {
-  }
-  if (p < 0 || p > 65535 || host.empty()) {
-    throw Error(ErrorCode::kUsage, "--metrics expects HOST:PORT or PORT, got '" + address + "'");
-  }
-  impl_->host = host;
-  impl_->server.Get("/metrics", [&pipeline](const httplib::Request&, httplib::Response& res) {
-    res.set_content(pipeline.prometheus(), "text/plain; version=0.0.4");
-  });
-  impl_->port = p == 0 ? impl_->server.bind_to_any_port(host)
-                       : (impl_->server.bind_to_port(host, p) ? p : -1);
-  if (impl_->port <= 0) {
-    throw Error(ErrorCode::kIo, "cannot listen on " + host + ":" + port + " for metrics");
-  }
-  impl_->server.widen_backlog();
-  impl_->server.launch();
-  impl_->thread = std::thread([this] { impl_->server.listen_after_bind(); });
+  impl_->listener.server.Get("/metrics",
+                             [&pipeline](const httplib::Request&, httplib::Response& res) {
+                               res.set_content(pipeline.prometheus(), "text/plain; version=0.0.4");
+                             });
+  impl_->listener.bind(address, "--metrics", "metrics");
 }
 
-MetricsServer::~MetricsServer() {
-  impl_->server.stop();
-  if (impl_->thread.joinable()) impl_->thread.join();
-  impl_->server.halt();
+MetricsServer::~MetricsServer() = default;
+
+int MetricsServer::port() const { return impl_->listener.port; }
+const std::string& MetricsServer::host() const { return impl_->listener.host; }
+
+struct ControlServer::Impl {
+  Listener listener;
+};
+
+ControlServer::ControlServer(Pipeline& pipeline, const std::string& address)
+    : impl_(std::make_unique<Impl>()) {
+  httplib::Server& s = impl_->listener.server;
+  auto get = [&pipeline](const httplib::Request& req, httplib::Response& res) {
+    const std::vector<std::string> parts = path_parts(req.path);  // "params", node, param
+    nlohmann::json all = pipeline.live_params();
+    if (parts.size() == 1) return answer_json(res, 200, all);
+    if (!all.contains(parts[1])) {
+      return answer_json(res, 404, {{"error", "no node '" + parts[1] + "' with live params"}});
+    }
+    if (parts.size() == 2) return answer_json(res, 200, all[parts[1]]);
+    if (parts.size() == 3 && all[parts[1]].contains(parts[2]))
+      return answer_json(res, 200, all[parts[1]][parts[2]]);
+    answer_json(res, 404, {{"error", "no live param '" + req.path.substr(8) + "'"}});
+  };
+  s.Get("/params", get);
+  s.Get(R"(/params/([^/]+))", get);
+  s.Get(R"(/params/([^/]+)/([^/]+))", get);
+  auto change = [&pipeline](const httplib::Request& req, httplib::Response& res) {
+    const std::string node = req.matches[1], param = req.matches[2];
+    // The body is the value as JSON (120, true, "bgr8"); text that is not JSON is a string,
+    // as for --set.
+    nlohmann::json value = nlohmann::json::parse(req.body, nullptr, false);
+    if (value.is_discarded()) value = req.body;
+    try {
+      nlohmann::json done = pipeline.set_param(node, param, value);
+      done["applies"] = "from the node's next call";
+      answer_json(res, 200, done);
+    } catch (const ParamRefused& e) {
+      const int status = e.reason() == ParamRefused::kNotFound  ? 404
+                         : e.reason() == ParamRefused::kNotLive ? 409
+                                                                : 400;
+      answer_json(res, status, {{"error", e.what()}});
+    }
+  };
+  s.Post(R"(/params/([^/]+)/([^/]+))", change);
+  s.Put(R"(/params/([^/]+)/([^/]+))", change);
+  impl_->listener.bind(address, "--control", "control");
 }
 
-int MetricsServer::port() const { return impl_->port; }
-const std::string& MetricsServer::host() const { return impl_->host; }
+ControlServer::~ControlServer() = default;
+
+int ControlServer::port() const { return impl_->listener.port; }
+const std::string& ControlServer::host() const { return impl_->listener.host; }
 
 }  // namespace kestrel

@@ -221,6 +221,11 @@ void Monitor::sample(bool log) {
     ns.calls = now.calls[i] - was.calls[i];
     ns.live_bytes = mem::read(n.mem_tag).live_bytes;
     ns.metrics = ContextAccess::metrics(*n.ctx);
+    if (!n.live->live.empty() || n.source) {
+      std::lock_guard lock(n.live->mu);
+      for (const auto& name : n.live->live) ns.params[name] = n.live->applied[name];
+      if (n.source) ns.params["max_fps"] = n.max_fps.load(std::memory_order_relaxed);
+    }
     Histogram lat = now.latency[i].since(was.latency[i]);
     ns.latency_p50_ns = lat.quantile(0.5);
     ns.latency_p99_ns = lat.quantile(0.99);

@@ -159,6 +159,12 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.out_edges.resize(t->spec.outputs().size());
     n.taps.resize(t->spec.outputs().size());
     n.max_fps = d.max_fps.value_or(0);
+    n.live = std::make_unique<detail::LiveParams>();
+    n.live->accepted = n.live->applied = d.params;
+    n.live->max_fps_accepted = d.max_fps.value_or(0);
+    for (const auto& ps : t->spec.params()) {
+      if (ps.is_live) n.live->live.push_back(ps.name);
+    }
     n.reentrant = t->spec.is_reentrant();
     n.on_error = d.on_error.value_or(decl.executor.on_error);
     for (std::size_t k = 0; k < t->spec.inputs().size(); ++k) n.stats.inputs.emplace_back();
@@ -320,6 +326,110 @@ std::string Pipeline::prometheus() const {
   return out;
 }
 
+nlohmann::json Pipeline::set_param(const std::string& node, const std::string& param,
+                                   const nlohmann::json& value) {
+  Impl& im = *impl_;
+  detail::RtNode* n = nullptr;
+  std::vector<std::string> ids;
+  for (auto& x : im.graph.nodes) {
+    ids.push_back(x.id);
+    if (x.id == node) n = &x;
+  }
+  auto near = [](const std::string& name, const std::vector<std::string>& names) {
+    std::string s = nearest(name, names);
+    return s.empty() ? std::string() : " (did you mean '" + s + "'?)";
+  };
+  if (!n) {
+    throw ParamRefused(ParamRefused::kNotFound,
+                       "no node '" + node + "' in the graph" + near(node, ids));
+  }
+  const NodeType& type = *im.registry->find(n->type);
+  detail::LiveParams& l = *n->live;
+  const std::string who = "node '" + n->id + "' (type '" + n->type + "')";
+  auto live_list = [&] {
+    std::vector<std::string> names = l.live;
+    if (n->source) names.push_back("max_fps");
+    std::string s;
+    for (const auto& x : names) s += (s.empty() ? "" : ", ") + x;
+    return s.empty() ? std::string("it has none") : "its live params: " + s;
+  };
+  if (param == "max_fps") {
+    if (!n->source) {
+      throw ParamRefused(ParamRefused::kNotLive,
+                         who + ": max_fps paces sources only, and it has wired inputs");
+    }
+    if (!value.is_number() || value.get<double>() <= 0) {
+      throw ParamRefused(ParamRefused::kBadValue,
+                         who + ": max_fps expected a number > 0, got " + value.dump());
+    }
+    std::lock_guard lock(l.mu);
+    nlohmann::json from = l.max_fps_accepted;
+    l.max_fps_accepted = value.get<double>();
+    l.queued.push_back({param, from, value});
+    n->live_pending.store(true, std::memory_order_release);
+    return {{"node", node}, {"param", param}, {"from", from}, {"to", value}};
+  }
+  const ParamSpec* ps = type.spec.find_param(param);
+  if (!ps) {
+    std::vector<std::string> names;
+    for (const auto& p : type.spec.params()) names.push_back(p.name);
+    throw ParamRefused(ParamRefused::kNotFound,
+                       who + " has no param '" + param + "'" + near(param, names));
+  }
+  if (!ps->is_live) {
+    throw ParamRefused(ParamRefused::kNotLive, who + ": param '" + param +
+                                                   "' is not live (it is read once, at load); " +
+                                                   live_list());
+  }
+  if (std::string want = ps->check(value); !want.empty()) {
+    throw ParamRefused(ParamRefused::kBadValue, who + ": param '" + param + "' expected " +
+                                                    want + ", got " + value.dump());
+  }
+  nlohmann::json v = value;
+  if (ps->type == ParamType::kPath) {
+    std::filesystem::path path = v.get<std::string>();
+    if (!path.empty() && path.is_relative()) v = (im.decl.base_dir / path).lexically_normal().string();
+  }
+  // Checked as the file's value is: the rules, then a trial configure of a node made for it,
+  // so that what the node would refuse is refused here, to the caller, and not at its next call.
+  // The lock orders concurrent changes of one node: each is checked against the one before.
+  std::lock_guard lock(l.mu);
+  nlohmann::json next = l.accepted;
+  nlohmann::json from = next[param];
+  next[param] = v;
+  for (const RuleSpec& r : type.spec.rules()) {
+    if (std::string why = rule_problem(r, next); !why.empty())
+      throw ParamRefused(ParamRefused::kBadValue, who + " " + why);
+  }
+  try {
+    im.registry->create(type)->configure(Params(n->id, next));
+  } catch (const std::exception& e) {
+    throw ParamRefused(ParamRefused::kBadValue, who + " refused " + param + " = " + v.dump() +
+                                                    ": " + e.what());
+  }
+  l.accepted = std::move(next);
+  l.queued.push_back({param, from, v});
+  n->live_pending.store(true, std::memory_order_release);
+  return {{"node", node}, {"param", param}, {"from", from}, {"to", v}};
+}
+
+nlohmann::json Pipeline::live_params() const {
+  const Impl& im = *impl_;
+  nlohmann::json out = nlohmann::json::object();
+  for (const auto& n : im.graph.nodes) {
+    std::lock_guard lock(n.live->mu);
+    nlohmann::json p = nlohmann::json::object();
+    for (const auto& name : n.live->live) p[name] = n.live->accepted[name];
+    if (n.source) p["max_fps"] = n.live->max_fps_accepted;
+    if (!p.empty()) out[n.id] = std::move(p);
+  }
+  return out;
+}
+
+ParamRefused::ParamRefused(Reason reason, const std::string& message)
+    : Error(ErrorCode::kParam, message), reason_(reason) {}
+ParamRefused::~ParamRefused() = default;
+
 void Pipeline::request_stop() {
   impl_->control.mark_requested();
   impl_->control.request_stop();
@@ -360,6 +470,7 @@ RunResult Pipeline::run(const RunOptions& options) {
   }
   // The monitor covers start() and stop() too: a node that loads a model in start() or fits
   // one in stop() shows its CPU time and memory there.
+  g.t0_ns = now_ns();
   detail::Monitor monitor(g, options.accounting ? options.stats_interval_s : 0, sources);
   monitor.start();
   RunResult r;
@@ -377,6 +488,13 @@ RunResult Pipeline::run(const RunOptions& options) {
   r.aborted = im.control.aborting();
   r.process = monitor.process;
   r.series = std::move(monitor.series);
+  for (auto& n : g.nodes) {
+    std::lock_guard lock(n.live->mu);
+    for (auto& c : n.live->done) r.param_changes.push_back(std::move(c));
+    n.live->done.clear();
+  }
+  std::stable_sort(r.param_changes.begin(), r.param_changes.end(),
+                   [](const ParamChange& a, const ParamChange& b) { return a.t_s < b.t_s; });
   r.memory_attributed = detail::mem::active();
   double wall_s = r.process.run.wall_s > 0 ? r.process.run.wall_s : double(r.wall_ns) / 1e9;
   auto lifecycle = [](const detail::LivePhase& p) {

@@ -278,6 +278,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     for (;;) {
       std::int64_t now = now_ns();
       if (control.stopping() || clock.limits_reached(now)) break;
+      clock.follow(source_fps(g, n), now);  // a live max_fps
       if (clock.period_ns > 0) {
         std::int64_t due = clock.take_due(now);
         if (due > now) {

@@ -147,7 +147,10 @@ class Pool final : public Executor {
 bool Pool::can_run(const Task& t) const {
   if (t.done || t.exhausted) return false;
   const RtNode& n = *t.n;
-  if (t.running > 0 && (n.source || !n.reentrant)) return false;
+  // A live change waits for the calls under way to end: it is applied between calls.
+  if (t.running > 0 &&
+      (n.source || !n.reentrant || n.live_pending.load(std::memory_order_acquire)))
+    return false;
   if (t.free_ctx.empty()) return false;  // every context is in a call, or waits to deliver
   for (const auto& out : n.out_edges) {
     for (std::size_t e : out) {
@@ -366,6 +369,7 @@ void Pool::work(Worker& w) {
         finish(*t);
         continue;
       }
+      clock.follow(source_fps(g, n), now);  // a live max_fps
       if (clock.period_ns > 0) {
         if (clock.next_due_ns > now) {
           t->timed = true;
@@ -399,12 +403,17 @@ void Pool::work(Worker& w) {
     }
     ++t->running;
     ++running_;
+    // Decided under the lock: with a change pending no other call of the node starts (see
+    // can_run) until apply_live has cleared it, so none overlaps the new configure.
+    const bool apply = t->running == 1 && n.live_pending.load(std::memory_order_acquire);
     evaluate(*t);  // a reentrant node may take its next set on another worker
     // More is ready: a sleeper takes it. A tick is pending and nobody keeps time (the keeper
     // was woken for work): a sleeper wakes to keep it.
     if (!heap_.empty() || !ready_sources_.empty() || (timed_ > 0 && !keeper_)) wake_one();
     lock.unlock();
 
+    if (apply) [[unlikely]]
+      apply_live(g, n, *ctx);
     std::uint64_t t0 = CycleClock::now();
     bool ok = call_process(n, *ctx, control);
     std::uint64_t t1 = CycleClock::now();

@@ -99,6 +99,13 @@ json report_json(const RunResult& r, const GraphDecl& g) {
                      {"latency_p99_ns", n.latency_ns.quantile(0.99)}};
     }
   }
+  json changes = json::array();
+  for (const auto& c : r.param_changes) {
+    json one = {{"t_s", c.t_s}, {"node", c.node}, {"param", c.param},
+                {"from", c.from}, {"to", c.to},   {"seq", c.seq}};
+    if (!c.error.empty()) one["error"] = c.error;
+    changes.push_back(std::move(one));
+  }
   json series = json::array();
   for (const auto& s : r.series) {
     json sn = json::object();
@@ -113,6 +120,11 @@ json report_json(const RunResult& r, const GraphDecl& g) {
                            {"latency_p99_ns", x.latency_p99_ns},
                            {"queue_depth", x.queue_depth},
                            {"metrics", metrics}};
+      if (!x.params.empty()) {
+        json params = json::object();
+        for (const auto& [k, v] : x.params) params[k] = v;
+        sn[r.nodes[i].id]["params"] = std::move(params);
+      }
     }
     series.push_back({{"t_s", s.t_s},
                       {"phase", s.phase},
@@ -143,6 +155,7 @@ json report_json(const RunResult& r, const GraphDecl& g) {
             {"memory_attributed", r.memory_attributed},
             {"sinks", sinks}}},
           {"nodes", nodes},
+          {"param_changes", changes},
           {"series", series}};
 }
 

@@ -13,6 +13,7 @@
 #include "executor.hpp"
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
+#include "kestrel/params.hpp"
 #include "memory.hpp"
 
 namespace kestrel::detail {
@@ -48,7 +49,62 @@ void RunControl::set_stop_hook(std::function<void()> hook) {
 }
 
 double source_fps(const RtGraph& g, const RtNode& n) {
-  return n.max_fps > 0 ? n.max_fps : g.executor.max_fps;
+  const double own = n.max_fps.load(std::memory_order_relaxed);
+  return own > 0 ? own : g.executor.max_fps;
+}
+
+void apply_live(const RtGraph& g, RtNode& n, const Context& ctx) {
+  LiveParams& l = *n.live;
+  for (;;) {
+    std::unique_lock lock(l.mu);
+    if (l.queued.empty()) {
+      n.live_pending.store(false, std::memory_order_release);
+      return;
+    }
+    std::vector<LiveParams::Queued> changes = std::move(l.queued);
+    l.queued.clear();
+    const nlohmann::json next = l.accepted, prev = l.applied;
+    const double fps = l.max_fps_accepted;
+    lock.unlock();
+    // The node is configured again with every param, the changed ones new: what configure
+    // refuses (it passed a trial configure when it was accepted) is reverted and reported.
+    std::string error;
+    if (std::any_of(changes.begin(), changes.end(),
+                    [](const LiveParams::Queued& c) { return c.param != "max_fps"; })) {
+      mem::TagScope tag(n.mem_tag);
+      try {
+        n.node->configure(Params(n.id, next));
+      } catch (const std::exception& e) {
+        error = e.what();
+        try {
+          n.node->configure(Params(n.id, prev));
+        } catch (const std::exception& again) {
+          error += "; configuring it back failed too: " + std::string(again.what());
+        }
+      }
+    }
+    if (error.empty()) n.max_fps.store(fps, std::memory_order_relaxed);
+    const double t_s = double(now_ns() - g.t0_ns) / 1e9;
+    lock.lock();
+    if (error.empty()) {
+      l.applied = next;
+    } else {
+      l.accepted = l.applied;  // and what was queued on top of the refused change goes too
+      l.queued.clear();
+    }
+    for (auto& c : changes) {
+      const std::string what = "node '" + n.id + "' (type '" + n.type + "'): live param '" +
+                               c.param + "' " + c.from.dump() + " -> " + c.to.dump() +
+                               " from seq " + std::to_string(ctx.header().seq);
+      if (error.empty()) {
+        spdlog::info("{}", what);
+      } else {
+        spdlog::error("{} refused by configure, reverted: {}", what, error);
+      }
+      l.done.push_back(ParamChange{t_s, n.id, std::move(c.param), std::move(c.from),
+                                   std::move(c.to), ctx.header().seq, error});
+    }
+  }
 }
 
 std::size_t usable_cores() {
@@ -112,7 +168,8 @@ SourceClock::SourceClock(double max_fps, const RunOptions& options, std::int64_t
       next_due_ns(start_ns),
       end_ns(options.duration_s ? start_ns + static_cast<std::int64_t>(*options.duration_s * 1e9)
                                 : 0),
-      max_ticks(options.frames.value_or(0)) {}
+      max_ticks(options.frames.value_or(0)),
+      fps(max_fps) {}
 
 std::int64_t SourceClock::take_due(std::int64_t now) {
   std::int64_t due = next_due_ns;

@@ -139,6 +139,22 @@ struct LivePhase {
   std::int64_t begin_ns = 0;  // steady clock, for the trace; 0: not called
 };
 
+/// A node's params as live changes leave them. `accepted` has every change Pipeline::set_param
+/// took (queued or applied), `applied` what the node was last configured with; `queued` the
+/// changes apply_live has still to make, in order.
+struct LiveParams {
+  struct Queued {
+    std::string param;
+    nlohmann::json from, to;
+  };
+  std::mutex mu;
+  nlohmann::json accepted, applied;
+  double max_fps_accepted = 0;
+  std::vector<Queued> queued;
+  std::vector<ParamChange> done;
+  std::vector<std::string> live;  // the names that may change: the live params, max_fps
+};
+
 struct RtNode {
   std::string id, type;
   std::shared_ptr<Node> node;
@@ -158,7 +174,11 @@ struct RtNode {
   bool source = false;
   /// Declared in its Spec: calls may overlap (the pool executor runs them on several workers).
   bool reentrant = false;
-  double max_fps = 0;
+  /// Atomic: a live change (apply_live) may write it while the pool's lock holder reads it.
+  std::atomic<double> max_fps{0};
+  /// A live change waits in `live` to be applied before the node's next call.
+  std::atomic<bool> live_pending{false};
+  std::unique_ptr<LiveParams> live;
   OnError on_error = OnError::kStop;
   bool started = false;
   std::uint32_t mem_tag = 0;
@@ -197,6 +217,7 @@ struct RtGraph {
   bool accounting = true;
   bool trace = false;
   LifecycleThread lifecycle;
+  std::int64_t t0_ns = 0;  // steady clock at the first start(), for ParamChange::t_s
 };
 
 /// Stop requests, paced sleeps and the first error, shared by every thread of a run.
@@ -247,7 +268,15 @@ double source_fps(const RtGraph& g, const RtNode& n);
 struct SourceClock {
   std::int64_t period_ns = 0, next_due_ns = 0, end_ns = 0;
   std::uint64_t ticks = 0, max_ticks = 0;
+  double fps = 0;
   SourceClock(double max_fps, const RunOptions& options, std::int64_t start_ns);
+  /// Takes a rate changed while running (a live max_fps) from the next tick on.
+  void follow(double max_fps, std::int64_t now) {
+    if (max_fps == fps) return;
+    fps = max_fps;
+    period_ns = max_fps > 0 ? static_cast<std::int64_t>(1e9 / max_fps) : 0;
+    next_due_ns = std::min(next_due_ns, now + period_ns);
+  }
   bool limits_reached(std::int64_t now) const {
     return (max_ticks && ticks >= max_ticks) || (end_ns && now >= end_ns);
   }
@@ -339,6 +368,11 @@ template <class Push>
   return n.on_error == OnError::kStop;
 }
 
+/// Applies the live changes queued for `n` (configure with the new params, max_fps), before
+/// the call on `ctx` whose input set (or tick) is formed. The caller guarantees that no call
+/// of the node is under way.
+void apply_live(const RtGraph& g, RtNode& n, const Context& ctx);
+
 /// Steps 2-4 on the node's own context, for a call that starts at cycle `t0`; returns the
 /// cycle count at its end. Sets `failed` as finish_call says.
 template <class Push>
@@ -346,6 +380,8 @@ template <class Push>
                                                      ThreadSlot& thread, SteadyFromCycles& steady,
                                                      RunControl& control, std::uint64_t t0,
                                                      Push&& push, bool& failed) {
+  if (n.live_pending.load(std::memory_order_acquire)) [[unlikely]]
+    apply_live(g, n, *n.ctx);
   bool ok = call_process(n, *n.ctx, control);
   std::uint64_t t1 = CycleClock::now();
   account_call(g, n, index, *n.ctx, thread, steady, t0, t1);

@@ -52,7 +52,7 @@ json param_schema(const ParamSpec& p) {
   }
   if (!p.allowed.empty()) s["enum"] = p.allowed;
   if (!p.is_required) s["default"] = p.default_value;
-  s["description"] = p.doc;
+  s["description"] = p.doc + (p.is_live ? " (live: may change while the graph runs)" : "");
   // An empty path is "unset", never a value the graph may give a required param.
   if (p.is_required && p.type == ParamType::kPath) s["minLength"] = 1;
   return s;
@@ -64,7 +64,27 @@ json port_json(const PortSpec& p, bool input) {
     j["optional"] = p.is_optional;
     j["sync"] = p.sync_latest ? "latest" : "match";
   }
+  // Caps as declared; "from params" where a function works them out at validate time.
+  if (p.encodings_fn)
+    j["encodings"] = "from params";
+  else if (!p.encoding_list.empty())
+    j["encodings"] = p.encoding_list;
+  if (!p.follows_input.empty()) j["follows"] = p.follows_input;
+  if (p.size_fn)
+    j["size"] = "from params";
+  else if (p.fixed_size.first > 0)
+    j["size"] = {p.fixed_size.first, p.fixed_size.second};
+  if (p.length_fn)
+    j["length"] = "from params";
+  else if (p.fixed_length > 0)
+    j["length"] = p.fixed_length;
   return j;
+}
+
+std::string rules_text(const Spec& spec) {
+  std::string s;
+  for (const auto& r : spec.rules()) s += (s.empty() ? "" : "; ") + r.text;
+  return s;
 }
 
 }  // namespace
@@ -108,6 +128,9 @@ json graph_schema(const Registry& registry) {
       if (p.is_required) required_params.push_back(p.name);
     }
     if (!required_params.empty()) params["required"] = required_params;
+    // JSON Schema (draft 7) has no comparison between two properties: the rules are said in
+    // words, and `kestrel validate` checks them.
+    if (!t->spec.rules().empty()) params["description"] = "rules: " + rules_text(t->spec);
     json inputs = {
         {"type", "object"}, {"additionalProperties", false}, {"properties", json::object()}};
     json required = json::array();
@@ -189,8 +212,11 @@ json describe_plugins(const Registry& registry) {
       if (p.min) pj["min"] = bound(p, *p.min);
       if (p.max) pj["max"] = bound(p, *p.max);
       if (!p.allowed.empty()) pj["choices"] = p.allowed;
+      if (p.is_live) pj["live"] = true;
       j["params"].push_back(pj);
     }
+    j["rules"] = json::array();
+    for (const auto& r : t->spec.rules()) j["rules"].push_back(r.text);
     out.push_back(j);
   }
   return out;

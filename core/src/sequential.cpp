@@ -271,6 +271,7 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
     Source& source = *next;
     RtNode& src = *source.n;
     SourceClock& clock = source.clock;
+    clock.follow(source_fps(g, src), now);  // a live max_fps
     if (clock.period_ns > 0) {
       std::int64_t due = clock.take_due(now);
       if (due > now) {

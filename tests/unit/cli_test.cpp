@@ -442,8 +442,22 @@ TEST(Cli, PluginsListsContracts) {
   EXPECT_EQ((*it)["params"][0]["type"], "number");
   EXPECT_EQ((*it)["params"][0]["max"], 1000);
   EXPECT_EQ((*it)["params"][2]["choices"], nlohmann::json({"round", "floor"}));
+  EXPECT_EQ((*it)["params"][0]["live"], true);
+  EXPECT_FALSE((*it)["params"][2].contains("live"));
+  EXPECT_EQ((*it)["rules"], nlohmann::json({"min <= max"}));
+  auto pass = std::find_if(all.begin(), all.end(), [](auto& t) { return t["name"] == "test_pass"; });
+  ASSERT_NE(pass, all.end());
+  EXPECT_EQ((*pass)["outputs"][0]["follows"], "image");
+  auto counter =
+      std::find_if(all.begin(), all.end(), [](auto& t) { return t["name"] == "test_counter"; });
+  ASSERT_NE(counter, all.end());
+  EXPECT_EQ((*counter)["outputs"][0]["encodings"], nlohmann::json({"bgr8"}));
+  EXPECT_EQ((*counter)["outputs"][0]["size"], "from params");
   auto text = kestrel_cmd("plugins test_scale");
-  EXPECT_THAT(text.out, HasSubstr("param factor       number = 1.0 in [-1000.0, 1000.0]"));
+  EXPECT_THAT(text.out, HasSubstr("param factor       number = 1.0 in [-1000.0, 1000.0] live"));
+  EXPECT_THAT(text.out, HasSubstr("rule  min <= max"));
+  EXPECT_THAT(kestrel_cmd("plugins test_counter").out,
+              HasSubstr("out image        image        [bgr8; size from params] one frame"));
 }
 
 // The plain listing is one line per node type (a plugin's long doc does not flood it); named

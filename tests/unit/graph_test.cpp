@@ -479,3 +479,59 @@ TEST(GraphCli, PluginsPrintIntegerRangesAsIntegers) {
 }
 
 }  // namespace
+
+namespace {
+
+// A bgr8 source, two pass-throughs, and a sink that declares what it takes.
+std::string caps_chain(const std::string& sink_params) {
+  return R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"width": 8, "height": 6}},
+    {"id": "p1", "type": "test_pass", "inputs": {"image": "src.image"}},
+    {"id": "p2", "type": "test_pass", "inputs": {"image": "p1.image"}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "p2.image"}, "params": )" +
+         sink_params + R"(}
+  ]})";
+}
+
+}  // namespace
+
+TEST(GraphCaps, AnEncodingMismatchTwoNodesApartNamesBothEnds) {
+  std::string e = graph_error(caps_chain(R"({"encodings": ["mono8"]})"));
+  EXPECT_THAT(e, HasSubstr("g.json:5:60: /nodes/3/inputs/image: 'out.image' takes mono8, but "
+                           "gets bgr8 from 'src.image' (g.json:2:5: /nodes/0), passed on by "
+                           "'p1' and 'p2'"));
+  EXPECT_EQ(graph_error(caps_chain(R"({"encodings": ["mono8", "bgr8"]})")), "");
+  EXPECT_EQ(graph_error(caps_chain(R"({})")), "");
+}
+
+TEST(GraphCaps, SizesFromParamsAreChecked) {
+  std::string e = graph_error(caps_chain(R"({"width": 4, "height": 4})"));
+  EXPECT_THAT(e, HasSubstr("/nodes/3/inputs/image: 'out.image' takes 4x4 images, but gets 8x6 "
+                           "from 'src.image' (g.json:2:5: /nodes/0), passed on by 'p1' and "
+                           "'p2'"));
+  EXPECT_EQ(graph_error(caps_chain(R"({"width": 8, "height": 6})")), "");
+  // Both at once: one message with both reasons.
+  e = graph_error(caps_chain(R"({"width": 4, "height": 4, "encodings": ["rgb8"]})"));
+  EXPECT_THAT(e, HasSubstr("takes rgb8, but gets bgr8 from 'src.image' (g.json:2:5: /nodes/0), "
+                           "passed on by 'p1' and 'p2'; 'out.image' takes 4x4 images"));
+}
+
+TEST(GraphCaps, AFailingCapsFunctionIsTheNodesProblem) {
+  std::string e = graph_error(caps_chain(R"({"encodings": "mono8"})"));
+  EXPECT_THAT(e, HasSubstr("/nodes/3/params: node 'out' (type 'test_sink') failed to work out "
+                           "its ports' caps: "));
+}
+
+TEST(GraphRules, ABrokenRuleNamesTheRuleAndTheValues) {
+  std::string e = graph_error(
+      replace(kChain, "\"params\": {\"factor\": 2}", "\"params\": {\"min\": 5, \"max\": 1}"));
+  EXPECT_THAT(e, HasSubstr("/nodes/2/params/min: node 'x2' (type 'test_scale') breaks rule "
+                           "'min <= max': min is 5, max is 1"));
+  // A param left at its default counts too; the path is that of the one the file sets.
+  e = graph_error(replace(kChain, "\"params\": {\"factor\": 2}", "\"params\": {\"max\": -2000000000000}"));
+  EXPECT_THAT(e, HasSubstr("/nodes/2/params/max: node 'x2' (type 'test_scale') breaks rule "
+                           "'min <= max': min is -1000000000000, max is -2000000000000"));
+  EXPECT_EQ(graph_error(replace(kChain, "\"params\": {\"factor\": 2}",
+                                "\"params\": {\"min\": 1, \"max\": 1}")),
+            "");
+}

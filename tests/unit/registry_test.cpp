@@ -184,7 +184,8 @@ TEST(Registry, NodesKeepTheirLibraryLoaded) {
   kestrel::Spec spec = kestrel::test::registry()->find("test_scale")->spec;
   node->configure(kestrel::Params(
       "x",
-      {{"factor", 3.0}, {"offset", 1}, {"mode", "round"}, {"negate", false}, {"delay_us", 0}}));
+      {{"factor", 3.0}, {"offset", 1}, {"mode", "round"}, {"negate", false}, {"delay_us", 0},
+       {"min", -100}, {"max", 100}}));
   kestrel::Context ctx("x", spec);
   Access::input(ctx, 0) =
       kestrel::Packet{{0, 0},

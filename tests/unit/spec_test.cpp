@@ -1,6 +1,7 @@
 // Param declarations and their checks, the histogram, and the Context port rules.
 #include <gmock/gmock.h>
 
+#include <kestrel/graph.hpp>
 #include <kestrel/plugin.hpp>
 #include <kestrel/stats.hpp>
 
@@ -107,6 +108,90 @@ TEST(Spec, DuplicateDeclarationsAreRefused) {
   EXPECT_THROW(s.param<int>("x", 2, "again"), kestrel::Error);
   s.input<kestrel::Image>("image");
   EXPECT_THROW(s.input<kestrel::Image>("image"), kestrel::Error);
+}
+
+TEST(Spec, RulesAreComparisonsOfNumberParams) {
+  kestrel::Spec s;
+  s.param<int>("low", 0, "low").range(0, 255);
+  s.param<int>("high", 90, "high").range(0, 255);
+  s.param("name", "a", "a string");
+  s.rule("low<=high");
+  s.rule("high != 0");
+  ASSERT_EQ(s.rules().size(), 2u);
+  EXPECT_EQ(s.rules()[0].text, "low <= high");
+  EXPECT_EQ(s.rules()[0].params, (std::vector<std::string>{"low", "high"}));
+  EXPECT_EQ(s.rules()[1].params, (std::vector<std::string>{"high"}));
+  EXPECT_NO_THROW(s.check_declarations());
+  kestrel::Params ok("n", json{{"low", 3}, {"high", 90}, {"name", "a"}});
+  kestrel::Params bad("n", json{{"low", 91}, {"high", 90}, {"name", "a"}});
+  EXPECT_TRUE(s.rules()[0].holds(ok));
+  EXPECT_FALSE(s.rules()[0].holds(bad));
+  EXPECT_EQ(kestrel::rule_problem(s.rules()[0], bad.json()),
+            "breaks rule 'low <= high': low is 91, high is 90");
+  EXPECT_EQ(kestrel::rule_problem(s.rules()[0], ok.json()), "");
+
+  auto declared = [](auto add) {
+    kestrel::Spec t;
+    t.param<int>("low", 0, "low");
+    t.param("name", "a", "a string");
+    try {
+      add(t);
+      t.check_declarations();
+    } catch (const kestrel::Error& e) {
+      return std::string(e.what());
+    }
+    return std::string();
+  };
+  EXPECT_EQ(declared([](kestrel::Spec& t) { t.rule("low"); }),
+            "rule 'low': expected a comparison of two operands with <, <=, >, >=, == or !=");
+  EXPECT_EQ(declared([](kestrel::Spec& t) { t.rule("low <="); }),
+            "rule 'low <=': an operand is missing");
+  EXPECT_EQ(declared([](kestrel::Spec& t) { t.rule("1 < 2"); }), "rule '1 < 2' names no param");
+  EXPECT_EQ(declared([](kestrel::Spec& t) { t.rule("low < hihg"); }),
+            "rule 'low < hihg': no param 'hihg'");
+  EXPECT_EQ(declared([](kestrel::Spec& t) { t.rule("low < name"); }),
+            "rule 'low < name': param 'name' is string, not a number");
+  EXPECT_EQ(declared([](kestrel::Spec& t) { t.rule("low < a-b"); }),
+            "rule 'low < a-b': 'a-b' is neither a param name nor a number");
+  // A predicate says what no comparison can.
+  EXPECT_EQ(declared([](kestrel::Spec& t) {
+              t.rule("name is not empty", {"name"},
+                     [](const kestrel::Params& p) { return !p.get<std::string>("name").empty(); });
+            }),
+            "");
+}
+
+TEST(Spec, CapsAsDeclared) {
+  kestrel::Spec s;
+  s.input<kestrel::Image>("image").encodings({"mono8", "bgr8"});
+  s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"});
+  s.output<kestrel::Image>("thumb").size_from([](const kestrel::Params& p) {
+    return std::pair(p.get<int>("w"), p.get<int>("w") / 2);
+  });
+  s.param<int>("w", 64, "width");
+  EXPECT_NO_THROW(s.check_declarations());
+  kestrel::Params p("n", json{{"w", 64}});
+  kestrel::Caps in = s.inputs()[0].caps(p);
+  EXPECT_EQ(in.encodings, (std::vector<std::string>{"mono8", "bgr8"}));
+  EXPECT_EQ(in.width, 0);
+  kestrel::Caps mask = s.outputs()[0].caps(p);
+  EXPECT_EQ(mask.encodings, (std::vector<std::string>{"mono8"}));
+  EXPECT_EQ(s.outputs()[0].follows_input, "image");
+  kestrel::Caps thumb = s.outputs()[1].caps(p);
+  EXPECT_EQ(thumb.width, 64);
+  EXPECT_EQ(thumb.height, 32);
+  EXPECT_TRUE(thumb.encodings.empty());
+  EXPECT_TRUE(s.outputs()[1].declares_caps());
+  kestrel::Spec u;
+  u.input<kestrel::Image>("image");
+  u.output<kestrel::Image>("image").follows("imgae");
+  EXPECT_FALSE(u.inputs()[0].declares_caps());
+  try {
+    u.check_declarations();
+    ADD_FAILURE() << "follows() of an undeclared input was accepted";
+  } catch (const kestrel::Error& e) {
+    EXPECT_STREQ(e.what(), "output 'image' follows input 'imgae', which is not declared");
+  }
 }
 
 TEST(Params, GetTypedAndUnknown) {

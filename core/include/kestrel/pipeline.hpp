@@ -41,12 +41,29 @@ struct KESTREL_API RunResult {
   std::vector<NodeStats> nodes;  ///< in graph-file order
   ProcessStats process;
   std::vector<Sample> series;      ///< one sample per stats interval, and one at the end
+  std::vector<ParamChange> param_changes;  ///< live changes, in the order they were applied
   bool memory_attributed = false;  ///< false where a sanitizer owns operator new
   /// With RunOptions::trace: Chrome Trace Event Format (Perfetto, chrome://tracing), a
   /// complete event per process call on one track per thread, counters for queue depth and
   /// memory at each stats interval.
   nlohmann::json trace;
   const NodeStats* find(const std::string& id) const;
+};
+
+/// Why Pipeline::set_param refused a change (the control endpoint answers 404, 409 or 400).
+class KESTREL_API ParamRefused : public Error {
+ public:
+  enum Reason {
+    kNotFound,  ///< no such node, or no such param
+    kNotLive,   ///< the param is not declared live()
+    kBadValue,  ///< the value breaks its type, range, choices, a rule or the node's configure
+  };
+  ParamRefused(Reason reason, const std::string& message);
+  ~ParamRefused() override;
+  Reason reason() const { return reason_; }
+
+ private:
+  Reason reason_;
 };
 
 /// A loaded, validated and configured graph ready to run.
@@ -88,6 +105,22 @@ class KESTREL_API Pipeline {
   void request_abort();
 
   const GraphDecl& decl() const;
+
+  /// Changes param `param` of node `node` while the graph runs (or before): a param its Spec
+  /// declares live(), or a source's max_fps. The value is checked as the graph file's would
+  /// be (type, range, choices, the rules, and a trial configure of a node made for it), and
+  /// is applied between two calls of the node, from its next call on: the node is configured
+  /// again with every param. Each change is logged and lands in RunResult::param_changes and,
+  /// as the param's value, in the time series. Safe from any thread. Returns
+  /// {"node", "param", "from", "to"}; throws ParamRefused saying why, changing nothing.
+  /// @code
+  /// pipeline->set_param("slice", "high", 120);
+  /// @endcode
+  nlohmann::json set_param(const std::string& node, const std::string& param,
+                           const nlohmann::json& value);
+  /// Every node's live params (and a source's max_fps) with their values, changes accepted
+  /// included: {"slice": {"low": 0, "high": 120}, ...}. Safe from any thread.
+  nlohmann::json live_params() const;
 
   /// The live counters of every node and of the process in Prometheus text format: safe from
   /// any thread while the pipeline runs (see MetricsServer).

@@ -126,6 +126,16 @@ struct ProcessStats {
   double achieved_fps = 0;  ///< source ticks per second in the run phase, the busiest source
 };
 
+/// A live param change (Pipeline::set_param, `kestrel run --control`) as it was applied to
+/// its node, between two of its calls.
+struct ParamChange {
+  double t_s = 0;  ///< since the first start(), when it was applied
+  std::string node, param;
+  nlohmann::json from, to;
+  std::uint64_t seq = 0;  ///< the first input set (or tick) processed with the new value
+  std::string error;      ///< empty when applied; else why configure refused it (reverted)
+};
+
 /// One sample of the time series, taken every stats interval from the first start() and
 /// once more after the last stop().
 struct Sample {
@@ -142,6 +152,7 @@ struct Sample {
     double latency_p50_ns = 0, latency_p99_ns = 0;  ///< in the interval
     std::vector<std::uint64_t> queue_depth;         ///< per input, now
     std::map<std::string, nlohmann::json> metrics;  ///< Context::metric values, now
+    std::map<std::string, nlohmann::json> params;   ///< live params' values, now
   };
   std::vector<Node> nodes;  ///< in graph-file order
 };

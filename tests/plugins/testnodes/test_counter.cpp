@@ -10,7 +10,12 @@ class TestCounter final : public kestrel::Node {
         "Test source: per tick emits the same shared frame and the value seq + feedback.\n"
         "  {\"id\": \"src\", \"type\": \"test_counter\", \"params\": {\"count\": 100}}");
     s.input<kestrel_test::Value>("feedback").optional().latest().doc("added to the value");
-    s.output<kestrel::Image>("image").doc("one frame, shared by every tick");
+    s.output<kestrel::Image>("image")
+        .encodings({"bgr8"})
+        .size_from([](const kestrel::Params& p) {
+          return std::pair(p.get<int>("width"), p.get<int>("height"));
+        })
+        .doc("one frame, shared by every tick");
     s.output<kestrel_test::Value>("value").doc("seq + the newest feedback");
     s.param<std::int64_t>("count", 10, "ticks before end of stream; 0: endless").range(0, 1e12);
     s.param<int>("width", 640, "frame width").range(1, 8192);

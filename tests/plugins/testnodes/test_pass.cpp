@@ -9,7 +9,7 @@ class TestPass final : public kestrel::Node {
         "Test pass-through: forwards the frame unchanged.\n"
         "  {\"id\": \"p\", \"type\": \"test_pass\", \"inputs\": {\"image\": \"src.image\"}}");
     s.input<kestrel::Image>("image");
-    s.output<kestrel::Image>("image");
+    s.output<kestrel::Image>("image").follows("image");
   }
   void process(kestrel::Context& ctx) override { ctx.forward("image", "image"); }
 };

@@ -20,13 +20,14 @@ class TestReentrant final : public kestrel::Node {
         "max_concurrent, calls, met, reordered and timeouts. With `meet` N, the calls of seq\n"
         "below N wait until N calls are inside at once (met: they were); with `hold_even`, a\n"
         "call of even seq waits until the call of the next seq has finished (reordered: how\n"
-        "many did). A wait gives up after `wait_s` and counts a timeout.\n"
+        "many did). A wait gives up after `wait_s` and counts a timeout. configure_overlaps:\n"
+        "how many times configure (a live change of micros) ran while a call was inside.\n"
         "  {\"id\": \"r\", \"type\": \"test_reentrant\", \"inputs\": {\"image\": \"src.image\"},\n"
         "   \"params\": {\"meet\": 2}}");
     s.reentrant();
     s.input<kestrel::Image>("image");
     s.output<kestrel::Image>("image");
-    s.param<int>("micros", 0, "sleep per call in microseconds").range(0, 1000000);
+    s.param<int>("micros", 0, "sleep per call in microseconds").range(0, 1000000).live();
     s.param<int>("meet", 0, "calls of seq below this wait until this many are inside at once")
         .range(0, 1024);
     s.param<bool>("hold_even", false,
@@ -34,6 +35,7 @@ class TestReentrant final : public kestrel::Node {
     s.param<double>("wait_s", 30, "longest wait before it counts a timeout").range(0.001, 3600);
   }
   void configure(const kestrel::Params& p) override {
+    if (meter_.inside() > 0) configure_overlaps_.fetch_add(1);
     micros_ = std::chrono::microseconds(p.get<int>("micros"));
     meet_ = p.get<int>("meet");
     hold_even_ = p.get<bool>("hold_even");
@@ -69,6 +71,7 @@ class TestReentrant final : public kestrel::Node {
     ctx.metric("met", met_);
     ctx.metric("reordered", reordered_);
     ctx.metric("timeouts", timeouts_);
+    ctx.metric("configure_overlaps", configure_overlaps_.load());
   }
 
  private:
@@ -82,6 +85,7 @@ class TestReentrant final : public kestrel::Node {
   bool met_ = false;
   std::set<std::uint64_t> finished_;
   std::uint64_t reordered_ = 0, timeouts_ = 0;
+  std::atomic<int> configure_overlaps_{0};
 };
 
 }  // namespace

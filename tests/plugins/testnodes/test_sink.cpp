@@ -10,8 +10,18 @@ class TestSink final : public kestrel::Node {
     s.doc(
         "Test sink: consumes frames and fails on a sequence number that goes backwards.\n"
         "  {\"id\": \"out\", \"type\": \"test_sink\", \"inputs\": {\"image\": \"p.image\"}}");
-    s.input<kestrel::Image>("image");
+    s.input<kestrel::Image>("image")
+        .encodings_from([](const kestrel::Params& p) {
+          return p.get<std::vector<std::string>>("encodings");
+        })
+        .size_from([](const kestrel::Params& p) {
+          return std::pair(p.get<int>("width"), p.get<int>("height"));
+        });
     s.param<std::filesystem::path>("log", "", "if set, the sequence numbers seen, one a line");
+    s.param<nlohmann::json>("encodings", nlohmann::json::array(),
+                            "the image encodings it declares it takes; []: any");
+    s.param<int>("width", 0, "the frame width it declares it takes; 0: any").range(0, 8192);
+    s.param<int>("height", 0, "the frame height it declares it takes; 0: any").range(0, 8192);
   }
   void configure(const kestrel::Params& p) override { log_ = p.get<std::filesystem::path>("log"); }
   void stop() override {
