@@ -5,6 +5,7 @@ kestrel_add_plugin(kestrel_testnodes NO_INSTALL SOURCES
   plugins/testnodes/test_add.cpp
   plugins/testnodes/test_alloc.cpp
   plugins/testnodes/test_hold.cpp
+  plugins/testnodes/test_log.cpp
   plugins/testnodes/test_counter.cpp
   plugins/testnodes/test_cv.cpp
   plugins/testnodes/test_gate.cpp
@@ -96,6 +97,10 @@ include(GoogleTest)
 
 kestrel_unit_test(spec_test unit)
 kestrel_unit_test(graph_test unit)
+kestrel_unit_test(log_test executor)
+# A capturing sink in the test's own default logger: spdlog's registry is libspdlog's, shared
+# with libkestrel.
+target_link_libraries(log_test PRIVATE spdlog::spdlog)
 kestrel_unit_test(registry_test unit)
 kestrel_unit_test(executor_test executor)
 kestrel_unit_test(pool_test executor)

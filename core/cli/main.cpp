@@ -18,6 +18,7 @@
 #include <functional>
 #include <iostream>
 #include <kestrel/graph.hpp>
+#include <kestrel/log.hpp>
 #include <kestrel/metrics_server.hpp>
 #include <kestrel/pipeline.hpp>
 #include <kestrel/registry.hpp>
@@ -50,6 +51,8 @@ Common options:
   --plugin-path DIR   search DIR for plugins first (repeatable); then KESTREL_PLUGIN_PATH,
                       the plugin folder beside libkestrel, the install prefix
   --log-level LEVEL   trace, debug, info (default), warn, error, off
+  --log-level NODE=LEVEL  that node's level, finer or coarser than the rest (repeatable);
+                      its lines start "node 'NODE' (TYPE): "
   --log-file PATH     also write the log to PATH
 
 Exit status: 0 ok, 1 the run failed (a node threw, start failed, an output not written),
@@ -60,7 +63,8 @@ Exit status: 0 ok, 1 the run failed (a node threw, start failed, an output not w
 const std::map<std::string, std::string> kCommandHelp = {
     {"run", R"(usage: kestrel run GRAPH [options]
   --set NODE.PARAM=VALUE   override a param (VALUE is JSON, else a string); repeatable.
-                           NODE.max_fps and NODE.on_error set those node keys;
+                           NODE.max_fps, NODE.on_error and NODE.log_level set those
+                           node keys;
                            executor.KEY sets an executor key (kind, max_fps, on_error,
                            spin_us, anticipate_us, threads), e.g. --set executor.max_fps=10
   --frames N               stop each source after N ticks
@@ -133,6 +137,7 @@ struct Args {
   double stats_interval = 5;
   bool accounting = true;
   std::string log_level = "info";
+  std::vector<std::pair<std::string, kestrel::LogLevel>> node_log_levels;  // NODE=LEVEL
   bool json = false, help = false;
 };
 
@@ -185,6 +190,23 @@ const std::map<std::string, std::optional<std::string> Args::*> kStringFlags = {
     {"--metrics", &Args::metrics},
     {"--dir", &Args::dir}};
 
+// --log-level LEVEL is the runner's; --log-level NODE=LEVEL one node's (node ids have no '=').
+void parse_log_level_flag(Args& a, const std::string& v) {
+  auto eq = v.find('=');
+  if (eq == std::string::npos) {
+    a.log_level = v;
+    return;
+  }
+  auto level = kestrel::parse_log_level(v.substr(eq + 1));
+  if (eq == 0 || !level) {
+    throw UsageError(
+        "--log-level expects LEVEL or NODE=LEVEL, LEVEL one of trace, debug, info, "
+        "warn, error or off, got '" +
+        v + "'");
+  }
+  a.node_log_levels.emplace_back(v.substr(0, eq), *level);
+}
+
 Args parse_args(int argc, char** argv) {
   Args a;
   if (argc < 2) throw UsageError("no command given");
@@ -208,7 +230,7 @@ Args parse_args(int argc, char** argv) {
     else if (s == "--duration")
       a.duration = parse_seconds(s, value());
     else if (s == "--log-level")
-      a.log_level = value();
+      parse_log_level_flag(a, value());
     else if (s == "--json")
       a.json = true;
     else if (s == "--no-accounting")
@@ -237,6 +259,32 @@ void setup_logging(const Args& a) {
   logger->set_level(level);
   logger->set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
   spdlog::set_default_logger(logger);
+}
+
+// --log-level NODE=LEVEL, as the node key log_level (so configure logs at it too); after
+// --set, so the flag named for it wins. A node the graph lacks is an error naming the nearest.
+void apply_node_log_levels(kestrel::GraphDecl& g, const Args& a) {
+  std::vector<std::string> ids;
+  for (const auto& n : g.nodes) ids.push_back(n.id);
+  for (const auto& [id, level] : a.node_log_levels) {
+    auto it = std::find_if(g.nodes.begin(), g.nodes.end(), [&](auto& n) { return n.id == id; });
+    if (it == g.nodes.end()) {
+      std::string near = kestrel::nearest(id, ids);
+      throw kestrel::Error(kestrel::ErrorCode::kUsage,
+                           "--log-level '" + id + "=" + kestrel::log_level_name(level) +
+                               "': no node '" + id + "' in " + g.file +
+                               (near.empty() ? "" : " (did you mean '" + near + "'?)"));
+    }
+    it->log_level = level;
+  }
+}
+
+// Parses GRAPH and applies --set and --log-level NODE=LEVEL.
+kestrel::GraphDecl parse_graph(const std::string& file, const Args& a) {
+  kestrel::GraphDecl g = kestrel::parse_graph_file(file);
+  kestrel::apply_sets(g, a.sets);
+  apply_node_log_levels(g, a);
+  return g;
 }
 
 std::shared_ptr<kestrel::Registry> load_registry(const Args& a) {
@@ -431,7 +479,7 @@ int cmd_run(const Args& a) {
   std::unique_ptr<kestrel::Pipeline> pipeline;
   SignalWatcher signals;
   auto registry = load_registry(a);
-  pipeline = kestrel::Pipeline::load(a.positional[0], registry, a.sets);
+  pipeline = kestrel::Pipeline::from_decl(parse_graph(a.positional[0], a), registry);
   kestrel::RunOptions opts;
   opts.executor = a.executor;
   opts.frames = a.frames;
@@ -520,8 +568,7 @@ int cmd_validate(const Args& a) {
   int status = kOk;
   for (const auto& file : a.positional) {
     try {
-      kestrel::GraphDecl g = kestrel::parse_graph_file(file);
-      kestrel::apply_sets(g, a.sets);
+      kestrel::GraphDecl g = parse_graph(file, a);
       if (!registry) registry = load_registry(a);
       kestrel::validate(g, *registry);
       std::printf("%s: ok (%zu nodes)\n", file.c_str(), g.nodes.size());
@@ -614,8 +661,7 @@ int cmd_schema(const Args& a) {
 int cmd_dot(const Args& a) {
   if (a.positional.size() != 1) throw UsageError("dot takes exactly one GRAPH");
   auto registry = load_registry(a);
-  kestrel::GraphDecl g = kestrel::parse_graph_file(a.positional[0]);
-  kestrel::apply_sets(g, a.sets);
+  kestrel::GraphDecl g = parse_graph(a.positional[0], a);
   kestrel::validate(g, *registry);
   std::printf("%s", kestrel::to_dot(g, *registry).c_str());
   return kOk;

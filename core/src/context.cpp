@@ -37,7 +37,9 @@ NodeShared::~NodeShared() {
 
 }  // namespace detail
 
-Context::Context(std::string node_id, const Spec& spec) : node_id_(std::move(node_id)) {
+Context::Context(std::string node_id, const Spec& spec, std::shared_ptr<NodeLog> log)
+    : node_id_(std::move(node_id)),
+      log_(log ? std::move(log) : std::make_shared<NodeLog>(node_id_, "")) {
   for (const auto& p : spec.inputs()) inputs_.push_back({p.name, intern_type_name(p.type), {}});
   for (const auto& p : spec.outputs()) outputs_.push_back({p.name, intern_type_name(p.type)});
   emitted_.reserve(outputs_.size() * 2);
@@ -50,6 +52,7 @@ Context::Context(const Context& primary, SiblingOf)
       outputs_(primary.outputs_),
       pools_(primary.pools_),
       shared_(primary.shared_),
+      log_(primary.log_),
       run_failed_(primary.run_failed_) {
   inputs_.reserve(primary.inputs_.size());
   for (const auto& s : primary.inputs_) inputs_.push_back({s.name, s.type, {}});

@@ -129,7 +129,7 @@ std::string number_from(const json& v, bool allow_zero, double& out) {
 const std::vector<std::string> kExecutorKeys = {"kind",    "max_fps",       "on_error",
                                                 "spin_us", "anticipate_us", "threads"};
 // Node keys that are not params; --set NODE.KEY sets them too.
-const std::vector<std::string> kNodeSettableKeys = {"max_fps", "on_error"};
+const std::vector<std::string> kNodeSettableKeys = {"max_fps", "on_error", "log_level"};
 
 // Sets executor key `key` (one of kExecutorKeys) from `v`.
 std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json& v) {
@@ -153,8 +153,23 @@ std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json
   return number_from(v, true, field);
 }
 
+std::string log_level_from(const json& v, std::optional<LogLevel>& out) {
+  if (v.is_string()) {
+    if (auto level = parse_log_level(v.get<std::string>())) {
+      out = level;
+      return "";
+    }
+  }
+  std::string accepted;
+  for (const auto& name : log_level_names())
+    accepted += (accepted.empty() ? "" : ", ") + show(name);
+  return "expected a log level, one of " + accepted + ", got " + show(v) +
+         (v.is_string() ? did_you_mean(v.get<std::string>(), log_level_names()) : "");
+}
+
 // Sets node key `key` (one of kNodeSettableKeys) from `v`.
 std::string set_node_key(NodeDecl& n, const std::string& key, const json& v) {
+  if (key == "log_level") return log_level_from(v, n.log_level);
   if (key == "on_error") {
     OnError oe{};
     std::string why = on_error_from(v, oe);
@@ -288,7 +303,8 @@ void parse_shape(const json& root, GraphDecl& g, Problems& p) {
       p.add(ptr, std::string("expected a node object, got ") + json_kind(n));
       continue;
     }
-    p.unknown_keys(n, ptr, {"id", "type", "params", "inputs", "max_fps", "on_error", "doc"},
+    p.unknown_keys(n, ptr,
+                   {"id", "type", "params", "inputs", "max_fps", "on_error", "log_level", "doc"},
                    "node");
     NodeDecl d;
     d.json_path = ptr;
@@ -462,7 +478,8 @@ void apply_sets(GraphDecl& g, const std::vector<std::string>& sets) {
       continue;
     }
     it->overridden.insert(param);
-    // max_fps and on_error are the node's own keys, never params (Spec refuses those names).
+    // max_fps, on_error and log_level are the node's own keys, never params (Spec refuses
+    // those names).
     if (std::find(kNodeSettableKeys.begin(), kNodeSettableKeys.end(), param) !=
         kNodeSettableKeys.end()) {
       if (std::string why = set_node_key(*it, param, value); !why.empty())
@@ -670,7 +687,9 @@ json resolve_params(const Spec& spec, const json& given, const std::string& node
 void validate(GraphDecl& g, const Registry& registry) {
   // Made, configured and dropped: whatever configure refuses, validate refuses.
   validate(g, registry, [&](std::size_t i, const NodeType& t) {
-    registry.create(t)->configure(Params(g.nodes[i].id, g.nodes[i].params));
+    const NodeDecl& n = g.nodes[i];
+    registry.create(t)->configure(
+        Params(n.id, n.params, std::make_shared<NodeLog>(n.id, n.type, n.log_level)));
   });
 }
 

@@ -2,8 +2,12 @@
 
 namespace kestrel {
 
-Params::Params(std::string node_id, nlohmann::json values)
-    : node_id_(std::move(node_id)), values_(std::move(values)) {}
+Params::Params() : log_(std::make_shared<NodeLog>("", "")) {}
+
+Params::Params(std::string node_id, nlohmann::json values, std::shared_ptr<NodeLog> log)
+    : node_id_(std::move(node_id)),
+      values_(std::move(values)),
+      log_(log ? std::move(log) : std::make_shared<NodeLog>(node_id_, "")) {}
 
 const nlohmann::json& Params::at(std::string_view name) const {
   auto it = values_.find(name);

@@ -103,6 +103,7 @@ struct Pipeline::Impl {
   GraphDecl decl;
   detail::RtGraph graph;
   detail::RunControl control;
+  std::vector<std::shared_ptr<NodeLog>> logs;  // node i's, shared with its Params and Context
   bool ran = false;
   std::atomic<bool> threads_ready{false};  // g.threads may be read (prometheus)
 };
@@ -154,7 +155,8 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.mem_tag = detail::mem::new_tag(d.id);
     n.id = d.id;
     n.type = d.type;
-    n.ctx = std::make_unique<Context>(d.id, t->spec);
+    auto& log = im.logs.emplace_back(std::make_shared<NodeLog>(d.id, d.type, d.log_level));
+    n.ctx = std::make_unique<Context>(d.id, t->spec, log);
     n.input_edge.assign(t->spec.inputs().size(), -1);
     n.out_edges.resize(t->spec.outputs().size());
     n.taps.resize(t->spec.outputs().size());
@@ -164,7 +166,7 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     for (std::size_t k = 0; k < t->spec.inputs().size(); ++k) n.stats.inputs.emplace_back();
     detail::mem::TagScope tag(n.mem_tag);
     n.node = im.registry->create(*t);
-    n.node->configure(Params(d.id, d.params));
+    n.node->configure(Params(d.id, d.params, log));
   });
   im.decl = std::move(decl);
   g.executor = im.decl.executor;
@@ -318,6 +320,21 @@ std::string Pipeline::prometheus() const {
   out +=
       "kestrel_process_cpu_seconds_total " + fmt_num(double(detail::process_cpu_ns()) / 1e9) + "\n";
   return out;
+}
+
+void Pipeline::set_log_level(const std::string& node, LogLevel level) {
+  const Impl& im = *impl_;
+  std::vector<std::string> ids;
+  for (const auto& log : im.logs) {
+    if (log->node_id() == node) {
+      log->set_level(level);
+      return;
+    }
+    ids.push_back(log->node_id());
+  }
+  std::string near = nearest(node, ids);
+  throw Error(ErrorCode::kUsage, "log level: no node '" + node + "' in the graph" +
+                                     (near.empty() ? "" : " (did you mean '" + near + "'?)"));
 }
 
 void Pipeline::request_stop() {

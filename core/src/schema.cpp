@@ -140,7 +140,12 @@ json graph_schema(const Registry& registry) {
         {"params", {{"type", "object"}}},
         {"inputs", {{"type", "object"}}},
         {"max_fps", {{"type", "number"}, {"exclusiveMinimum", 0}}},
-        {"on_error", {{"enum", {"stop", "skip"}}}}}}};
+        {"on_error", {{"enum", {"stop", "skip"}}}},
+        {"log_level",
+         {{"enum", log_level_names()},
+          {"description",
+           "this node's log level (its lines are prefixed \"node 'ID' (TYPE): \"); "
+           "unset: the runner's --log-level"}}}}}};
   if (!branches.empty()) node["allOf"] = branches;
   defs["node"] = node;
   return {{"$schema", "http://json-schema.org/draft-07/schema#"},

@@ -38,11 +38,13 @@ Harness::Harness(const std::string& type, const nlohmann::json& params,
       resolve_params(impl_->type->spec, params.is_null() ? nlohmann::json::object() : params, type,
                      std::filesystem::current_path());
   impl_->node = impl_->registry->create(*impl_->type);
-  impl_->ctx = std::make_unique<Context>(type, impl_->type->spec);
+  // Named after its type, as the harness names the node in its messages.
+  auto log = std::make_shared<NodeLog>(type, type);
+  impl_->ctx = std::make_unique<Context>(type, impl_->type->spec, log);
   for (std::size_t o = 0; o < impl_->type->spec.outputs().size(); ++o) {
     detail::ContextAccess::set_connected(*impl_->ctx, o, true);
   }
-  impl_->node->configure(Params(type, resolved));
+  impl_->node->configure(Params(type, resolved, log));
 }
 
 Harness::~Harness() {

@@ -36,25 +36,22 @@ class ClassifierEval final : public kestrel::Node {
       for (const auto& [pred, n] : row) m[truth][pred] = n;
     }
     ctx.metric("confusion", m);
-    id_ = ctx.node_id();
   }
   void stop() override {
     if (!samples_) return;
-    std::string text = "classifier_eval '" + id_ + "': accuracy " +
-                       std::to_string(100.0 * double(hits_) / double(samples_)) + "% of " +
-                       std::to_string(samples_) +
+    std::string text = "accuracy " + std::to_string(100.0 * double(hits_) / double(samples_)) +
+                       "% of " + std::to_string(samples_) +
                        " samples; confusion (rows true, columns predicted):";
     for (const auto& [truth, row] : confusion_) {
       text += "\n  " + truth + ":";
       for (const auto& [pred, n] : row) text += " " + pred + "=" + std::to_string(n);
     }
-    kestrel::log(kestrel::LogLevel::kInfo, text);
+    context().log().info(text);
   }
 
  private:
   std::map<std::string, std::map<std::string, std::int64_t>> confusion_;
   std::int64_t hits_ = 0, samples_ = 0;
-  std::string id_;
 };
 
 }  // namespace

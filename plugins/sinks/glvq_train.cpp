@@ -62,7 +62,7 @@ class GlvqTrain final : public kestrel::Node {
   void stop() override {
     // A model fitted to what a failed run delivered must not replace a good one.
     if (context().run_failed()) {
-      kestrel::vision::log_discarded("glvq_train '" + context().node_id() + "'", out_);
+      kestrel::vision::log_discarded(context().log(), out_);
       return;
     }
     if (samples_.empty()) {
@@ -87,12 +87,10 @@ class GlvqTrain final : public kestrel::Node {
     // Known only now, in stop(): the report and the last sample of the series carry it.
     context().metric("train_accuracy", model.training["train_accuracy"]);
     model.save(out_);
-    kestrel::log(kestrel::LogLevel::kInfo,
-                 "glvq_train '" + context().node_id() + "': " + std::to_string(samples_.size()) +
-                     " samples, " + std::to_string(classes.size()) + " classes, " +
-                     std::to_string(settings_.components) + " components, train accuracy " +
-                     std::to_string(model.training["train_accuracy"].get<double>()) + " -> " +
-                     out_.string());
+    context().log().info(
+        std::to_string(samples_.size()) + " samples, " + std::to_string(classes.size()) +
+        " classes, " + std::to_string(settings_.components) + " components, train accuracy " +
+        std::to_string(model.training["train_accuracy"].get<double>()) + " -> " + out_.string());
   }
 
  private:

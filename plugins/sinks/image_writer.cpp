@@ -184,10 +184,8 @@ class ImageWriter final : public kestrel::Node {
     kestrel::vision::write_file_atomic(manifest_, text);
     listed_ = std::move(kept);
     context().metric("cleared", deleted);
-    kestrel::log(kestrel::LogLevel::kInfo, "image_writer '" + context().node_id() +
-                                               "': clear deleted " + std::to_string(deleted) +
-                                               " file(s) it had written in '" + dir_.string() +
-                                               "'");
+    context().log().info("clear deleted " + std::to_string(deleted) +
+                         " file(s) it had written in '" + dir_.string() + "'");
   }
   // Appends `rel` to the manifest (once). Opened on the first file, after every node started:
   // another writer's clear of the same folder replaces the manifest in its start.

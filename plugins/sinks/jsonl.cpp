@@ -72,7 +72,7 @@ class Jsonl final : public kestrel::Node {
     }
     if (context().run_failed()) {
       out_->discard();
-      kestrel::vision::log_discarded("jsonl '" + context().node_id() + "'", file_);
+      kestrel::vision::log_discarded(context().log(), file_);
     } else {
       out_->commit();
     }

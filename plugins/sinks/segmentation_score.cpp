@@ -140,7 +140,7 @@ class SegmentationScore final : public kestrel::Node {
     if (out_) {
       if (context().run_failed()) {
         out_->discard();
-        kestrel::vision::log_discarded("segmentation_score '" + context().node_id() + "'", file_);
+        kestrel::vision::log_discarded(context().log(), file_);
       } else {
         out_->commit();
       }
@@ -156,8 +156,7 @@ class SegmentationScore final : public kestrel::Node {
                   static_cast<long long>(total_.distractor_fp),
                   static_cast<long long>(total_.distractor_hit),
                   static_cast<long long>(total_.distractor_objects));
-    kestrel::log(kestrel::LogLevel::kInfo,
-                 "segmentation_score '" + context().node_id() + "': " + line);
+    context().log().info(line);
   }
 
  private:

@@ -66,8 +66,7 @@ class TrackScore final : public kestrel::Node {
     if (!frames_) return;
     nlohmann::json summary;
     for (const Metric& m : metrics()) summary[m.name] = m.value;
-    kestrel::log(kestrel::LogLevel::kInfo,
-                 "track_score '" + context().node_id() + "': " + summary.dump());
+    context().log().info(summary.dump());
   }
 
  private:

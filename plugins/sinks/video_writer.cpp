@@ -98,18 +98,17 @@ class VideoWriter final : public kestrel::Node {
   }
   void stop() override {
     if (!writer_.isOpened()) return;  // no frame came: an earlier file stays
-    std::string who = "video_writer '" + context().node_id() + "'";
     {
-      kestrel::vision::LibraryNoise quiet(who + ": closing '" + part_.string() + "'");
+      kestrel::vision::LibraryNoise quiet(context().log(), "closing '" + part_.string() + "'");
       writer_.release();
     }
     if (context().run_failed()) {
       std::error_code ec;
       fs::remove(part_, ec);
-      kestrel::vision::log_discarded(who, file_);
+      kestrel::vision::log_discarded(context().log(), file_);
       return;
     }
-    std::string wrong = check_written(who);
+    std::string wrong = check_written();
     if (!wrong.empty()) {
       wrong += likely_cause(part_.parent_path());  // while the part file is there to measure
       std::error_code ec;
@@ -129,8 +128,7 @@ class VideoWriter final : public kestrel::Node {
     // OpenCV 4.6's MJPEG encoder fails an assertion (put_bits) on gray frames at quality 90
     // and above: those are written as colour.
     gray_to_bgr_ = quality_ >= 90 && !color_;
-    kestrel::vision::LibraryNoise quiet("video_writer '" + ctx.node_id() + "': opening '" +
-                                        part_.string() + "'");
+    kestrel::vision::LibraryNoise quiet(ctx.log(), "opening '" + part_.string() + "'");
     bool ok;
     if (quality_ > 0) {
       ok = writer_.open(part_.string(), cv::CAP_OPENCV_MJPEG,
@@ -151,8 +149,8 @@ class VideoWriter final : public kestrel::Node {
     }
   }
   // What is wrong with the written part file, or "" when it holds every frame.
-  std::string check_written(const std::string& who) const {
-    kestrel::vision::LibraryNoise quiet(who + ": reading back '" + part_.string() + "'");
+  std::string check_written() const {
+    kestrel::vision::LibraryNoise quiet(context().log(), "reading back '" + part_.string() + "'");
     cv::VideoCapture back(part_.string(), cv::CAP_FFMPEG, {cv::CAP_PROP_FORMAT, -1});
     if (!back.isOpened()) return "the written file cannot be read back";
     auto header = std::int64_t(back.get(cv::CAP_PROP_FRAME_COUNT));

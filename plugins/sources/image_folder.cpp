@@ -74,12 +74,10 @@ class ImageFolder final : public kestrel::Node {
       for (auto& f : files) samples_.push_back({f, int(c), classes[c].filename().string()});
     }
     if (top || deeper) {
-      kestrel::log(kestrel::LogLevel::kWarn,
-                   "image_folder '" + context().node_id() + "': ignored " + std::to_string(top) +
-                       " file(s) at the top of '" + dir_.string() + "' and " +
-                       std::to_string(deeper) +
-                       " in folders below the class folders (samples are the files of "
-                       "dir/<class>/)");
+      context().log().warn("ignored " + std::to_string(top) + " file(s) at the top of '" +
+                           dir_.string() + "' and " + std::to_string(deeper) +
+                           " in folders below the class folders (samples are the files of "
+                           "dir/<class>/)");
     }
     if (samples_.empty()) {
       throw kestrel::Error(kestrel::ErrorCode::kIo,
@@ -96,15 +94,13 @@ class ImageFolder final : public kestrel::Node {
       const Sample& s = samples_[order_[next_++]];
       cv::Mat m;
       {
-        kestrel::vision::LibraryNoise quiet("image_folder '" + ctx.node_id() + "': decoding '" +
-                                            s.file.string() + "'");
+        kestrel::vision::LibraryNoise quiet(ctx.log(), "decoding '" + s.file.string() + "'");
         m = cv::imread(s.file.string(), gray_ ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
       }
       if (m.empty()) {
         ++skipped_;
         ctx.metric("skipped", skipped_);
-        kestrel::log(kestrel::LogLevel::kWarn, "image_folder '" + ctx.node_id() + "': skipped '" +
-                                                   s.file.string() + "' (not a readable image)");
+        ctx.log().warn("skipped '" + s.file.string() + "' (not a readable image)");
         continue;
       }
       ++read_this_pass_;

@@ -94,7 +94,7 @@ class Video final : public kestrel::Node {
   // Backends print to stderr while they probe (GStreamer, FFmpeg, OpenCV's image sequence
   // reader): that goes to the log at debug; Kestrel's own "cannot open" stays.
   void open() {
-    kestrel::vision::LibraryNoise quiet("video '" + context().node_id() + "': opening " + what_);
+    kestrel::vision::LibraryNoise quiet(context().log(), "opening " + what_);
     if (!file_.empty()) {
       // The file readers only: CAP_ANY also probes camera backends, which enumerate USB
       // devices (libdc1394) and leak doing so, for a file none of them can read.

@@ -169,8 +169,9 @@ TEST(ImageFolder, WarnsAboutFilesItIgnoresAndKeepsDecoderNoiseOffTheTerminal) {
   });
   EXPECT_EQ(h.outputs<kestrel::Image>("image").size(), 1u);
   EXPECT_EQ(h.metrics()["skipped"], 1);
-  EXPECT_THAT(seen.out, HasSubstr("image_folder 'image_folder': ignored 1 file(s) at the top of '" +
-                                  d.string() + "' and 2 in folders below the class folders"));
+  EXPECT_THAT(seen.out,
+              HasSubstr("node 'image_folder' (image_folder): ignored 1 file(s) at the top of '" +
+                        d.string() + "' and 2 in folders below the class folders"));
   EXPECT_THAT(seen.out, HasSubstr("skipped '" + (d / "cap" / "cut.png").string() + "'"));
   EXPECT_EQ(seen.err, "");  // no "libpng error: Read Error"
   fs::remove_all(d);

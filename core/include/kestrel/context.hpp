@@ -15,6 +15,7 @@
 
 #include "kestrel/api.hpp"
 #include "kestrel/buffer_pool.hpp"
+#include "kestrel/log.hpp"
 #include "kestrel/packet.hpp"
 
 namespace kestrel {
@@ -39,7 +40,9 @@ struct IsSharedPtr<std::shared_ptr<T>> : std::true_type {};
 /// other than the port's, throws Error naming the node and the port.
 class KESTREL_API Context {
  public:
-  Context(std::string node_id, const class Spec& spec);
+  /// `log` is the node's logger (the one its Params had in configure); null: a new one for
+  /// `node_id`, of no type, at the runner's level.
+  Context(std::string node_id, const class Spec& spec, std::shared_ptr<NodeLog> log = nullptr);
   ~Context();
   Context(const Context&) = delete;
   Context& operator=(const Context&) = delete;
@@ -141,6 +144,12 @@ class KESTREL_API Context {
   bool end_of_stream_requested() const { return end_of_stream_; }
   /// The id of the node in the graph file.
   const std::string& node_id() const { return node_id_; }
+  /// The node's logger: its lines carry the node's id and type, at the node's level (see
+  /// NodeLog). The same for every call, and for the sibling contexts of a reentrant node.
+  /// @code
+  /// ctx.log().warn("skipped '" + file.string() + "' (not a readable image)");
+  /// @endcode
+  const NodeLog& log() const { return *log_; }
   /// In Node::stop(): whether the run failed (a node threw, failed to start, ...) rather than
   /// ending or being stopped; a writer then discards what it wrote instead of committing it.
   bool run_failed() const { return run_failed_; }
@@ -246,6 +255,7 @@ class KESTREL_API Context {
   // Beside outputs_, not in OutputSlot: a 64-byte slot keeps find_output's index a shift.
   std::vector<detail::PortPool*> pools_;
   std::shared_ptr<detail::NodeShared> shared_;  // pools and metrics, one per node
+  std::shared_ptr<NodeLog> log_;                // the node's, shared with its Params
   std::vector<ScratchSlot> scratch_;
   bool run_failed_ = false;
 };

@@ -13,6 +13,7 @@
 
 #include "kestrel/api.hpp"
 #include "kestrel/error.hpp"
+#include "kestrel/log.hpp"
 #include "kestrel/spec.hpp"
 
 namespace kestrel {
@@ -46,10 +47,11 @@ struct NodeDecl {
   std::string id, type;
   nlohmann::json params = nlohmann::json::object();
   std::vector<InputDecl> inputs;
-  std::optional<double> max_fps;     ///< sources: ticks per second at most
-  std::optional<OnError> on_error;   ///< unset: the executor's
-  std::string json_path;             ///< "/nodes/2"
-  std::set<std::string> overridden;  ///< params and node keys set by --set, for messages
+  std::optional<double> max_fps;      ///< sources: ticks per second at most
+  std::optional<OnError> on_error;    ///< unset: the executor's
+  std::optional<LogLevel> log_level;  ///< its NodeLog's; unset: the runner's level
+  std::string json_path;              ///< "/nodes/2"
+  std::set<std::string> overridden;   ///< params and node keys set by --set, for messages
 };
 
 struct ExecutorDecl {

@@ -2,12 +2,14 @@
 #pragma once
 
 #include <filesystem>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <string_view>
 
 #include "kestrel/api.hpp"
 #include "kestrel/error.hpp"
+#include "kestrel/log.hpp"
 
 namespace kestrel {
 
@@ -15,8 +17,10 @@ namespace kestrel {
 /// path params resolved against the graph file's folder.
 class KESTREL_API Params {
  public:
-  Params() = default;
-  Params(std::string node_id, nlohmann::json values);
+  Params();
+  /// `log` is the node's logger (the one its Context will have); null: a new one for
+  /// `node_id`, of no type, at the runner's level.
+  Params(std::string node_id, nlohmann::json values, std::shared_ptr<NodeLog> log = nullptr);
 
   /// The value of `name` as T. Throws Error(kParam) naming the node when `name` is undeclared.
   template <class T>
@@ -38,10 +42,16 @@ class KESTREL_API Params {
   bool contains(std::string_view name) const;
   const nlohmann::json& json() const { return values_; }
   const std::string& node_id() const { return node_id_; }
+  /// The node's logger, for configure (see NodeLog):
+  /// @code
+  /// p.log().info("loaded " + std::to_string(n) + " prototypes from " + file.string());
+  /// @endcode
+  const NodeLog& log() const { return *log_; }
 
  private:
   std::string node_id_;
   nlohmann::json values_ = nlohmann::json::object();
+  std::shared_ptr<NodeLog> log_;
 };
 
 }  // namespace kestrel

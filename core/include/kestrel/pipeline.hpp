@@ -12,6 +12,7 @@
 
 #include "kestrel/api.hpp"
 #include "kestrel/graph.hpp"
+#include "kestrel/log.hpp"
 #include "kestrel/packet.hpp"
 #include "kestrel/registry.hpp"
 #include "kestrel/stats.hpp"
@@ -86,6 +87,11 @@ class KESTREL_API Pipeline {
   /// so that what is queued is discarded, counted as dropped. A call under way completes;
   /// every started node is still stopped. Safe from any thread; idempotent.
   void request_abort();
+
+  /// Sets the level of node `node`'s log (NodeLog::set_level): from its next line on, on
+  /// any thread, also while the pipeline runs. Throws Error(kUsage) naming the node, and the
+  /// nearest id, when the graph has no node `node`.
+  void set_log_level(const std::string& node, LogLevel level);
 
   const GraphDecl& decl() const;
 

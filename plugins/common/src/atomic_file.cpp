@@ -140,9 +140,8 @@ void AtomicFile::discard() noexcept {
   buffer_.clear();
 }
 
-void log_discarded(std::string_view who, const fs::path& target) {
-  log(LogLevel::kWarn,
-      std::string(who) + ": the run failed; '" + target.string() + "' left as it was");
+void log_discarded(const NodeLog& log, const fs::path& target) {
+  log.warn("the run failed; '" + target.string() + "' left as it was");
 }
 
 void write_file_atomic(const fs::path& target, std::string_view bytes, bool durable) {

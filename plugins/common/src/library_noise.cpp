@@ -52,7 +52,8 @@ void write_all(int fd, std::string_view s) {
 
 }  // namespace
 
-LibraryNoise::LibraryNoise(std::string what) : what_(std::move(what)), lock_(capture_mutex()) {
+LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
+    : log_(log), what_(std::move(what)), lock_(capture_mutex()) {
   int mem = memory_file();
   if (mem < 0 || ::ftruncate(mem, 0) != 0 || ::lseek(mem, 0, SEEK_SET) != 0) return;
   flush_streams();
@@ -75,7 +76,7 @@ LibraryNoise::~LibraryNoise() {
   std::string text(std::size_t(std::min(size, kMax)), '\0');
   ssize_t got = ::pread(mem, text.data(), text.size(), 0);
   text.resize(got > 0 ? std::size_t(got) : 0);
-  const bool debug = log_enabled(LogLevel::kDebug);
+  const bool debug = log_.enabled(LogLevel::kDebug);
   std::string_view rest = text;
   while (!rest.empty()) {
     std::size_t end = rest.find('\n');
@@ -87,7 +88,7 @@ LibraryNoise::~LibraryNoise() {
     }
     while (!line.empty() && std::isspace(static_cast<unsigned char>(line.back())))
       line.remove_suffix(1);
-    if (debug && !line.empty()) log(LogLevel::kDebug, what_ + ": " + std::string(line));
+    if (debug && !line.empty()) log_.debug(what_ + ": " + std::string(line));
   }
 }
 

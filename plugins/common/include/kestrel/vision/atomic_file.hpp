@@ -2,6 +2,7 @@
 #pragma once
 
 #include <filesystem>
+#include <kestrel/log.hpp>
 #include <string>
 #include <string_view>
 
@@ -63,9 +64,9 @@ class AtomicFile {
   std::string buffer_;
 };
 
-/// What a writer logs (warn) when it discards its output because the run failed: `who`
-/// (e.g. "jsonl 'log'") left `target` as it was.
-void log_discarded(std::string_view who, const std::filesystem::path& target);
+/// What a writer logs (warn, to its node's `log`) when it discards its output because the
+/// run failed: it left `target` as it was.
+void log_discarded(const kestrel::NodeLog& log, const std::filesystem::path& target);
 
 /// Writes `bytes` as the whole of `target`, atomically (AtomicFile in one go).
 void write_file_atomic(const std::filesystem::path& target, std::string_view bytes,
