@@ -29,6 +29,7 @@
 
 #include "kestrel/clock.hpp"
 #include "kestrel/error.hpp"
+#include "kestrel/log.hpp"
 
 namespace kestrel {
 
@@ -505,6 +506,25 @@ ControlServer::ControlServer(Pipeline& pipeline, const std::string& address)
   };
   s.Post(R"(/params/([^/]+)/([^/]+))", change);
   s.Put(R"(/params/([^/]+)/([^/]+))", change);
+  // A node's log level, as --log-level NODE=LEVEL sets it at load: the body is its name.
+  s.Post(R"(/log/([^/]+))", [&pipeline](const httplib::Request& req, httplib::Response& res) {
+    std::string name = req.body;
+    if (name.size() >= 2 && name.front() == '"' && name.back() == '"')
+      name = name.substr(1, name.size() - 2);
+    std::optional<LogLevel> level = parse_log_level(name);
+    if (!level) {
+      std::string names;
+      for (const auto& n : log_level_names()) names += (names.empty() ? "" : ", ") + n;
+      return answer_json(res, 400, {{"error", "expected a log level (" + names + "), got '" +
+                                                  req.body + "'"}});
+    }
+    try {
+      pipeline.set_log_level(req.matches[1], *level);
+      answer_json(res, 200, {{"node", std::string(req.matches[1])}, {"log_level", name}});
+    } catch (const Error& e) {
+      answer_json(res, 404, {{"error", e.what()}});
+    }
+  });
   impl_->listener.bind(address, "--control", "control");
 }
 

@@ -93,13 +93,12 @@ void apply_live(const RtGraph& g, RtNode& n, const Context& ctx) {
       l.queued.clear();
     }
     for (auto& c : changes) {
-      const std::string what = "node '" + n.id + "' (type '" + n.type + "'): live param '" +
-                               c.param + "' " + c.from.dump() + " -> " + c.to.dump() +
-                               " from seq " + std::to_string(ctx.header().seq);
+      const std::string what = "live param '" + c.param + "' " + c.from.dump() + " -> " +
+                               c.to.dump() + " from seq " + std::to_string(ctx.header().seq);
       if (error.empty()) {
-        spdlog::info("{}", what);
+        ctx.log().info(what);
       } else {
-        spdlog::error("{} refused by configure, reverted: {}", what, error);
+        ctx.log().error(what + " refused by configure, reverted: " + error);
       }
       l.done.push_back(ParamChange{t_s, n.id, std::move(c.param), std::move(c.from),
                                    std::move(c.to), ctx.header().seq, error});
