@@ -224,7 +224,7 @@ void Monitor::sample(bool log) {
     if (!n.live->live.empty() || n.source) {
       std::lock_guard lock(n.live->mu);
       for (const auto& name : n.live->live) ns.params[name] = n.live->applied[name];
-      if (n.source) ns.params["max_fps"] = n.max_fps.load(std::memory_order_relaxed);
+      if (n.source) ns.params["max_fps"] = source_fps(g_, n);
     }
     Histogram lat = now.latency[i].since(was.latency[i]);
     ns.latency_p50_ns = lat.quantile(0.5);

@@ -163,7 +163,7 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.max_fps = d.max_fps.value_or(0);
     n.live = std::make_unique<detail::LiveParams>();
     n.live->accepted = n.live->applied = d.params;
-    n.live->max_fps_accepted = d.max_fps.value_or(0);
+    n.live->max_fps_accepted = d.max_fps.value_or(decl.executor.max_fps);  // the rate in force
     for (const auto& ps : t->spec.params()) {
       if (ps.is_live) n.live->live.push_back(ps.name);
     }
