@@ -277,8 +277,10 @@ struct SourceClock {
     period_ns = max_fps > 0 ? static_cast<std::int64_t>(1e9 / max_fps) : 0;
     next_due_ns = std::min(next_due_ns, now + period_ns);
   }
+  /// With a duration, a paced source whose next tick falls at or past the end has ended:
+  /// it does not sleep to tick once more after it.
   bool limits_reached(std::int64_t now) const {
-    return (max_ticks && ticks >= max_ticks) || (end_ns && now >= end_ns);
+    return (max_ticks && ticks >= max_ticks) || (end_ns && std::max(now, next_due_ns) >= end_ns);
   }
   /// The due time of this tick; advances the schedule without bursting after a stall.
   std::int64_t take_due(std::int64_t now);

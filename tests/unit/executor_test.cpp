@@ -66,6 +66,25 @@ TEST_P(Executors, ChainDeliversEveryPacketInOrderWithItsHeader) {
   EXPECT_EQ(r.find("p2")->wall_ns.count(), 200u);
 }
 
+// A paced source stops at --duration: no tick is due at or after the end. At 20 fps for
+// 0.23 s the ticks are due at 0, 50, ..., 200 ms: five at most (fewer on a loaded machine,
+// where a late tick restarts the schedule), never a sixth at 250 ms.
+TEST_P(Executors, PacedDurationTicksNothingPastTheEnd) {
+  auto p = load(R"({"executor": {"max_fps": 20}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 0, "width": 4, "height": 4}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "src.image"}}]})");
+  Collector ticks;
+  p->tap("src.image", ticks.fn());
+  kestrel::RunOptions o = opts();
+  o.duration_s = 0.23;
+  auto r = p->run(o);
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_GE(ticks.packets.size(), 1u);
+  EXPECT_LE(ticks.packets.size(), 5u);
+  const std::int64_t first = ticks.packets.front().header.capture_ns;
+  for (const auto& pk : ticks.packets) EXPECT_LT(pk.header.capture_ns - first, 230'000'000);
+}
+
 TEST_P(Executors, MultiInputSetsMatchBySequenceNumber) {
   auto p = load(R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 50}},
