@@ -13,7 +13,7 @@ class Blend final : public kestrel::Node {
         "   \"inputs\": {\"a\": \"camera.image\", \"b\": \"invert.image\"}}");
     s.input<kestrel::Image>("a").doc("first frame");
     s.input<kestrel::Image>("b").doc("second frame, same size and type as a");
-    s.output<kestrel::Image>("image");
+    s.output<kestrel::Image>("image").follows("a");
     s.param<double>("alpha", 0.5, "weight of a").range(0.0, 1.0);
     s.param<int>("offset", 0, "added to every pixel").range(-255, 255);
   }

@@ -159,12 +159,15 @@ class Cnn final : public kestrel::Node {
         "may not run two forward passes at once.\n"
         "  {\"id\": \"cnn\", \"type\": \"cnn\", \"inputs\": {\"image\": \"camera.image\"},\n"
         "   \"params\": {\"model\": \"models/crack_cnn.onnx\", \"mode\": \"frame\"}}");
-    s.input<kestrel::Image>("image").doc("mono8, bgr8 or rgb8; converted to the model's channels");
+    s.input<kestrel::Image>("image")
+        .encodings({"mono8", "bgr8", "rgb8"})
+        .doc("converted to the model's channels");
     s.output<kestrel::vision::Classes>("classes").doc(
         "one verdict for the image (frame: the GAP output), scores per class");
     s.output<kestrel::Detections>("detections")
         .doc("frame mode: target-class regions of the CAM, best first, and heat_map");
-    s.output<kestrel::Image>("mask").doc("frame mode: mono8 0/255 target-class pixels");
+    s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"}).doc(
+        "frame mode: 0/255 target-class pixels, the frame's size");
     s.param<fs::path>("model", fs::path(), "ONNX model file").existing_file().required();
     s.param("mode", "patch", "patch: classify the image; frame: CAM over the whole frame")
         .choices({"patch", "frame"});

@@ -19,7 +19,14 @@ class Glvq final : public kestrel::Node {
         "(ccd: the blob) or the window; the first is the frame's target.\n"
         "  {\"id\": \"glvq\", \"type\": \"glvq\", \"inputs\": {\"features\": \"pca.features\"},\n"
         "   \"params\": {\"model\": \"models/cap_glvq.json\"}}");
-    s.input<kestrel::vision::FeatureSet>("features").doc("projected as the model's prototypes");
+    // The prototypes' length, read from the model at validate time: a pca of another model (or
+    // other components) upstream fails before the first frame.
+    s.input<kestrel::vision::FeatureSet>("features")
+        .length_from([](const kestrel::Params& p) {
+          return int(kestrel::vision::GlvqModel::load(p.get<std::filesystem::path>("model"))
+                         .prototypes.cols());
+        })
+        .doc("projected as the model's prototypes");
     s.output<kestrel::vision::Classes>("classes").doc("a verdict per feature vector");
     s.output<kestrel::Detections>("detections").doc("target-class windows, best first");
     s.param<std::filesystem::path>("model", std::filesystem::path(), "model file")

@@ -27,8 +27,10 @@ class VelocityP final : public kestrel::Node {
     s.output<kestrel::VelocitySetpoint>("velocity");
     s.param<double>("altitude_m", 1.0, "camera height above the floor").range(0.05, 100);
     s.param<double>("hfov_deg", 64.0, "camera horizontal field of view").range(1, 179);
-    s.param<double>("gain", 3.0, "desired speed per metre of error, 1/s").range(0, 100);
-    s.param<double>("kp", 0.5, "Kp of eq. (7), per frame").range(0, 1);
+    // The gains a field engineer tunes in flight; configure only reads params and keeps the
+    // controller's state, so a change applies from the next detections on.
+    s.param<double>("gain", 3.0, "desired speed per metre of error, 1/s").range(0, 100).live();
+    s.param<double>("kp", 0.5, "Kp of eq. (7), per frame").range(0, 1).live();
     s.param<double>("deadband_px", 2.0, "errors this small command nothing").range(0, 1000);
     s.param<double>("max_speed_mps", 0.6, "speed limit of the command").range(0, 20);
     s.param<int>("lost_frames", 15, "frames without a target before hovering").range(1, 100000);

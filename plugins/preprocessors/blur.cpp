@@ -17,14 +17,29 @@ class Blur final : public kestrel::Node {
         "diameter size (0: from sigma). The border is mirrored.\n"
         "  {\"id\": \"smooth\", \"type\": \"blur\", \"inputs\": {\"image\": \"camera.image\"},\n"
         "   \"params\": {\"method\": \"median\", \"size\": 3}}");
-    s.input<kestrel::Image>("image").doc("mono8, bgr8 or rgb8");
-    s.output<kestrel::Image>("image").doc("the input's size and encoding");
+    s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
+    s.output<kestrel::Image>("image").follows("image").doc("the input's size and encoding");
     s.param("method", "gaussian", "the filter").choices({"gaussian", "median", "bilateral"});
     s.param<int>("size", 5, "kernel width in pixels, odd (gaussian, bilateral: 0 = from sigma)")
         .range(0, 99);
     s.param<double>("sigma", 0.0, "gaussian: standard deviation; bilateral: spatial one (px)")
         .range(0, 100);
     s.param<double>("sigma_color", 25.0, "bilateral: gray-level standard deviation").range(0, 255);
+    s.rule("size is odd, or 0 with gaussian and bilateral", {"method", "size"},
+           [](const kestrel::Params& p) {
+             const int size = p.get<int>("size");
+             return size % 2 == 1 || (size == 0 && p.get<std::string>("method") != "median");
+           });
+    s.rule("size 0 takes the kernel from sigma: sigma > 0 then", {"method", "size", "sigma"},
+           [](const kestrel::Params& p) {
+             return p.get<std::string>("method") == "median" || p.get<int>("size") > 0 ||
+                    p.get<double>("sigma") > 0;
+           });
+    s.rule("bilateral needs sigma > 0 and sigma_color > 0", {"method", "sigma", "sigma_color"},
+           [](const kestrel::Params& p) {
+             return p.get<std::string>("method") != "bilateral" ||
+                    (p.get<double>("sigma") > 0 && p.get<double>("sigma_color") > 0);
+           });
     s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
@@ -33,19 +48,6 @@ class Blur final : public kestrel::Node {
     size_ = p.get<int>("size");
     sigma_ = p.get<double>("sigma");
     sigma_color_ = p.get<double>("sigma_color");
-    auto fail = [](const std::string& why) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, why);
-    };
-    if (size_ % 2 == 0 && (size_ != 0 || method_ == kMedian)) {
-      fail("size (" + std::to_string(size_) + ") must be odd" +
-           (method_ == kMedian ? "" : " or 0"));
-    }
-    if (method_ != kMedian && size_ == 0 && sigma_ <= 0) {
-      fail("size 0 takes the kernel from sigma, which is 0: set one of them");
-    }
-    if (method_ == kBilateral && (sigma_ <= 0 || sigma_color_ <= 0)) {
-      fail("bilateral needs sigma and sigma_color above 0");
-    }
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");

@@ -15,12 +15,14 @@ class Canny final : public kestrel::Node {
         "l2_gradient measures the gradient as sqrt(gx^2 + gy^2) instead of |gx| + |gy|.\n"
         "  {\"id\": \"edges\", \"type\": \"canny\", \"inputs\": {\"image\": \"gray.image\"},\n"
         "   \"params\": {\"low\": 50, \"high\": 150}}");
-    s.input<kestrel::Image>("image").doc("mono8, bgr8 or rgb8");
-    s.output<kestrel::Image>("edges").doc("mono8, 255 on edge pixels, the input's size");
+    s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
+    s.output<kestrel::Image>("edges").follows("image").encodings({"mono8"}).doc(
+        "255 on edge pixels, the input's size");
     s.param<double>("low", 50.0, "hysteresis: lower gradient threshold").range(0, 1e6);
     s.param<double>("high", 150.0, "hysteresis: upper gradient threshold").range(0, 1e6);
     s.param<int>("aperture", 3, "Sobel kernel size").range(3, 7).choices({3, 5, 7});
     s.param<bool>("l2_gradient", false, "gradient magnitude by the L2 norm");
+    s.rule("low <= high");
     s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
@@ -28,11 +30,6 @@ class Canny final : public kestrel::Node {
     high_ = p.get<double>("high");
     aperture_ = p.get<int>("aperture");
     l2_ = p.get<bool>("l2_gradient");
-    if (low_ > high_) {
-      throw kestrel::Error(
-          kestrel::ErrorCode::kParam,
-          "low (" + std::to_string(low_) + ") is above high (" + std::to_string(high_) + ")");
-    }
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");

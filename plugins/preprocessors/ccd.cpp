@@ -25,8 +25,10 @@ class Ccd final : public kestrel::Node {
         "bin 0, features that do not turn with the object.\n"
         "  {\"id\": \"ccd\", \"type\": \"ccd\", \"inputs\": {\"patches\": \"windows.patches\"},\n"
         "   \"params\": {\"bins\": 360, \"fixed_point\": [35, 35]}}");
-    s.input<kestrel::vision::Patches>("patches").doc("mono8 masks (0 / 255)");
-    s.output<kestrel::vision::FeatureSet>("features").doc("bins values per patch");
+    s.input<kestrel::vision::Patches>("patches").encodings({"mono8"}).doc("masks (0 / 255)");
+    s.output<kestrel::vision::FeatureSet>("features")
+        .length_from([](const kestrel::Params& p) { return p.get<int>("bins"); })
+        .doc("bins values per patch");
     s.param<int>("bins", 360, "directions, evenly spaced").range(4, 3600);
     s.param<std::vector<double>>("fixed_point", {35.0, 35.0},
                                  "[x, y] in patch pixels; [] for the patch centre")

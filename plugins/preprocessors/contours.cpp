@@ -24,9 +24,12 @@ class Contours final : public kestrel::Node {
         "filled, minus their kept holes; made only when wired.\n"
         "  {\"id\": \"blobs\", \"type\": \"contours\", \"inputs\": {\"mask\": \"bin.mask\"},\n"
         "   \"params\": {\"mode\": \"external\", \"min_area\": 20}}");
-    s.input<kestrel::Image>("mask").doc("mono8 (bgr8, rgb8 converted), non-zero = foreground");
+    s.input<kestrel::Image>("mask")
+        .encodings({"mono8", "bgr8", "rgb8"})
+        .doc("non-zero = foreground (bgr8, rgb8 converted to gray first)");
     s.output<kv::Contours>("contours").doc("vision.contours, in border-following order");
-    s.output<kestrel::Image>("mask").doc("mono8, 0 / 255: the kept contours filled");
+    s.output<kestrel::Image>("mask").follows("mask").encodings({"mono8"}).doc(
+        "0 / 255: the kept contours filled");
     s.param("mode", "external", "which borders").choices({"external", "all"});
     s.param<double>("min_area", 0.0, "smallest contour area kept, in pixels").range(0, 1e9);
     s.reentrant();

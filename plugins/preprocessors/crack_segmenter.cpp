@@ -42,10 +42,12 @@ class CrackSegmenter final : public kestrel::Node {
         "  {\"id\": \"seg\", \"type\": \"crack_segmenter\",\n"
         "   \"inputs\": {\"image\": \"camera.image\"},\n"
         "   \"params\": {\"discriminator\": \"profile\"}}");
-    s.input<kestrel::Image>("image").doc("bgr8, rgb8 or mono8");
-    s.output<kestrel::Image>("mask").doc("mono8, 255 = crack, the frame's size");
+    s.input<kestrel::Image>("image").encodings({"bgr8", "rgb8", "mono8"});
+    s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"}).doc(
+        "255 = crack, the frame's size");
     s.output<kv::Contours>("candidates").doc("vision.contours: score, accepted per candidate");
-    s.output<kestrel::Image>("debug").doc("bgr8: the steps' images, see `debug`");
+    // Its size is the frame's for one panel, tiles of debug_scale otherwise: not declared.
+    s.output<kestrel::Image>("debug").encodings({"bgr8"}).doc("the steps' images, see `debug`");
     s.param<int>("erode_size", 3, "step 1: erosion kernel width, odd").range(1, 31);
     s.param<int>("background_size", 15, "step 2: surface closing width, odd; 0: none").range(0, 99);
     s.param<double>("otsu_scale", 1.0, "step 2: Otsu's level times this").range(0.1, 10);

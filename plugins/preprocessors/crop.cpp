@@ -13,9 +13,10 @@ class Crop final : public kestrel::Node {
         "patch, so data-set images and grid-check windows flow through the same nodes.\n"
         "  {\"id\": \"windows\", \"type\": \"crop\",\n"
         "   \"inputs\": {\"image\": \"slice.mask\", \"rois\": \"grid.rois\"}}");
-    s.input<kestrel::Image>("image");
+    s.input<kestrel::Image>("image").doc("any encoding");
     s.input<kestrel::Rois>("rois").optional().doc("regions; unwired: the whole image");
-    s.output<kestrel::vision::Patches>("patches").doc("one patch per region");
+    s.output<kestrel::vision::Patches>("patches").follows("image").doc(
+        "one patch per region, in the image's encoding");
     s.param<bool>("copy", false, "copy the pixels instead of sharing the frame's");
     s.reentrant();
   }

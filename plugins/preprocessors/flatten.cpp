@@ -14,18 +14,21 @@ class Flatten final : public kestrel::Node {
         "interpolation), then every channel value row by row, multiplied by `scale`.\n"
         "  {\"id\": \"pixels\", \"type\": \"flatten\", \"inputs\": {\"image\": \"gray.image\"},\n"
         "   \"params\": {\"width\": 16, \"height\": 16}}");
-    s.input<kestrel::Image>("image");
+    s.input<kestrel::Image>("image").doc("any encoding, any depth");
+    // Its length is width x height x the input's channels: the channels come from the frame,
+    // so it is not declared.
     s.output<kestrel::vision::FeatureSet>("features").doc("one item, roi = the whole image");
     s.param<int>("width", 0, "resize to this width first; 0: keep").range(0, 4096);
     s.param<int>("height", 0, "resize to this height first; 0: keep").range(0, 4096);
     s.param<double>("scale", 1.0 / 255.0, "factor applied to every value").range(-1e6, 1e6);
+    s.rule("width and height are both set, or both 0", {"width", "height"},
+           [](const kestrel::Params& p) {
+             return (p.get<int>("width") == 0) == (p.get<int>("height") == 0);
+           });
     s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     size_ = {p.get<int>("width"), p.get<int>("height")};
-    if ((size_.width == 0) != (size_.height == 0)) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "set both width and height, or neither");
-    }
     scale_ = p.get<double>("scale");
   }
   void process(kestrel::Context& ctx) override {

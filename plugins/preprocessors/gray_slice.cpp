@@ -12,20 +12,18 @@ class GraySlice final : public kestrel::Node {
         "Gray-level slicing: pixels in [low, high] become 255, the rest 0.\n"
         "  {\"id\": \"slice\", \"type\": \"gray_slice\", \"inputs\": {\"image\": \"gray.image\"},\n"
         "   \"params\": {\"low\": 0, \"high\": 90}}");
-    s.input<kestrel::Image>("image").doc("mono8");
-    s.output<kestrel::Image>("mask").doc("mono8, 255 inside [low, high]");
-    s.param<int>("low", 0, "lowest gray level kept").range(0, 255);
-    s.param<int>("high", 90, "highest gray level kept").range(0, 255);
+    s.input<kestrel::Image>("image").encodings({"mono8"});
+    s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"}).doc(
+        "255 inside [low, high], 0 elsewhere");
+    // The thresholds a field engineer tunes on the vehicle while the graph runs.
+    s.param<int>("low", 0, "lowest gray level kept").range(0, 255).live();
+    s.param<int>("high", 90, "highest gray level kept").range(0, 255).live();
+    s.rule("low <= high");
     s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
     low_ = p.get<int>("low");
     high_ = p.get<int>("high");
-    if (low_ > high_) {
-      throw kestrel::Error(
-          kestrel::ErrorCode::kParam,
-          "low (" + std::to_string(low_) + ") is above high (" + std::to_string(high_) + ")");
-    }
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");

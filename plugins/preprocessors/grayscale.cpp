@@ -11,8 +11,8 @@ class Grayscale final : public kestrel::Node {
         "Converts a bgr8 or rgb8 frame to mono8 (ITU-R BT.601 weights); mono8 passes through\n"
         "unchanged, without a copy.\n"
         "  {\"id\": \"gray\", \"type\": \"grayscale\", \"inputs\": {\"image\": \"camera.image\"}}");
-    s.input<kestrel::Image>("image").doc("bgr8, rgb8 or mono8");
-    s.output<kestrel::Image>("image").doc("mono8");
+    s.input<kestrel::Image>("image").encodings({"bgr8", "rgb8", "mono8"});
+    s.output<kestrel::Image>("image").follows("image").encodings({"mono8"}).doc("the input's size");
     s.reentrant();
   }
   void process(kestrel::Context& ctx) override {

@@ -31,7 +31,7 @@ class GridCheck final : public kestrel::Node {
         "the window nearest that target: a cap held at the centre costs 1 window, not 19.\n"
         "  {\"id\": \"grid\", \"type\": \"grid_check\", \"inputs\": {\"image\": \"slice.mask\"},\n"
         "   \"params\": {\"window\": 70, \"levels\": 2}}");
-    s.input<kestrel::Image>("image").doc("the frame (only its size is used)");
+    s.input<kestrel::Image>("image").doc("the frame, any encoding (only its size is used)");
     s.input<kestrel::Detections>("detections")
         .optional()
         .doc("the previous frame's detections, over a back edge, for early exit");
@@ -39,7 +39,8 @@ class GridCheck final : public kestrel::Node {
     s.param<int>("window", 70, "window side, pixels").range(4, 4096);
     s.param<int>("levels", 2, "rings around the centre window").range(0, 8);
     s.param<double>("early_exit", 0.0, "target score that skips the outer levels; 0: off")
-        .range(0, 1);
+        .range(0, 1)
+        .live();
     s.reentrant();
   }
   void configure(const kestrel::Params& p) override {

@@ -17,10 +17,12 @@ class MaskOverlay final : public kestrel::Node {
         "  {\"id\": \"show\", \"type\": \"mask_overlay\",\n"
         "   \"inputs\": {\"image\": \"camera.image\", \"mask\": \"seg.mask\",\n"
         "              \"truth\": \"camera.truth\"}}");
-    s.input<kestrel::Image>("image").doc("mono8, bgr8 or rgb8");
-    s.input<kestrel::Image>("mask").doc("mono8, non-zero: predicted; the frame's size");
-    s.input<kestrel::Image>("truth").optional().doc("mono8, non-zero: true; the frame's size");
-    s.output<kestrel::Image>("image").doc("bgr8");
+    s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
+    s.input<kestrel::Image>("mask").encodings({"mono8"}).doc(
+        "non-zero: predicted; the frame's size");
+    s.input<kestrel::Image>("truth").optional().encodings({"mono8"}).doc(
+        "non-zero: true; the frame's size");
+    s.output<kestrel::Image>("image").follows("image").encodings({"bgr8"}).doc("the frame's size");
     s.param<double>("dim", 0.6, "the frame's brightness under the colours").range(0, 1);
     s.reentrant();
   }

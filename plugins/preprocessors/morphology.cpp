@@ -16,8 +16,8 @@ class Morphology final : public kestrel::Node {
         "Pixels beyond the border are neutral (they never win a min or a max).\n"
         "  {\"id\": \"open\", \"type\": \"morphology\", \"inputs\": {\"image\": \"gray.image\"},\n"
         "   \"params\": {\"op\": \"open\", \"shape\": \"ellipse\", \"size\": 5}}");
-    s.input<kestrel::Image>("image").doc("mono8, bgr8 or rgb8");
-    s.output<kestrel::Image>("image").doc("the input's size and encoding");
+    s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
+    s.output<kestrel::Image>("image").follows("image").doc("the input's size and encoding");
     s.param("op", "erode",
             "erode (min), dilate (max), open, close, tophat (image - open),\n"
             "blackhat (close - image), gradient (dilate - erode)")

@@ -34,8 +34,14 @@ class Pca final : public kestrel::Node {
         "a model file (schemas/glvq_model.schema.json): z = U_k (x - mean).\n"
         "  {\"id\": \"pca\", \"type\": \"pca\", \"inputs\": {\"features\": \"ccd.features\"},\n"
         "   \"params\": {\"model\": \"models/cap_glvq.json\"}}");
-    s.input<kestrel::vision::FeatureSet>("features");
-    s.output<kestrel::vision::FeatureSet>("features").doc("components values per item");
+    // The model's lengths, read at validate time (a few ms for the shipped 200 x 360 model),
+    // so a chain of the wrong length fails before the first frame.
+    s.input<kestrel::vision::FeatureSet>("features")
+        .length_from([](const kestrel::Params& p) { return model(p).feature_dim(); })
+        .doc("the model's feature length per item");
+    s.output<kestrel::vision::FeatureSet>("features")
+        .length_from([](const kestrel::Params& p) { return components(p, model(p)); })
+        .doc("components values per item");
     s.param<std::filesystem::path>("model", std::filesystem::path(), "model file")
         .existing_file()
         .required();
@@ -49,13 +55,7 @@ class Pca final : public kestrel::Node {
   }
   void start() override {
     model_ = kestrel::vision::GlvqModel::load(path_);
-    if (k_ == 0) k_ = model_.components();
-    if (k_ > model_.components()) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "components " + std::to_string(k_) +
-                                                           " exceeds the " +
-                                                           std::to_string(model_.components()) +
-                                                           " of model '" + path_.string() + "'");
-    }
+    k_ = components(path_, k_, model_);
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::vision::FeatureSet>("features");
@@ -98,6 +98,24 @@ class Pca final : public kestrel::Node {
   }
 
  private:
+  static kestrel::vision::GlvqModel model(const kestrel::Params& p) {
+    return kestrel::vision::GlvqModel::load(p.get<std::filesystem::path>("model"));
+  }
+  static int components(const kestrel::Params& p, const kestrel::vision::GlvqModel& m) {
+    return components(p.get<std::filesystem::path>("model"), p.get<int>("components"), m);
+  }
+  // The components kept: `k` (0: all the model holds), at most the model's.
+  static int components(const std::filesystem::path& path, int k,
+                        const kestrel::vision::GlvqModel& m) {
+    if (k > m.components()) {
+      throw kestrel::Error(kestrel::ErrorCode::kParam, "components " + std::to_string(k) +
+                                                           " exceeds the " +
+                                                           std::to_string(m.components()) +
+                                                           " of model '" + path.string() + "'");
+    }
+    return k == 0 ? m.components() : k;
+  }
+
   std::filesystem::path path_;
   int k_ = 0;
   kestrel::vision::GlvqModel model_;

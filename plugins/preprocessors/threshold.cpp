@@ -18,8 +18,9 @@ class Threshold final : public kestrel::Node {
         "neighbourhood minus c.\n"
         "  {\"id\": \"bin\", \"type\": \"threshold\", \"inputs\": {\"image\": \"gray.image\"},\n"
         "   \"params\": {\"method\": \"otsu\", \"type\": \"binary_inv\"}}");
-    s.input<kestrel::Image>("image").doc("mono8, bgr8 or rgb8");
-    s.output<kestrel::Image>("mask").doc("mono8, 0 / 255, the input's size");
+    s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
+    s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"}).doc(
+        "0 / 255, the input's size");
     s.param("method", "otsu", "how the threshold is chosen")
         .choices({"fixed", "otsu", "adaptive_mean", "adaptive_gaussian"});
     s.param("type", "binary", "binary: 255 above the threshold; binary_inv: 255 at or below")
@@ -27,6 +28,11 @@ class Threshold final : public kestrel::Node {
     s.param<int>("level", 128, "the threshold of method fixed").range(0, 255);
     s.param<int>("block_size", 11, "adaptive: neighbourhood width in pixels, odd").range(3, 255);
     s.param<double>("c", 2.0, "adaptive: subtracted from the neighbourhood mean").range(-255, 255);
+    s.rule("block_size is odd with the adaptive methods", {"method", "block_size"},
+           [](const kestrel::Params& p) {
+             return p.get<std::string>("method").rfind("adaptive", 0) != 0 ||
+                    p.get<int>("block_size") % 2 == 1;
+           });
     s.reentrant();
   }
   void configure(const kestrel::Params& p) override {
@@ -36,10 +42,6 @@ class Threshold final : public kestrel::Node {
     level_ = p.get<int>("level");
     block_ = p.get<int>("block_size");
     c_ = p.get<double>("c");
-    if ((method_ == kMean || method_ == kGauss) && block_ % 2 == 0) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           "block_size (" + std::to_string(block_) + ") must be odd");
-    }
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");

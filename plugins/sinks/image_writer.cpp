@@ -40,7 +40,7 @@ class ImageWriter final : public kestrel::Node {
         "  {\"id\": \"save\", \"type\": \"image_writer\",\n"
         "   \"inputs\": {\"image\": \"camera.image\", \"label\": \"camera.label\"},\n"
         "   \"params\": {\"dir\": \"../data/cap/train\", \"mode\": \"classes\"}}");
-    s.input<kestrel::Image>("image");
+    s.input<kestrel::Image>("image").doc("any encoding cv::imencode writes in `format`");
     s.input<kestrel::vision::Label>("label").optional().doc("classes mode: the folder");
     kestrel::vision::declare_overlay_inputs(s);
     s.param<fs::path>("dir", fs::path(), "output folder (created)").required();

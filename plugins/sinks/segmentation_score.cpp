@@ -67,9 +67,12 @@ class SegmentationScore final : public kestrel::Node {
         "  {\"id\": \"score\", \"type\": \"segmentation_score\",\n"
         "   \"inputs\": {\"mask\": \"seg.mask\", \"truth\": \"camera.truth\",\n"
         "              \"distractors\": \"camera.distractors\"}}");
-    s.input<kestrel::Image>("mask").doc("mono8, the predicted pixels");
-    s.input<kestrel::Image>("truth").doc("mono8, the true pixels, the mask's size");
-    s.input<kestrel::Image>("distractors").optional().doc("mono8, pixels of distractor objects");
+    s.input<kestrel::Image>("mask").encodings({"mono8"}).doc("the predicted pixels");
+    s.input<kestrel::Image>("truth").encodings({"mono8"}).doc("the true pixels, the mask's size");
+    s.input<kestrel::Image>("distractors")
+        .optional()
+        .encodings({"mono8"})
+        .doc("pixels of distractor objects, the mask's size");
     s.param<int>("tolerance_px", 2, "distance at which a pixel still matches").range(0, 50);
     s.param<fs::path>("file", fs::path(), "per-frame JSON lines (replaced); empty: none");
   }

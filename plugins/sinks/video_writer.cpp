@@ -38,7 +38,9 @@ class VideoWriter final : public kestrel::Node {
         "  {\"id\": \"record\", \"type\": \"video_writer\", \"inputs\": {\"image\": "
         "\"camera.image\"},\n"
         "   \"params\": {\"file\": \"../data/flight.avi\", \"fps\": 30}}");
-    s.input<kestrel::Image>("image");
+    s.input<kestrel::Image>("image")
+        .encodings({"mono8", "bgr8", "rgb8"})
+        .doc("8-bit, one or three channels (rgb8 is written as it is, unless overlaid)");
     kestrel::vision::declare_overlay_inputs(s);
     s.param<fs::path>("file", fs::path(), "output video file").required();
     s.param<double>("fps", 30.0, "frame rate written in the file").range(0.1, 1000);
@@ -47,6 +49,14 @@ class VideoWriter final : public kestrel::Node {
         .range(0, 100);
     s.param("fourcc", "", "another FFmpeg codec's four-character code; replaces codec");
     s.param<bool>("overlay", false, "draw the overlay inputs");
+    // OpenCV's own MJPEG encoder is the one that takes a quality, and it writes .avi only.
+    s.rule("quality applies to codec mjpg in an .avi file", {"quality", "codec", "fourcc", "file"},
+           [](const kestrel::Params& p) {
+             const auto fourcc = p.get<std::string>("fourcc");
+             return p.get<int>("quality") == 0 ||
+                    ((fourcc.empty() ? p.get<std::string>("codec") == "mjpg" : fourcc == "MJPG") &&
+                     lower_extension(p.get<fs::path>("file")) == ".avi");
+           });
   }
   void configure(const kestrel::Params& p) override {
     file_ = p.get<fs::path>("file");
@@ -56,9 +66,7 @@ class VideoWriter final : public kestrel::Node {
     fourcc_ = p.get<std::string>("fourcc");
     overlay_ = p.get<bool>("overlay");
     if (file_.empty()) throw kestrel::Error(kestrel::ErrorCode::kParam, "file is required");
-    std::string ext = file_.extension().string();
-    std::transform(ext.begin(), ext.end(), ext.begin(),
-                   [](unsigned char c) { return char(std::tolower(c)); });
+    const std::string ext = lower_extension(file_);
     if (!fourcc_.empty()) {
       if (fourcc_.size() != 4) {
         throw kestrel::Error(kestrel::ErrorCode::kParam,
@@ -71,11 +79,6 @@ class VideoWriter final : public kestrel::Node {
       fourcc_ = "FFV1";
     } else {  // h264: MP4 and QuickTime name it avc1
       fourcc_ = ext == ".mp4" || ext == ".mov" ? "avc1" : "H264";
-    }
-    if (quality_ > 0 && (fourcc_ != "MJPG" || ext != ".avi")) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           "quality applies to codec mjpg in an .avi file (here " + codec_ +
-                               " in '" + file_.filename().string() + "')");
     }
     part_ = kestrel::vision::part_path(file_);
   }
@@ -121,6 +124,12 @@ class VideoWriter final : public kestrel::Node {
   }
 
  private:
+  static std::string lower_extension(const fs::path& file) {
+    std::string ext = file.extension().string();
+    std::transform(ext.begin(), ext.end(), ext.begin(),
+                   [](unsigned char c) { return char(std::tolower(c)); });
+    return ext;
+  }
   void open(kestrel::Context& ctx, const cv::Mat& frame) {
     std::error_code ec;
     if (file_.has_parent_path()) fs::create_directories(file_.parent_path(), ec);

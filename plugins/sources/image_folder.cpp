@@ -23,7 +23,12 @@ class ImageFolder final : public kestrel::Node {
         "`loop`; `shuffle` reorders each pass from `seed`.\n"
         "  {\"id\": \"data\", \"type\": \"image_folder\",\n"
         "   \"params\": {\"dir\": \"../data/cap/train\", \"shuffle\": true, \"seed\": 1}}");
-    s.output<kestrel::Image>("image").doc("bgr8 or mono8 as `color` says");
+    // Each file's own size: not declared.
+    s.output<kestrel::Image>("image")
+        .encodings_from([](const kestrel::Params& p) {
+          return std::vector<std::string>{p.get<std::string>("color") == "gray" ? "mono8" : "bgr8"};
+        })
+        .doc("bgr8 or mono8 as `color` says");
     s.output<kestrel::vision::Label>("label").doc("the sample's class");
     s.param<fs::path>("dir", fs::path(), "data set folder, one subfolder per class")
         .existing_dir()

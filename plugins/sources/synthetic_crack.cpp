@@ -46,9 +46,18 @@ class SyntheticCrack final : public kestrel::Node {
         "and Gaussian noise (thesis Table 2.3).\n"
         "  {\"id\": \"camera\", \"type\": \"synthetic_crack\",\n"
         "   \"params\": {\"seed\": 301, \"count\": 200, \"cracks_per_frame\": [0, 3]}}");
-    s.output<kestrel::Image>("image").doc("bgr8 / mono8 frame, or a mono8 patch");
-    s.output<kestrel::Image>("truth").doc("mono8 mask of the crack pixels (255)");
-    s.output<kestrel::Image>("distractors").doc("mono8 mask of the distractor pixels (255)");
+    s.output<kestrel::Image>("image")
+        .encodings_from([](const kestrel::Params& p) {
+          return std::vector<std::string>{patches(p) ? "mono8" : p.get<std::string>("encoding")};
+        })
+        .size_from(size)
+        .doc("a bgr8 / mono8 frame, or a mono8 patch");
+    s.output<kestrel::Image>("truth").encodings({"mono8"}).size_from(size).doc(
+        "mask of the crack pixels (255), the image's size");
+    s.output<kestrel::Image>("distractors")
+        .encodings({"mono8"})
+        .size_from(size)
+        .doc("mask of the distractor pixels (255), the image's size");
     s.output<kestrel::vision::Label>("label").doc("patches mode: crack (0) or no_crack (1)");
     s.param("mode", "frames", "frames or labelled patches").choices({"frames", "patches"});
     s.param<std::int64_t>("count", 0, "ticks before end of stream; 0: endless").range(0, 1e12);
@@ -74,6 +83,12 @@ class SyntheticCrack final : public kestrel::Node {
     s.param<double>("patch_jitter_px", 6.0, "patches mode: largest crack offset from the centre")
         .range(0, 64);
     s.param<bool>("augment", true, "patches mode: rotate, mirror, scale, shift, brightness, noise");
+    // The crack must pass well inside the patch, whatever the augmentation does to it.
+    s.rule("patches mode: patch_jitter_px <= patch_size / 4",
+           {"mode", "patch_jitter_px", "patch_size"}, [](const kestrel::Params& p) {
+             return !patches(p) ||
+                    p.get<double>("patch_jitter_px") <= p.get<int>("patch_size") / 4.0;
+           });
   }
 
   void configure(const kestrel::Params& p) override {
@@ -102,13 +117,6 @@ class SyntheticCrack final : public kestrel::Node {
     patch_.distractor_share = p.get<double>("distractor_share");
     patch_.augment = p.get<bool>("augment");
     crack_fraction_ = p.get<double>("crack_fraction");
-    // The crack must pass well inside the patch, whatever the augmentation does to it.
-    if (patches_ && patch_.jitter_px > patch_.size / 4.0) {
-      throw kestrel::Error(ErrorCode::kParam, "patch_jitter_px " +
-                                                  std::to_string(patch_.jitter_px) +
-                                                  " is more than a quarter of patch_size " +
-                                                  std::to_string(patch_.size));
-    }
   }
 
   // The texture is built here, once per run (tens of ms), so frames cost only their drawing.
@@ -146,6 +154,13 @@ class SyntheticCrack final : public kestrel::Node {
   }
 
  private:
+  static bool patches(const kestrel::Params& p) { return p.get<std::string>("mode") == "patches"; }
+  // What the three images measure: a frame or a patch.
+  static std::pair<int, int> size(const kestrel::Params& p) {
+    if (patches(p)) return {p.get<int>("patch_size"), p.get<int>("patch_size")};
+    return {p.get<int>("width"), p.get<int>("height")};
+  }
+
   bool patches_ = false, bgr_ = true;
   std::int64_t count_ = 0;
   double crack_fraction_ = 0.5;

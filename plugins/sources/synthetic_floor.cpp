@@ -34,7 +34,17 @@ class SyntheticFloor final : public kestrel::Node {
     s.input<kestrel::VelocitySetpoint>("velocity")
         .optional()
         .doc("body-frame command; wire it over a back edge to fly the camera");
-    s.output<kestrel::Image>("image").doc("bgr8 or mono8 frame (or patch)");
+    s.output<kestrel::Image>("image")
+        .encodings_from([](const kestrel::Params& p) {
+          return std::vector<std::string>{p.get<std::string>("encoding")};
+        })
+        .size_from([](const kestrel::Params& p) {
+          if (p.get<std::string>("mode") == "patches") {
+            return std::pair(p.get<int>("patch_size"), p.get<int>("patch_size"));
+          }
+          return std::pair(p.get<int>("width"), p.get<int>("height"));
+        })
+        .doc("a width x height frame, or a patch_size patch; as `encoding` says");
     s.output<kestrel::Detections>("truth").doc("the cap's true box, label 0 \"cap\"");
     s.output<kestrel::vision::Label>("label").doc("patches mode: cap (0) or other (1)");
     s.param("mode", "camera", "frames or labelled patches").choices({"camera", "patches"});
@@ -66,6 +76,15 @@ class SyntheticFloor final : public kestrel::Node {
     s.param<double>("patch_jitter_px", 12.0, "patches mode: largest offset of the object")
         .range(0, 256);
     s.param<double>("cap_fraction", 0.4, "patches mode: share of cap patches").range(0, 1);
+    // A patch holds the cap with a margin (1.35 crown diameters, the visor included).
+    s.rule(
+        "patches mode: a cap (1.35 x cap_diameter_m, seen from altitude_m with hfov_deg over "
+        "width px) fits in patch_size",
+        {"mode", "cap_diameter_m", "altitude_m", "hfov_deg", "width", "patch_size"},
+        [](const kestrel::Params& p) {
+          return p.get<std::string>("mode") != "patches" ||
+                 cap_px(p) * 1.35 <= p.get<int>("patch_size");
+        });
   }
 
   void configure(const kestrel::Params& p) override {
@@ -98,12 +117,6 @@ class SyntheticFloor final : public kestrel::Node {
     scene_.distractors_per_m2 = p.get<double>("distractors_per_m2");
     scene_.cap_diameter_m = p.get<double>("cap_diameter_m");
     scene_.seed = seed_;
-    if (patches_ && scene_.cap_diameter_m * scene_.pixels_per_metre * 1.35 > patch_) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, "a cap of " +
-                                                           std::to_string(scene_.cap_diameter_m) +
-                                                           " m is wider than a patch of " +
-                                                           std::to_string(patch_) + " px here");
-    }
   }
 
   void start() override {
@@ -130,6 +143,13 @@ class SyntheticFloor final : public kestrel::Node {
   }
 
  private:
+  // The crown's diameter in pixels.
+  static double cap_px(const kestrel::Params& p) {
+    return p.get<double>("cap_diameter_m") *
+           kestrel::vision::floor_pixels_per_metre(p.get<double>("altitude_m"),
+                                                   p.get<double>("hfov_deg"), p.get<int>("width"));
+  }
+
   // Where the cap is at time t on its path, and its heading (the visor points where it goes).
   cv::Point2d path_start() const {
     if (path_ == "circle") return {path_size_, 0};

@@ -13,7 +13,14 @@ class TestPattern final : public kestrel::Node {
         "or 8x8 squares that swap every frame (checker). Ends after `count` frames (0: never).\n"
         "  {\"id\": \"camera\", \"type\": \"test_pattern\",\n"
         "   \"params\": {\"width\": 176, \"height\": 144, \"count\": 100}}");
-    s.output<kestrel::Image>("image").doc("mono8 or bgr8 frame");
+    s.output<kestrel::Image>("image")
+        .encodings_from([](const kestrel::Params& p) {
+          return std::vector<std::string>{p.get<std::string>("encoding")};
+        })
+        .size_from([](const kestrel::Params& p) {
+          return std::pair(p.get<int>("width"), p.get<int>("height"));
+        })
+        .doc("width x height, mono8 or bgr8 as `encoding` says");
     s.param<int>("width", 640, "frame width in pixels").range(1, 8192);
     s.param<int>("height", 480, "frame height in pixels").range(1, 8192);
     s.param<std::int64_t>("count", 0, "frames before end of stream; 0: endless").range(0, 1e12);

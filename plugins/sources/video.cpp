@@ -19,7 +19,14 @@ class Video final : public kestrel::Node {
         "with an error naming it. width/height, when set, are checked on every frame.\n"
         "  {\"id\": \"camera\", \"type\": \"video\",\n"
         "   \"params\": {\"file\": \"../data/flight.avi\", \"width\": 176, \"height\": 144}}");
-    s.output<kestrel::Image>("image").doc("bgr8 or mono8");
+    s.output<kestrel::Image>("image")
+        .encodings_from([](const kestrel::Params& p) {
+          return std::vector<std::string>{p.get<std::string>("encoding")};
+        })
+        .size_from([](const kestrel::Params& p) {  // 0 where not set: any
+          return std::pair(p.get<int>("width"), p.get<int>("height"));
+        })
+        .doc("bgr8 or mono8 as `encoding` says; width x height where they are set");
     s.param<fs::path>("file", fs::path(), "video file").existing_file();
     s.param<int>("device", -1, "camera index (V4L2), -1: none").range(-1, 64);
     s.param("pipeline", "", "GStreamer pipeline ending in appsink");
@@ -27,6 +34,12 @@ class Video final : public kestrel::Node {
     s.param<int>("width", 0, "expected frame width, 0: any").range(0, 16384);
     s.param<int>("height", 0, "expected frame height, 0: any").range(0, 16384);
     s.param("encoding", "bgr8", "pixel format emitted").choices({"bgr8", "mono8"});
+    s.rule("exactly one of file, device and pipeline is set", {"file", "device", "pipeline"},
+           [](const kestrel::Params& p) {
+             return !p.get<fs::path>("file").empty() + (p.get<int>("device") >= 0) +
+                        !p.get<std::string>("pipeline").empty() ==
+                    1;
+           });
   }
   void configure(const kestrel::Params& p) override {
     file_ = p.get<fs::path>("file");
@@ -35,12 +48,6 @@ class Video final : public kestrel::Node {
     loop_ = p.get<bool>("loop");
     expected_ = {p.get<int>("width"), p.get<int>("height")};
     mono_ = p.get<std::string>("encoding") == "mono8";
-    int given = !file_.empty() + (device_ >= 0) + !pipeline_.empty();
-    if (given != 1) {
-      throw kestrel::Error(
-          kestrel::ErrorCode::kParam,
-          "set exactly one of file, device and pipeline (" + std::to_string(given) + " set)");
-    }
     if (!file_.empty() && !fs::is_regular_file(file_)) {
       throw kestrel::Error(kestrel::ErrorCode::kParam,
                            "file '" + file_.string() + "' does not exist");

@@ -185,7 +185,9 @@ TEST(Threshold, AdaptiveFindsADarkDotOnALightingRamp) {
 
 TEST(Threshold, BadParamsAndInputsAreNamed) {
   EXPECT_THAT(param_error("threshold", {{"method", "adaptive_mean"}, {"block_size", 10}}),
-              HasSubstr("block_size (10) must be odd"));
+              HasSubstr("breaks rule 'block_size is odd with the adaptive methods': method is "
+                        "\"adaptive_mean\", block_size is 10"));
+  EXPECT_EQ(param_error("threshold", {{"method", "otsu"}, {"block_size", 10}}), "");  // unused
   EXPECT_THAT(param_error("threshold", {{"method", "triangle"}}), HasSubstr("method"));
   EXPECT_THAT(param_error("threshold", {{"level", 256}}), HasSubstr("level"));
   Harness h("threshold");
@@ -239,12 +241,16 @@ TEST(Blur, BilateralKeepsAStepThatGaussianSmears) {
 
 TEST(Blur, BadParamsAreNamed) {
   EXPECT_THAT(param_error("blur", {{"method", "median"}, {"size", 4}}),
-              HasSubstr("size (4) must be odd"));
-  EXPECT_THAT(param_error("blur", {{"method", "median"}, {"size", 0}}), HasSubstr("must be odd"));
+              HasSubstr("breaks rule 'size is odd, or 0 with gaussian and bilateral': method is "
+                        "\"median\", size is 4"));
+  EXPECT_THAT(param_error("blur", {{"method", "median"}, {"size", 0}}),
+              HasSubstr("breaks rule 'size is odd, or 0 with gaussian and bilateral'"));
   EXPECT_THAT(param_error("blur", {{"method", "gaussian"}, {"size", 0}, {"sigma", 0.0}}),
-              HasSubstr("size 0 takes the kernel from sigma"));
+              HasSubstr("breaks rule 'size 0 takes the kernel from sigma: sigma > 0 then': "
+                        "method is \"gaussian\", size is 0, sigma is 0.0"));
+  EXPECT_EQ(param_error("blur", {{"method", "gaussian"}, {"size", 0}, {"sigma", 1.5}}), "");
   EXPECT_THAT(param_error("blur", {{"method", "bilateral"}, {"sigma", 0.0}}),
-              HasSubstr("bilateral needs sigma and sigma_color above 0"));
+              HasSubstr("breaks rule 'bilateral needs sigma > 0 and sigma_color > 0'"));
   EXPECT_THAT(param_error("blur", {{"method", "box"}}), HasSubstr("method"));
 }
 
@@ -269,7 +275,8 @@ TEST(Canny, EdgesOfASquareLieOnItsBorder) {
 }
 
 TEST(Canny, BadParamsAreNamed) {
-  EXPECT_THAT(param_error("canny", {{"low", 200}, {"high", 100}}), HasSubstr("is above high"));
+  EXPECT_THAT(param_error("canny", {{"low", 200}, {"high", 100}}),
+              HasSubstr("breaks rule 'low <= high': low is 200, high is 100"));
   EXPECT_THAT(param_error("canny", {{"aperture", 4}}), HasSubstr("aperture"));
 }
 

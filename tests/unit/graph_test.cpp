@@ -328,11 +328,22 @@ std::string mission_graph(const std::string& slice_params, const std::string& mo
   ]})";
 }
 
+// A node whose configure refuses what no declared rule says: morphology's kernel side must be
+// odd.
+const char* const kEvenKernel = R"({"nodes": [
+    {"id": "cam", "type": "test_pattern", "params": {"count": 2}},
+    {"id": "open", "type": "morphology", "inputs": {"image": "cam.image"}, "params": {"size": 4}}
+  ]})";
+
 TEST(GraphValidate, ConfigureChecksRunAtValidate) {
-  std::string e = graph_error(
+  std::string e = graph_error(kEvenKernel);
+  EXPECT_THAT(e, HasSubstr("g.json:3:86: /nodes/1/params: node 'open' (type 'morphology') failed "
+                           "to configure: size (4) must be odd"));
+  // A declared rule between params is checked before configure, at the param the file sets.
+  e = graph_error(
       mission_graph(R"({"low": 200, "high": 100})", "../../graphs/models/cap_glvq.json", "."));
-  EXPECT_THAT(e, HasSubstr("g.json:4:88: /nodes/2/params: node 'slice' (type 'gray_slice') failed "
-                           "to configure: low (200) is above high (100)"));
+  EXPECT_THAT(e, HasSubstr("/nodes/2/params/low: node 'slice' (type 'gray_slice') breaks rule "
+                           "'low <= high': low is 200, high is 100"));
 }
 
 TEST(GraphValidate, PathParamsThatANodeReadsMustExist) {
@@ -383,13 +394,13 @@ TEST(GraphValidate, EveryInputLatestIsRefusedAtValidate) {
 // Configure failures of Pipeline::load are the graph's problems too (exit status 2).
 TEST(GraphValidate, PipelineConfiguresEachNodeOnce) {
   try {
-    kestrel::test::load(mission_graph(R"({"low": 9, "high": 1})", "x.json", "."));
+    kestrel::test::load(kEvenKernel);
     FAIL() << "no throw";
   } catch (const kestrel::GraphError& e) {
     EXPECT_EQ(e.code(), kestrel::ErrorCode::kGraph);
     EXPECT_THAT(std::string(e.what()),
-                HasSubstr("/nodes/2/params: node 'slice' (type 'gray_slice') failed to "
-                          "configure: low (9) is above high (1)"));
+                HasSubstr("/nodes/1/params: node 'open' (type 'morphology') failed to "
+                          "configure: size (4) must be odd"));
   }
   auto p = kestrel::test::load(kChain);
   EXPECT_TRUE(p->run().ok);
@@ -443,14 +454,12 @@ TEST(GraphCli, SetExecutorAndNodeKeysFromTheCommandLine) {
 TEST(GraphCli, ConfigureFailureExitsTwoForRunAndValidate) {
   auto dir = kestrel::test::scratch_dir("configure_cli");
   std::string file = (dir / "slice.json").string();
-  std::ofstream(file) << mission_graph(R"({"low": 200, "high": 100})",
-                                       kGraphDir + "../../graphs/models/cap_glvq.json",
-                                       dir.string());
+  std::ofstream(file) << kEvenKernel;
   for (const char* verb : {"run", "validate"}) {
     auto c = run_command(kRunner + " " + verb + " " + file);
     EXPECT_EQ(c.status, 2) << verb << "\n" << c.out;
-    EXPECT_THAT(c.out, HasSubstr(file + ":4:88: /nodes/2/params: node 'slice' (type 'gray_slice') "
-                                        "failed to configure: low (200) is above high (100)"))
+    EXPECT_THAT(c.out, HasSubstr(file + ":3:86: /nodes/1/params: node 'open' (type 'morphology') "
+                                        "failed to configure: size (4) must be odd"))
         << verb;
   }
 }

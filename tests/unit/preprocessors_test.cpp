@@ -59,7 +59,8 @@ TEST(GraySlice, BadParamsAndInputsAreNamed) {
     Harness h("gray_slice", {{"low", 100}, {"high", 50}});
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_THAT(e.what(), HasSubstr("low (100) is above high (50)"));
+    EXPECT_THAT(e.what(), HasSubstr("param 'low': breaks rule 'low <= high': low is 100, high "
+                                    "is 50"));
   }
   Harness h("gray_slice");
   h.input("image", kestrel::Image{cv::Mat(2, 2, CV_8UC3), "bgr8"});

@@ -248,7 +248,8 @@ TEST(Video, ReadsBackWhatVideoWriterWrote) {
     Harness none("video", {});
     FAIL() << "no throw";
   } catch (const kestrel::Error& e) {
-    EXPECT_THAT(e.what(), HasSubstr("set exactly one of file, device and pipeline (0 set)"));
+    EXPECT_THAT(e.what(), HasSubstr("breaks rule 'exactly one of file, device and pipeline is "
+                                    "set': file is \"\", device is -1, pipeline is \"\""));
   }
   fs::remove_all(d);
 }
