@@ -25,17 +25,17 @@ class Blur final : public kestrel::Node {
     s.param<double>("sigma", 0.0, "gaussian: standard deviation; bilateral: spatial one (px)")
         .range(0, 100);
     s.param<double>("sigma_color", 25.0, "bilateral: gray-level standard deviation").range(0, 255);
-    s.rule("size is odd, or 0 with gaussian and bilateral", {"method", "size"},
+    s.rule("size is odd, or 0 with gaussian and bilateral", {"size", "method"},
            [](const kestrel::Params& p) {
              const int size = p.get<int>("size");
              return size % 2 == 1 || (size == 0 && p.get<std::string>("method") != "median");
            });
-    s.rule("size 0 takes the kernel from sigma: sigma > 0 then", {"method", "size", "sigma"},
+    s.rule("size 0 takes the kernel from sigma: sigma > 0 then", {"size", "sigma", "method"},
            [](const kestrel::Params& p) {
              return p.get<std::string>("method") == "median" || p.get<int>("size") > 0 ||
                     p.get<double>("sigma") > 0;
            });
-    s.rule("bilateral needs sigma > 0 and sigma_color > 0", {"method", "sigma", "sigma_color"},
+    s.rule("bilateral needs sigma > 0 and sigma_color > 0", {"sigma", "sigma_color", "method"},
            [](const kestrel::Params& p) {
              return p.get<std::string>("method") != "bilateral" ||
                     (p.get<double>("sigma") > 0 && p.get<double>("sigma_color") > 0);

@@ -28,7 +28,7 @@ class Threshold final : public kestrel::Node {
     s.param<int>("level", 128, "the threshold of method fixed").range(0, 255);
     s.param<int>("block_size", 11, "adaptive: neighbourhood width in pixels, odd").range(3, 255);
     s.param<double>("c", 2.0, "adaptive: subtracted from the neighbourhood mean").range(-255, 255);
-    s.rule("block_size is odd with the adaptive methods", {"method", "block_size"},
+    s.rule("block_size is odd with the adaptive methods", {"block_size", "method"},
            [](const kestrel::Params& p) {
              return p.get<std::string>("method").rfind("adaptive", 0) != 0 ||
                     p.get<int>("block_size") % 2 == 1;

@@ -85,7 +85,7 @@ class SyntheticCrack final : public kestrel::Node {
     s.param<bool>("augment", true, "patches mode: rotate, mirror, scale, shift, brightness, noise");
     // The crack must pass well inside the patch, whatever the augmentation does to it.
     s.rule("patches mode: patch_jitter_px <= patch_size / 4",
-           {"mode", "patch_jitter_px", "patch_size"}, [](const kestrel::Params& p) {
+           {"patch_jitter_px", "patch_size", "mode"}, [](const kestrel::Params& p) {
              return !patches(p) ||
                     p.get<double>("patch_jitter_px") <= p.get<int>("patch_size") / 4.0;
            });

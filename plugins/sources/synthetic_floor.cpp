@@ -80,7 +80,7 @@ class SyntheticFloor final : public kestrel::Node {
     s.rule(
         "patches mode: a cap (1.35 x cap_diameter_m, seen from altitude_m with hfov_deg over "
         "width px) fits in patch_size",
-        {"mode", "cap_diameter_m", "altitude_m", "hfov_deg", "width", "patch_size"},
+        {"patch_size", "cap_diameter_m", "altitude_m", "hfov_deg", "width", "mode"},
         [](const kestrel::Params& p) {
           return p.get<std::string>("mode") != "patches" ||
                  cap_px(p) * 1.35 <= p.get<int>("patch_size");

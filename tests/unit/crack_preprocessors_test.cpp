@@ -185,8 +185,8 @@ TEST(Threshold, AdaptiveFindsADarkDotOnALightingRamp) {
 
 TEST(Threshold, BadParamsAndInputsAreNamed) {
   EXPECT_THAT(param_error("threshold", {{"method", "adaptive_mean"}, {"block_size", 10}}),
-              HasSubstr("breaks rule 'block_size is odd with the adaptive methods': method is "
-                        "\"adaptive_mean\", block_size is 10"));
+              HasSubstr("breaks rule 'block_size is odd with the adaptive methods': block_size is "
+                        "10, method is \"adaptive_mean\""));
   EXPECT_EQ(param_error("threshold", {{"method", "otsu"}, {"block_size", 10}}), "");  // unused
   EXPECT_THAT(param_error("threshold", {{"method", "triangle"}}), HasSubstr("method"));
   EXPECT_THAT(param_error("threshold", {{"level", 256}}), HasSubstr("level"));
@@ -241,13 +241,13 @@ TEST(Blur, BilateralKeepsAStepThatGaussianSmears) {
 
 TEST(Blur, BadParamsAreNamed) {
   EXPECT_THAT(param_error("blur", {{"method", "median"}, {"size", 4}}),
-              HasSubstr("breaks rule 'size is odd, or 0 with gaussian and bilateral': method is "
-                        "\"median\", size is 4"));
+              HasSubstr("breaks rule 'size is odd, or 0 with gaussian and bilateral': size is 4, "
+                        "method is \"median\""));
   EXPECT_THAT(param_error("blur", {{"method", "median"}, {"size", 0}}),
               HasSubstr("breaks rule 'size is odd, or 0 with gaussian and bilateral'"));
   EXPECT_THAT(param_error("blur", {{"method", "gaussian"}, {"size", 0}, {"sigma", 0.0}}),
               HasSubstr("breaks rule 'size 0 takes the kernel from sigma: sigma > 0 then': "
-                        "method is \"gaussian\", size is 0, sigma is 0.0"));
+                        "size is 0, sigma is 0.0, method is \"gaussian\""));
   EXPECT_EQ(param_error("blur", {{"method", "gaussian"}, {"size", 0}, {"sigma", 1.5}}), "");
   EXPECT_THAT(param_error("blur", {{"method", "bilateral"}, {"sigma", 0.0}}),
               HasSubstr("breaks rule 'bilateral needs sigma > 0 and sigma_color > 0'"));

@@ -224,9 +224,8 @@ TEST(SyntheticCrack, ParamsOutOfRangeAreRejectedByName) {
   EXPECT_THAT(param_error({{"cracks_per_frame", {0.5, 2}}}),
               HasSubstr("cracks_per_frame takes whole numbers"));
   EXPECT_THAT(param_error({{"mode", "patches"}, {"patch_size", 32}, {"patch_jitter_px", 10}}),
-              HasSubstr("breaks rule 'patches mode: patch_jitter_px <= patch_size / 4': mode "
-                        "is \"patches\", patch_jitter_px is 10, patch_size is 32"));
-  EXPECT_EQ(param_error({{"mode", "frames"}, {"patch_size", 32}, {"patch_jitter_px", 10}}), "");
+              HasSubstr("breaks rule 'patches mode: patch_jitter_px <= patch_size / 4': "
+                        "patch_jitter_px is 10, patch_size is 32, mode is \"patches\""));
   EXPECT_EQ(param_error({{"patch_size", 32}, {"patch_jitter_px", 10}}), "");  // frames mode
 }
 

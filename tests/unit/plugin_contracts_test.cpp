@@ -1,0 +1,128 @@
+// The contracts the mission plugins declare: the caps of their ports as validate works them
+// out from params (encodings, sizes, feature lengths read from a model file), and which
+// params may change while a graph runs.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <kestrel/graph.hpp>
+#include <kestrel/params.hpp>
+#include <set>
+
+#include "test_util.hpp"
+
+namespace {
+
+using ::testing::ElementsAre;
+using ::testing::HasSubstr;
+
+const std::string kModel = std::string(KESTREL_SOURCE_DIR) + "/graphs/models/cap_glvq.json";
+
+const kestrel::Spec& spec(const std::string& type) {
+  const kestrel::NodeType* t = kestrel::test::registry()->find(type);
+  if (!t) throw std::runtime_error("no node type " + type);
+  return t->spec;
+}
+
+// The caps a port declares for `given` params, checked and filled in as validate does.
+kestrel::Caps caps(const std::string& type, const std::string& port, bool output,
+                   const nlohmann::json& given = nlohmann::json::object()) {
+  const kestrel::Spec& s = spec(type);
+  const kestrel::PortSpec* p = output ? s.find_output(port) : s.find_input(port);
+  if (!p) throw std::runtime_error(type + " has no port " + port);
+  return p->caps(kestrel::Params(type, kestrel::resolve_params(s, given, type, ".")));
+}
+kestrel::Caps out(const std::string& type, const std::string& port,
+                  const nlohmann::json& given = nlohmann::json::object()) {
+  return caps(type, port, true, given);
+}
+kestrel::Caps in(const std::string& type, const std::string& port,
+                 const nlohmann::json& given = nlohmann::json::object()) {
+  return caps(type, port, false, given);
+}
+
+TEST(PluginContracts, SourcesTakeEncodingAndSizeFromTheirParams) {
+  auto c = out("test_pattern", "image", {{"width", 176}, {"height", 144}, {"encoding", "bgr8"}});
+  EXPECT_THAT(c.encodings, ElementsAre("bgr8"));
+  EXPECT_EQ(c.width, 176);
+  EXPECT_EQ(c.height, 144);
+
+  c = out("synthetic_floor", "image", {{"encoding", "mono8"}});
+  EXPECT_THAT(c.encodings, ElementsAre("mono8"));
+  EXPECT_EQ(c.width, 176);
+  EXPECT_EQ(c.height, 144);
+  c = out("synthetic_floor", "image", {{"mode", "patches"}, {"patch_size", 80}});
+  EXPECT_THAT(c.encodings, ElementsAre("bgr8"));
+  EXPECT_EQ(c.width, 80);
+  EXPECT_EQ(c.height, 80);
+
+  // Patches are mono8 whatever `encoding` says; the masks have the image's size.
+  c = out("synthetic_crack", "image", {{"mode", "patches"}, {"encoding", "bgr8"}});
+  EXPECT_THAT(c.encodings, ElementsAre("mono8"));
+  EXPECT_EQ(c.width, 64);
+  c = out("synthetic_crack", "truth", {{"width", 320}, {"height", 240}});
+  EXPECT_THAT(c.encodings, ElementsAre("mono8"));
+  EXPECT_EQ(c.width, 320);
+  EXPECT_EQ(c.height, 240);
+  EXPECT_THAT(out("synthetic_crack", "image").encodings, ElementsAre("bgr8"));
+
+  // A data set's images have their files' sizes: only the encoding is known.
+  c = out("image_folder", "image", {{"dir", "."}, {"color", "gray"}});
+  EXPECT_THAT(c.encodings, ElementsAre("mono8"));
+  EXPECT_EQ(c.width, 0);
+  c = out("video", "image", {{"device", 0}, {"width", 176}});
+  EXPECT_THAT(c.encodings, ElementsAre("bgr8"));
+  EXPECT_EQ(c.width, 176);
+  EXPECT_EQ(c.height, 0);  // not set: any
+}
+
+TEST(PluginContracts, FiltersFollowTheirInput) {
+  const kestrel::Spec& slice = spec("gray_slice");
+  EXPECT_THAT(slice.find_input("image")->encoding_list, ElementsAre("mono8"));
+  EXPECT_EQ(slice.find_output("mask")->follows_input, "image");
+  EXPECT_THAT(slice.find_output("mask")->encoding_list, ElementsAre("mono8"));
+  // Same encoding and size as the input: nothing of their own.
+  for (const char* type : {"blur", "morphology"}) {
+    const kestrel::PortSpec* o = spec(type).find_output("image");
+    EXPECT_EQ(o->follows_input, "image") << type;
+    EXPECT_TRUE(o->encoding_list.empty()) << type;
+    EXPECT_THAT(spec(type).find_input("image")->encoding_list, ElementsAre("mono8", "bgr8", "rgb8"))
+        << type;
+  }
+  EXPECT_THAT(spec("grayscale").find_output("image")->encoding_list, ElementsAre("mono8"));
+  EXPECT_THAT(spec("mask_overlay").find_output("image")->encoding_list, ElementsAre("bgr8"));
+  EXPECT_EQ(spec("crop").find_output("patches")->follows_input, "image");
+  EXPECT_THAT(in("ccd", "patches").encodings, ElementsAre("mono8"));
+  EXPECT_THAT(in("segmentation_score", "truth").encodings, ElementsAre("mono8"));
+}
+
+TEST(PluginContracts, FeatureLengthsComeFromParamsAndTheModelFile) {
+  EXPECT_EQ(out("ccd", "features").length, 360);
+  EXPECT_EQ(out("ccd", "features", {{"bins", 90}}).length, 90);
+
+  // The shipped model: 360 ccd values in, 200 components, prototypes of 200.
+  const nlohmann::json model = {{"model", kModel}};
+  EXPECT_EQ(in("pca", "features", model).length, 360);
+  EXPECT_EQ(out("pca", "features", model).length, 200);  // components 0: all it holds
+  EXPECT_EQ(out("pca", "features", {{"model", kModel}, {"components", 20}}).length, 20);
+  EXPECT_EQ(in("glvq", "features", model).length, 200);
+  try {
+    out("pca", "features", {{"model", kModel}, {"components", 5000}});
+    FAIL() << "no throw";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("components 5000 exceeds the 200 of model '" + kModel + "'"));
+  }
+}
+
+TEST(PluginContracts, LiveParamsAreWhatAFieldEngineerTunes) {
+  std::set<std::string> live;
+  for (const kestrel::NodeType* t : kestrel::test::registry()->types()) {
+    if (t->plugin == "kestrel_testnodes") continue;
+    for (const auto& p : t->spec.params()) {
+      if (p.is_live) live.insert(t->name + "." + p.name);
+    }
+  }
+  EXPECT_EQ(live, (std::set<std::string>{"gray_slice.low", "gray_slice.high", "velocity_p.gain",
+                                         "velocity_p.kp", "grid_check.early_exit"}));
+}
+
+}  // namespace
