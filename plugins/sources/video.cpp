@@ -23,10 +23,10 @@ class Video final : public kestrel::Node {
         .encodings_from([](const kestrel::Params& p) {
           return std::vector<std::string>{p.get<std::string>("encoding")};
         })
-        .size_from([](const kestrel::Params& p) {  // 0 where not set: any
+        .size_from([](const kestrel::Params& p) {  // a 0 (not set): any size
           return std::pair(p.get<int>("width"), p.get<int>("height"));
         })
-        .doc("bgr8 or mono8 as `encoding` says; width x height where they are set");
+        .doc("bgr8 or mono8 as `encoding` says; width x height where both are set");
     s.param<fs::path>("file", fs::path(), "video file").existing_file();
     s.param<int>("device", -1, "camera index (V4L2), -1: none").range(-1, 64);
     s.param("pipeline", "", "GStreamer pipeline ending in appsink");

@@ -69,10 +69,13 @@ TEST(PluginContracts, SourcesTakeEncodingAndSizeFromTheirParams) {
   c = out("image_folder", "image", {{"dir", "."}, {"color", "gray"}});
   EXPECT_THAT(c.encodings, ElementsAre("mono8"));
   EXPECT_EQ(c.width, 0);
-  c = out("video", "image", {{"device", 0}, {"width", 176}});
+  c = out("video", "image", {{"device", 0}, {"width", 176}, {"height", 144}});
   EXPECT_THAT(c.encodings, ElementsAre("bgr8"));
   EXPECT_EQ(c.width, 176);
-  EXPECT_EQ(c.height, 0);  // not set: any
+  EXPECT_EQ(c.height, 144);
+  c = out("video", "image", {{"device", 0}, {"width", 176}, {"encoding", "mono8"}});
+  EXPECT_THAT(c.encodings, ElementsAre("mono8"));
+  EXPECT_EQ(c.width, 0);  // a size is declared whole or not at all
 }
 
 TEST(PluginContracts, FiltersFollowTheirInput) {
