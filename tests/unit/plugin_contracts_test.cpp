@@ -17,6 +17,11 @@ using ::testing::HasSubstr;
 
 const std::string kModel = std::string(KESTREL_SOURCE_DIR) + "/graphs/models/cap_glvq.json";
 
+std::string replace(std::string s, const std::string& from, const std::string& to) {
+  s.replace(s.find(from), from.size(), to);
+  return s;
+}
+
 const kestrel::Spec& spec(const std::string& type) {
   const kestrel::NodeType* t = kestrel::test::registry()->find(type);
   if (!t) throw std::runtime_error("no node type " + type);
@@ -114,6 +119,61 @@ TEST(PluginContracts, FeatureLengthsComeFromParamsAndTheModelFile) {
   } catch (const kestrel::Error& e) {
     EXPECT_THAT(e.what(), HasSubstr("components 5000 exceeds the 200 of model '" + kModel + "'"));
   }
+}
+
+// The declarations at work in graphs: what would fail at the first frame fails at validate,
+// through the nodes that pass an image or its encoding on.
+TEST(PluginContracts, AColourCameraTwoFiltersBeforeGraySliceFailsAtValidate) {
+  const std::string graph = R"({"nodes": [
+    {"id": "camera", "type": "synthetic_floor", "params": {"count": 2}},
+    {"id": "smooth", "type": "blur", "inputs": {"image": "camera.image"}},
+    {"id": "open", "type": "morphology", "inputs": {"image": "smooth.image"}},
+    {"id": "slice", "type": "gray_slice", "inputs": {"image": "open.image"}}
+  ]})";
+  EXPECT_THAT(kestrel::test::graph_error(graph),
+              HasSubstr("g.json:5:63: /nodes/3/inputs/image: 'slice.image' takes mono8, but gets "
+                        "bgr8 from 'camera.image' (g.json:2:5: /nodes/0), passed on by 'smooth' "
+                        "and 'open'"));
+  // A mono8 camera, or a grayscale on the way, and it validates.
+  EXPECT_EQ(kestrel::test::graph_error(
+                replace(graph, "{\"count\": 2}", "{\"count\": 2, \"encoding\": \"mono8\"}")),
+            "");
+  EXPECT_EQ(
+      kestrel::test::graph_error(replace(graph, "\"type\": \"blur\"", "\"type\": \"grayscale\"")),
+      "");
+}
+
+TEST(PluginContracts, FeatureLengthsThatDisagreeFailAtValidate) {
+  auto graph = [](int bins, int components) {
+    return R"({"nodes": [
+    {"id": "camera", "type": "synthetic_floor", "params": {"count": 2}},
+    {"id": "gray", "type": "grayscale", "inputs": {"image": "camera.image"}},
+    {"id": "slice", "type": "gray_slice", "inputs": {"image": "gray.image"}},
+    {"id": "windows", "type": "crop", "inputs": {"image": "slice.mask"}},
+    {"id": "ccd", "type": "ccd", "inputs": {"patches": "windows.patches"},
+     "params": {"bins": )" +
+           std::to_string(bins) + R"(}},
+    {"id": "pca", "type": "pca", "inputs": {"features": "ccd.features"},
+     "params": {"model": ")" +
+           kModel + R"(", "components": )" + std::to_string(components) + R"(}},
+    {"id": "glvq", "type": "glvq", "inputs": {"features": "pca.features"},
+     "params": {"model": ")" +
+           kModel + R"("}}
+  ]})";
+  };
+  EXPECT_EQ(kestrel::test::graph_error(graph(360, 0)), "");
+  // 100 ccd values into a model of 360.
+  EXPECT_THAT(kestrel::test::graph_error(graph(100, 0)),
+              HasSubstr("/nodes/5/inputs/features: 'pca.features' takes vectors of 360 values, "
+                        "but gets 100 from 'ccd.features' (g.json:6:5: /nodes/4)"));
+  // 100 components into prototypes of 200.
+  EXPECT_THAT(kestrel::test::graph_error(graph(360, 100)),
+              HasSubstr("/nodes/6/inputs/features: 'glvq.features' takes vectors of 200 values, "
+                        "but gets 100 from 'pca.features' (g.json:8:5: /nodes/5)"));
+  EXPECT_THAT(kestrel::test::graph_error(graph(360, 300)),
+              HasSubstr("/nodes/5/params: node 'pca' (type 'pca') failed to work out its ports' "
+                        "caps: components 300 exceeds the 200 of model '" +
+                        kModel + "'"));
 }
 
 TEST(PluginContracts, LiveParamsAreWhatAFieldEngineerTunes) {
