@@ -6,6 +6,8 @@
 
 #include <kestrel/graph.hpp>
 #include <kestrel/params.hpp>
+#include <kestrel/pipeline.hpp>
+#include <map>
 #include <set>
 
 #include "test_util.hpp"
@@ -174,6 +176,52 @@ TEST(PluginContracts, FeatureLengthsThatDisagreeFailAtValidate) {
               HasSubstr("/nodes/5/params: node 'pca' (type 'pca') failed to work out its ports' "
                         "caps: components 300 exceeds the 200 of model '" +
                         kModel + "'"));
+}
+
+// A field engineer's change of slice.high while frames flow: the mask follows from the next
+// call of gray_slice on; a change that breaks the rule or a param that is not live changes
+// nothing.
+TEST(PluginContracts, GraySliceThresholdsChangeWhileTheGraphRuns) {
+  auto p = kestrel::test::load(R"({"executor": {"kind": "sequential"}, "nodes": [
+    {"id": "camera", "type": "test_pattern",
+     "params": {"width": 176, "height": 144, "count": 10, "speed": 0}},
+    {"id": "slice", "type": "gray_slice", "inputs": {"image": "camera.image"},
+     "params": {"low": 0, "high": 90}}]})");
+  std::map<std::uint64_t, int> lit;  // 255 pixels per frame
+  p->tap("slice.mask", [&](const kestrel::Packet& pk) {
+    lit[pk.header.seq] = cv::countNonZero(pk.as<kestrel::Image>()->mat);
+  });
+  p->tap("camera.image", [&](const kestrel::Packet& pk) {
+    if (pk.header.seq == 5) p->set_param("slice", "high", 255);
+  });
+  auto refused = [&](const std::string& node, const std::string& param, int v) {
+    try {
+      p->set_param(node, param, v);
+    } catch (const kestrel::ParamRefused& e) {
+      return std::to_string(int(e.reason())) + " " + e.what();
+    }
+    return std::string("accepted");
+  };
+  const std::string bad = std::to_string(kestrel::ParamRefused::kBadValue) + " ";
+  EXPECT_THAT(refused("slice", "low", 120), testing::StartsWith(bad + "node 'slice'"))
+      << "(reason, then the message)";
+  EXPECT_THAT(refused("slice", "low", 120), HasSubstr("breaks rule 'low <= high'"));
+  EXPECT_THAT(refused("slice", "high", 256), testing::StartsWith(bad));
+  EXPECT_THAT(refused("camera", "width", 64),
+              testing::StartsWith(std::to_string(kestrel::ParamRefused::kNotLive) + " "));
+  EXPECT_EQ(p->live_params()["slice"], (nlohmann::json{{"low", 0}, {"high", 90}}));
+
+  kestrel::RunResult r = p->run();
+  ASSERT_TRUE(r.ok) << r.error;
+  ASSERT_EQ(r.param_changes.size(), 1u);
+  EXPECT_EQ(r.param_changes[0].seq, 5u);
+  // Pixel (x, y) of the still gradient is (x + y) mod 256.
+  int dark = 0;
+  for (int y = 0; y < 144; ++y) {
+    for (int x = 0; x < 176; ++x) dark += (x + y) % 256 <= 90;
+  }
+  ASSERT_EQ(lit.size(), 10u);
+  for (const auto& [seq, n] : lit) EXPECT_EQ(n, seq < 5 ? dark : 176 * 144) << "seq " << seq;
 }
 
 TEST(PluginContracts, LiveParamsAreWhatAFieldEngineerTunes) {
