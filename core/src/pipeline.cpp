@@ -103,6 +103,7 @@ struct Pipeline::Impl {
   GraphDecl decl;
   detail::RtGraph graph;
   detail::RunControl control;
+  std::vector<std::shared_ptr<NodeLog>> logs;  // node i's, shared with its Params and Context
   bool ran = false;
   std::atomic<bool> threads_ready{false};  // g.threads may be read (prometheus)
 };
@@ -154,14 +155,15 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     n.mem_tag = detail::mem::new_tag(d.id);
     n.id = d.id;
     n.type = d.type;
-    n.ctx = std::make_unique<Context>(d.id, t->spec);
+    auto& log = im.logs.emplace_back(std::make_shared<NodeLog>(d.id, d.type, d.log_level));
+    n.ctx = std::make_unique<Context>(d.id, t->spec, log);
     n.input_edge.assign(t->spec.inputs().size(), -1);
     n.out_edges.resize(t->spec.outputs().size());
     n.taps.resize(t->spec.outputs().size());
     n.max_fps = d.max_fps.value_or(0);
     n.live = std::make_unique<detail::LiveParams>();
     n.live->accepted = n.live->applied = d.params;
-    n.live->max_fps_accepted = d.max_fps.value_or(0);
+    n.live->max_fps_accepted = d.max_fps.value_or(decl.executor.max_fps);  // the rate in force
     for (const auto& ps : t->spec.params()) {
       if (ps.is_live) n.live->live.push_back(ps.name);
     }
@@ -170,7 +172,7 @@ std::unique_ptr<Pipeline> Pipeline::from_decl(GraphDecl decl,
     for (std::size_t k = 0; k < t->spec.inputs().size(); ++k) n.stats.inputs.emplace_back();
     detail::mem::TagScope tag(n.mem_tag);
     n.node = im.registry->create(*t);
-    n.node->configure(Params(d.id, d.params));
+    n.node->configure(Params(d.id, d.params, log));
   });
   im.decl = std::move(decl);
   g.executor = im.decl.executor;
@@ -429,6 +431,21 @@ nlohmann::json Pipeline::live_params() const {
 ParamRefused::ParamRefused(Reason reason, const std::string& message)
     : Error(ErrorCode::kParam, message), reason_(reason) {}
 ParamRefused::~ParamRefused() = default;
+
+void Pipeline::set_log_level(const std::string& node, LogLevel level) {
+  const Impl& im = *impl_;
+  std::vector<std::string> ids;
+  for (const auto& log : im.logs) {
+    if (log->node_id() == node) {
+      log->set_level(level);
+      return;
+    }
+    ids.push_back(log->node_id());
+  }
+  std::string near = nearest(node, ids);
+  throw Error(ErrorCode::kUsage, "log level: no node '" + node + "' in the graph" +
+                                     (near.empty() ? "" : " (did you mean '" + near + "'?)"));
+}
 
 void Pipeline::request_stop() {
   impl_->control.mark_requested();

@@ -261,6 +261,17 @@ TEST(LiveParams, ControlEndpoint) {
   ASSERT_TRUE(missing);
   EXPECT_EQ(missing->status, 404);
   EXPECT_EQ(client.Get("/params/x2/factor")->body, "3\n");
+  auto level = client.Post("/log/x2", "debug", "text/plain");
+  ASSERT_TRUE(level);
+  EXPECT_EQ(level->status, 200) << level->body;
+  auto bad_level = client.Post("/log/x2", "loud", "text/plain");
+  ASSERT_TRUE(bad_level);
+  EXPECT_EQ(bad_level->status, 400);
+  EXPECT_THAT(bad_level->body, HasSubstr("expected a log level (trace, debug, info, warn, error, "
+                                         "off), got 'loud'"));
+  auto no_node = client.Post("/log/x9", "debug", "text/plain");
+  ASSERT_TRUE(no_node);
+  EXPECT_EQ(no_node->status, 404);
   // From the next call on: wait until x2 has emitted with the new factor (5 s at most).
   for (int i = 0; i < 500 && !seen; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(10));
   p->request_stop();

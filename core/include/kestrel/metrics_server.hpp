@@ -37,6 +37,7 @@ class KESTREL_API MetricsServer {
 ///   GET  /params/NODE[/PARAM]     one node's, one param's
 ///   POST /params/NODE/PARAM       body: the new value as JSON (`120`, `true`, `"floor"`;
 ///                                 text that is not JSON is taken as a string)
+///   POST /log/NODE                body: a log level name (`debug`): the node's log level
 /// A change is checked as Pipeline::set_param checks it and answered 200 with
 /// {"node", "param", "from", "to"}; else 404 (no such node or param), 409 (not live) or 400
 /// (a bad value), with {"error": why}, and nothing changes.
