@@ -635,7 +635,10 @@ int cmd_plugins(const Args& a) {
     // A port's caps in a few words: "[mono8, bgr8; 176x144]", "[as image; mono8]".
     auto caps = [](const nlohmann::json& p) {
       std::vector<std::string> parts;
-      if (p.contains("follows")) parts.push_back("as " + p["follows"].get<std::string>());
+      if (p.contains("follows")) {
+        parts.push_back("as " + p["follows"].get<std::string>() +
+                        (p.value("resized", false) ? ", not its size" : ""));
+      }
       auto field = [&](const char* key, const char* what) {
         if (!p.contains(key)) return;
         const auto& v = p[key];

@@ -26,6 +26,7 @@ struct NodeShared {
 };
 
 struct ContextAccess {
+  static const std::shared_ptr<NodeLog>& log(const Context& c) { return c.log_; }
   static Packet& input(Context& c, std::size_t i) { return c.inputs_[i].packet; }
   static std::vector<std::pair<std::uint32_t, Packet>>& emitted(Context& c) { return c.emitted_; }
   static void begin(Context& c, const PacketHeader& h) { c.header_ = h; }

@@ -680,6 +680,7 @@ struct Traced {
     std::string port;  // "camera.image"
     std::string where;  // "graph.json:4:5: /nodes/0"
     std::vector<std::string> via;
+    bool accepted = false;  // an input's own list, where nothing upstream said more
   };
   Origin encodings, size, length;
 };
@@ -695,6 +696,7 @@ std::string size_text(const Caps& c) {
 
 std::string origin_text(const Traced::Origin& o) {
   std::string s = "'" + o.port + "' (" + o.where + ")";
+  if (o.accepted) s += ", which takes no other,";
   if (o.via.empty()) return s;
   s += ", passed on by ";
   for (std::size_t i = 0; i < o.via.size(); ++i) {
@@ -732,11 +734,12 @@ std::string caps_problem(const Traced& got, const Caps& want, const std::string&
 
 // What an input really sees: what arrives, narrowed by what it accepts (the encodings it
 // would refuse at run time cannot pass on).
-Traced narrowed(Traced got, const Caps& want) {
+Traced narrowed(Traced got, const Caps& want, const Traced::Origin& here) {
   if (!want.encodings.empty()) {
     if (got.caps.encodings.empty()) {
       got.caps.encodings = want.encodings;
-      got.encodings = {};
+      got.encodings = here;
+      got.encodings.accepted = true;
     } else {
       std::vector<std::string> both;
       for (const auto& e : got.caps.encodings) {
@@ -749,11 +752,13 @@ Traced narrowed(Traced got, const Caps& want) {
   if (got.caps.width == 0 && want.width > 0) {
     got.caps.width = want.width;
     got.caps.height = want.height;
-    got.size = {};
+    got.size = here;
+    got.size.accepted = true;
   }
   if (got.caps.length == 0 && want.length > 0) {
     got.caps.length = want.length;
-    got.length = {};
+    got.length = here;
+    got.length.accepted = true;
   }
   return got;
 }
@@ -801,6 +806,8 @@ void check_caps(const GraphDecl& g, const std::vector<const NodeType*>& types,
                                          "') failed to work out its ports' caps: " + e.what());
       continue;
     }
+    const std::string where = g.at(n.json_path);
+    const std::string at = where.substr(0, where.size() - 2);  // without the ": "
     std::vector<Traced> seen(spec.inputs().size());
     for (const auto& in : n.inputs) {
       const PortSpec* port = spec.find_input(in.port);
@@ -808,14 +815,12 @@ void check_caps(const GraphDecl& g, const std::vector<const NodeType*>& types,
       const std::size_t k = static_cast<std::size_t>(port - spec.inputs().data());
       if (!in.back_edge) check(i, in, *port, want[k]);
       const Traced* got = in.back_edge ? nullptr : arriving(in);
-      seen[k] = narrowed(got ? *got : Traced{}, want[k]);
+      seen[k] = narrowed(got ? *got : Traced{}, want[k], {n.id + "." + in.port, at, {}, false});
     }
-    const std::string where = g.at(n.json_path);
-    const std::string at = where.substr(0, where.size() - 2);  // without the ": "
     for (std::size_t k = 0; k < spec.outputs().size(); ++k) {
       const PortSpec& o = spec.outputs()[k];
       Traced& t = out[k];
-      const Traced::Origin here{n.id + "." + o.name, at, {}};
+      const Traced::Origin here{n.id + "." + o.name, at, {}, false};
       Traced base;
       if (!o.follows_input.empty()) {
         const PortSpec* in = spec.find_input(o.follows_input);
@@ -830,11 +835,11 @@ void check_caps(const GraphDecl& g, const std::vector<const NodeType*>& types,
       } else {
         t.encodings = here;
       }
-      if (t.caps.width == 0) {
+      if (t.caps.width == 0 && o.keeps_size) {
         t.caps.width = base.caps.width;
         t.caps.height = base.caps.height;
         t.size = base.size;
-      } else {
+      } else if (t.caps.width > 0) {
         t.size = here;
       }
       if (t.caps.length == 0) {

@@ -429,7 +429,31 @@ struct Listener {
 
 void answer_json(httplib::Response& res, int status, const nlohmann::json& body) {
   res.status = status;
-  res.set_content(body.dump() + "\n", "application/json");
+  res.set_content(body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n",
+                  "application/json");
+}
+
+// Whether `s` is valid UTF-8 (what a JSON string may hold).
+bool utf8(const std::string& s) {
+  for (std::size_t i = 0; i < s.size();) {
+    const auto c = static_cast<unsigned char>(s[i]);
+    const std::size_t n = c < 0x80 ? 1 : (c >> 5) == 0x6 ? 2 : (c >> 4) == 0xe ? 3 : (c >> 3) == 0x1e ? 4 : 0;
+    if (n == 0 || i + n > s.size()) return false;
+    for (std::size_t k = 1; k < n; ++k) {
+      if ((static_cast<unsigned char>(s[i + k]) >> 6) != 0x2) return false;
+    }
+    i += n;
+  }
+  return true;
+}
+
+// A browser sends Origin with a cross-site POST, and a "simple" one (text/plain) needs no
+// preflight: a web page open on the vehicle's computer must not retune it. curl and scripts
+// send none.
+bool refused_origin(const httplib::Request& req, httplib::Response& res) {
+  if (!req.has_header("Origin")) return false;
+  answer_json(res, 403, {{"error", "requests from a web page (with an Origin header) are refused"}});
+  return true;
 }
 
 // "/params/slice/high" -> {"slice", "high"}; percent-escapes are already decoded by httplib.
@@ -488,7 +512,10 @@ ControlServer::ControlServer(Pipeline& pipeline, const std::string& address)
   s.Get(R"(/params/([^/]+))", get);
   s.Get(R"(/params/([^/]+)/([^/]+))", get);
   auto change = [&pipeline](const httplib::Request& req, httplib::Response& res) {
+    if (refused_origin(req, res)) return;
     const std::string node = req.matches[1], param = req.matches[2];
+    if (!utf8(node) || !utf8(param) || !utf8(req.body))
+      return answer_json(res, 400, {{"error", "the path and the body must be UTF-8"}});
     // The body is the value as JSON (120, true, "bgr8"); text that is not JSON is a string,
     // as for --set.
     nlohmann::json value = nlohmann::json::parse(req.body, nullptr, false);
@@ -502,12 +529,17 @@ ControlServer::ControlServer(Pipeline& pipeline, const std::string& address)
                          : e.reason() == ParamRefused::kNotLive ? 409
                                                                 : 400;
       answer_json(res, status, {{"error", e.what()}});
+    } catch (const std::exception& e) {
+      answer_json(res, 500, {{"error", e.what()}});
     }
   };
   s.Post(R"(/params/([^/]+)/([^/]+))", change);
   s.Put(R"(/params/([^/]+)/([^/]+))", change);
   // A node's log level, as --log-level NODE=LEVEL sets it at load: the body is its name.
   s.Post(R"(/log/([^/]+))", [&pipeline](const httplib::Request& req, httplib::Response& res) {
+    if (refused_origin(req, res)) return;
+    if (!utf8(req.matches[1]) || !utf8(req.body))
+      return answer_json(res, 400, {{"error", "the path and the body must be UTF-8"}});
     std::string name = req.body;
     if (name.size() >= 2 && name.front() == '"' && name.back() == '"')
       name = name.substr(1, name.size() - 2);

@@ -337,6 +337,10 @@ nlohmann::json Pipeline::set_param(const std::string& node, const std::string& p
     ids.push_back(x.id);
     if (x.id == node) n = &x;
   }
+  // Values as JSON for messages; bytes that are not UTF-8 (a raw request body) as U+FFFD.
+  auto text = [](const nlohmann::json& v) {
+    return v.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+  };
   auto near = [](const std::string& name, const std::vector<std::string>& names) {
     std::string s = nearest(name, names);
     return s.empty() ? std::string() : " (did you mean '" + s + "'?)";
@@ -360,9 +364,11 @@ nlohmann::json Pipeline::set_param(const std::string& node, const std::string& p
       throw ParamRefused(ParamRefused::kNotLive,
                          who + ": max_fps paces sources only, and it has wired inputs");
     }
-    if (!value.is_number() || value.get<double>() <= 0) {
+    // Finite and bounded: the period is 1e9 / max_fps nanoseconds in an int64.
+    if (!value.is_number() || !(value.get<double>() >= 1e-3 && value.get<double>() <= 1e6)) {
       throw ParamRefused(ParamRefused::kBadValue,
-                         who + ": max_fps expected a number > 0, got " + value.dump());
+                         who + ": max_fps expected a number in [0.001, 1000000], got " +
+                             text(value));
     }
     std::lock_guard lock(l.mu);
     nlohmann::json from = l.max_fps_accepted;
@@ -385,7 +391,7 @@ nlohmann::json Pipeline::set_param(const std::string& node, const std::string& p
   }
   if (std::string want = ps->check(value); !want.empty()) {
     throw ParamRefused(ParamRefused::kBadValue, who + ": param '" + param + "' expected " +
-                                                    want + ", got " + value.dump());
+                                                    want + ", got " + text(value));
   }
   nlohmann::json v = value;
   if (ps->type == ParamType::kPath) {
@@ -403,10 +409,11 @@ nlohmann::json Pipeline::set_param(const std::string& node, const std::string& p
     if (std::string why = rule_problem(r, next); !why.empty())
       throw ParamRefused(ParamRefused::kBadValue, who + " " + why);
   }
-  try {
-    im.registry->create(type)->configure(Params(n->id, next));
+  try {  // silent: what this trial node logs is not the running node's
+    im.registry->create(type)->configure(
+        Params(n->id, next, std::make_shared<NodeLog>(n->id, n->type, LogLevel::kOff)));
   } catch (const std::exception& e) {
-    throw ParamRefused(ParamRefused::kBadValue, who + " refused " + param + " = " + v.dump() +
+    throw ParamRefused(ParamRefused::kBadValue, who + " refused " + param + " = " + text(v) +
                                                     ": " + e.what());
   }
   l.accepted = std::move(next);
@@ -505,10 +512,18 @@ RunResult Pipeline::run(const RunOptions& options) {
   r.aborted = im.control.aborting();
   r.process = monitor.process;
   r.series = std::move(monitor.series);
+  const double end_s = double(now_ns() - g.t0_ns) / 1e9;
   for (auto& n : g.nodes) {
     std::lock_guard lock(n.live->mu);
     for (auto& c : n.live->done) r.param_changes.push_back(std::move(c));
     n.live->done.clear();
+    // Accepted too late: the node made no call after it.
+    for (auto& c : n.live->queued) {
+      r.param_changes.push_back(ParamChange{end_s, n.id, std::move(c.param), std::move(c.from),
+                                            std::move(c.to), 0,
+                                            "not applied: the node made no call after it"});
+    }
+    n.live->queued.clear();
   }
   std::stable_sort(r.param_changes.begin(), r.param_changes.end(),
                    [](const ParamChange& a, const ParamChange& b) { return a.t_s < b.t_s; });

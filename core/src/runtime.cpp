@@ -55,6 +55,7 @@ double source_fps(const RtGraph& g, const RtNode& n) {
 
 void apply_live(const RtGraph& g, RtNode& n, const Context& ctx) {
   LiveParams& l = *n.live;
+  const std::shared_ptr<NodeLog>& log = ContextAccess::log(ctx);
   for (;;) {
     std::unique_lock lock(l.mu);
     if (l.queued.empty()) {
@@ -64,44 +65,69 @@ void apply_live(const RtGraph& g, RtNode& n, const Context& ctx) {
     std::vector<LiveParams::Queued> changes = std::move(l.queued);
     l.queued.clear();
     const nlohmann::json next = l.accepted, prev = l.applied;
-    const double fps = l.max_fps_accepted;
     lock.unlock();
     // The node is configured again with every param, the changed ones new: what configure
     // refuses (it passed a trial configure when it was accepted) is reverted and reported.
+    // max_fps is the executor's pacing, not the node's: it applies whatever configure says.
     std::string error;
     if (std::any_of(changes.begin(), changes.end(),
                     [](const LiveParams::Queued& c) { return c.param != "max_fps"; })) {
       mem::TagScope tag(n.mem_tag);
       try {
-        n.node->configure(Params(n.id, next));
+        n.node->configure(Params(n.id, next, log));
       } catch (const std::exception& e) {
         error = e.what();
         try {
-          n.node->configure(Params(n.id, prev));
+          n.node->configure(Params(n.id, prev, log));
         } catch (const std::exception& again) {
           error += "; configuring it back failed too: " + std::string(again.what());
         }
       }
     }
-    if (error.empty()) n.max_fps.store(fps, std::memory_order_relaxed);
     const double t_s = double(now_ns() - g.t0_ns) / 1e9;
+    const std::uint64_t seq = ctx.header().seq;
+    auto text = [](const nlohmann::json& v) {
+      return v.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+    };
+    std::vector<std::string> lines;  // logged once the lock is released
     lock.lock();
     if (error.empty()) {
       l.applied = next;
     } else {
-      l.accepted = l.applied;  // and what was queued on top of the refused change goes too
+      // What was accepted on top of the refused change was checked against it: it goes too,
+      // and is reported, not lost without a word.
+      l.accepted = l.applied;
+      for (auto& c : l.queued) {
+        if (c.param == "max_fps") {
+          changes.push_back(std::move(c));
+          continue;
+        }
+        lines.push_back("live param '" + c.param + "' " + text(c.from) + " -> " + text(c.to) +
+                        " dropped: accepted after a change that configure refused");
+        l.done.push_back(ParamChange{t_s, n.id, std::move(c.param), std::move(c.from),
+                                     std::move(c.to), seq,
+                                     "dropped: accepted after a change that configure refused"});
+      }
       l.queued.clear();
     }
     for (auto& c : changes) {
-      const std::string what = "live param '" + c.param + "' " + c.from.dump() + " -> " +
-                               c.to.dump() + " from seq " + std::to_string(ctx.header().seq);
-      if (error.empty()) {
-        ctx.log().info(what);
-      } else {
-        ctx.log().error(what + " refused by configure, reverted: " + error);
-      }
+      const bool fps = c.param == "max_fps";
+      if (fps) n.max_fps.store(c.to.get<double>(), std::memory_order_relaxed);
+      const std::string why = fps ? std::string() : error;
+      std::string line = "live param '" + c.param + "' " + text(c.from) + " -> " + text(c.to) +
+                         " from seq " + std::to_string(seq);
+      lines.push_back(why.empty() ? line : line + " refused by configure, reverted: " + why);
       l.done.push_back(ParamChange{t_s, n.id, std::move(c.param), std::move(c.from),
-                                   std::move(c.to), ctx.header().seq, error});
+                                   std::move(c.to), seq, why});
+    }
+    lock.unlock();
+    for (const auto& line : lines) {
+      if (line.find(" refused by configure") != std::string::npos ||
+          line.find(" dropped: ") != std::string::npos) {
+        log->error(line);
+      } else {
+        log->info(line);
+      }
     }
   }
 }

@@ -70,6 +70,7 @@ json port_json(const PortSpec& p, bool input) {
   else if (!p.encoding_list.empty())
     j["encodings"] = p.encoding_list;
   if (!p.follows_input.empty()) j["follows"] = p.follows_input;
+  if (!p.follows_input.empty() && !p.keeps_size) j["resized"] = true;
   if (p.size_fn)
     j["size"] = "from params";
   else if (p.fixed_size.first > 0)

@@ -176,6 +176,11 @@ PortSpec& PortSpec::follows(std::string input) {
   return *this;
 }
 
+PortSpec& PortSpec::resized() {
+  keeps_size = false;
+  return *this;
+}
+
 PortSpec& PortSpec::size(int width, int height) {
   fixed_size = {width, height};
   return *this;

@@ -15,7 +15,7 @@ class Crop final : public kestrel::Node {
         "   \"inputs\": {\"image\": \"slice.mask\", \"rois\": \"grid.rois\"}}");
     s.input<kestrel::Image>("image").doc("any encoding");
     s.input<kestrel::Rois>("rois").optional().doc("regions; unwired: the whole image");
-    s.output<kestrel::vision::Patches>("patches").follows("image").doc(
+    s.output<kestrel::vision::Patches>("patches").follows("image").resized().doc(
         "one patch per region, in the image's encoding");
     s.param<bool>("copy", false, "copy the pixels instead of sharing the frame's");
     s.reentrant();

@@ -544,3 +544,4 @@ TEST(GraphRules, ABrokenRuleNamesTheRuleAndTheValues) {
                                 "\"params\": {\"min\": 1, \"max\": 1}")),
             "");
 }
+

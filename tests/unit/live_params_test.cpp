@@ -257,6 +257,17 @@ TEST(LiveParams, ControlEndpoint) {
   auto fixed = client.Post("/params/x2/mode", "floor", "text/plain");
   ASSERT_TRUE(fixed);
   EXPECT_EQ(fixed->status, 409);
+  httplib::Headers from_page = {{"Origin", "http://example.com"}};
+  auto page = client.Post("/params/x2/factor", from_page, "4", "text/plain");
+  ASSERT_TRUE(page);
+  EXPECT_EQ(page->status, 403);
+  auto not_utf8 = client.Post("/params/x2/factor", std::string("\xff\xfe"), "text/plain");
+  ASSERT_TRUE(not_utf8);
+  EXPECT_EQ(not_utf8->status, 400);
+  auto slow = client.Post("/params/src/max_fps", "1e-11", "application/json");
+  ASSERT_TRUE(slow);
+  EXPECT_EQ(slow->status, 400);
+  EXPECT_THAT(slow->body, HasSubstr("max_fps expected a number in [0.001, 1000000]"));
   auto missing = client.Post("/params/nope/factor", "1", "application/json");
   ASSERT_TRUE(missing);
   EXPECT_EQ(missing->status, 404);

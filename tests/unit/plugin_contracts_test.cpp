@@ -101,6 +101,7 @@ TEST(PluginContracts, FiltersFollowTheirInput) {
   EXPECT_THAT(spec("grayscale").find_output("image")->encoding_list, ElementsAre("mono8"));
   EXPECT_THAT(spec("mask_overlay").find_output("image")->encoding_list, ElementsAre("bgr8"));
   EXPECT_EQ(spec("crop").find_output("patches")->follows_input, "image");
+  EXPECT_FALSE(spec("crop").find_output("patches")->keeps_size);  // regions, not the frame
   EXPECT_THAT(in("ccd", "patches").encodings, ElementsAre("mono8"));
   EXPECT_THAT(in("segmentation_score", "truth").encodings, ElementsAre("mono8"));
 }

@@ -145,6 +145,7 @@ struct KESTREL_API PortSpec {
   int fixed_length = 0;
   LengthFn length_fn;
   std::string follows_input;  ///< outputs: the input whose caps this output passes on
+  bool keeps_size = true;     ///< with follows: the input's size passes on too (see resized())
 
   /// This input may be left unwired.
   PortSpec& optional();
@@ -167,6 +168,9 @@ struct KESTREL_API PortSpec {
   /// s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"});    // same size, mono8
   /// @endcode
   PortSpec& follows(std::string input);
+  /// Output with follows(): its size is not its input's (regions cut out, a resize, tiles):
+  /// the encoding and length pass on, the size does not (unknown unless size() says it).
+  PortSpec& resized();
   /// A fixed image size: what an input requires, or what an output produces.
   PortSpec& size(int width, int height);
   PortSpec& size_from(SizeFn fn);
