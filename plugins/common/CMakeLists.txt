@@ -9,7 +9,9 @@ add_library(kestrel_vision SHARED
   src/crack_segment.cpp
   src/floor_scene.cpp
   src/glvq_model.cpp
+  src/moments.cpp
   src/grid.cpp
+  src/target_scene.cpp
   src/library_noise.cpp
   src/overlay.cpp)
 add_library(Kestrel::vision ALIAS kestrel_vision)

@@ -1,4 +1,5 @@
 # Sources: nodes that make frames (synthetic cameras, data sets, video).
 kestrel_vision_plugin(kestrel_sources
-  SOURCES image_folder.cpp synthetic_crack.cpp synthetic_floor.cpp test_pattern.cpp video.cpp
+  SOURCES image_folder.cpp synthetic_crack.cpp synthetic_floor.cpp synthetic_targets.cpp
+          test_pattern.cpp video.cpp
   LINK opencv_imgproc opencv_imgcodecs opencv_videoio)

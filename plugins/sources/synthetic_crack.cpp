@@ -1,6 +1,7 @@
 #include <cmath>
 #include <kestrel/plugin.hpp>
 #include <kestrel/vision/crack_scene.hpp>
+#include <kestrel/vision/span.hpp>
 #include <kestrel/vision/types.hpp>
 #include <memory>
 
@@ -8,16 +9,7 @@ namespace {
 
 using kestrel::ErrorCode;
 
-// [lo, hi] from a two-number param, checked.
-std::pair<double, double> span(const kestrel::Params& p, const char* name) {
-  auto v = p.get<std::vector<double>>(name);
-  if (v.size() != 2 || v[0] > v[1]) {
-    throw kestrel::Error(
-        ErrorCode::kParam,
-        std::string(name) + " takes [min, max] with min <= max, got " + nlohmann::json(v).dump());
-  }
-  return {v[0], v[1]};
-}
+using kestrel::vision::span;
 
 // Thesis §2.3's inputs, made up: concrete with cracks and with what a threshold mistakes for
 // cracks, and the pixel truth to score a segmentation against; or labelled 64x64 patches

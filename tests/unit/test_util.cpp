@@ -1,5 +1,7 @@
 #include "test_util.hpp"
 
+#include <kestrel/testing.hpp>
+
 #include <sys/wait.h>
 
 #include <cstdio>
@@ -58,6 +60,15 @@ std::filesystem::path scratch_dir(const std::string& name) {
   std::filesystem::remove_all(d);
   std::filesystem::create_directories(d);
   return d;
+}
+
+std::string param_error(const std::string& type, const nlohmann::json& params) {
+  try {
+    kestrel::testing::Harness h(type, params);
+  } catch (const kestrel::Error& e) {
+    return e.what();
+  }
+  return "";
 }
 
 }  // namespace kestrel::test

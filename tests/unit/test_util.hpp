@@ -49,4 +49,8 @@ Command run_command(const std::string& command_line);
 /// An empty folder under the system's temporary folder, for one test's files.
 std::filesystem::path scratch_dir(const std::string& name);
 
+/// The message a node of `type` refuses `params` with (its checks, rules and configure), or
+/// "" when it takes them.
+std::string param_error(const std::string& type, const nlohmann::json& params);
+
 }  // namespace kestrel::test

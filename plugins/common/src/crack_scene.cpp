@@ -27,13 +27,6 @@ constexpr int kShift = 4;
 
 cv::Point fixed(cv::Point2d p) { return {cvRound(p.x * 16), cvRound(p.y * 16)}; }
 
-// Independent streams per (seed, index, purpose), so frame n is the same whatever came first.
-std::uint64_t stream(std::uint64_t seed, std::uint64_t index, std::uint64_t purpose) {
-  SplitMix64 r(seed * 0x9e3779b97f4a7c15ull ^ (index + 1) * 0xd1b54a32d192ed03ull ^
-               purpose * 0xabc98388fb8fac03ull);
-  r.next();
-  return r.next();
-}
 
 double smoothstep(double x) {
   x = std::clamp(x, 0.0, 1.0);
@@ -254,7 +247,7 @@ struct CrackScene::Layers {
 CrackScene::CrackScene(const CrackSceneSettings& settings) : s_(settings) {
   cv::Size ts(std::max(512, s_.size.width + 2 * kMargin),
               std::max(512, s_.size.height + 2 * kMargin));
-  SplitMix64 r(stream(s_.seed, 0, 1));
+  SplitMix64 r(stream_seed(s_.seed, 0, 1));
   // The concrete of this seed: its brightness and how coarse its grain is.
   const double mean = r.uniform(125, 165), grain = r.uniform(0.7, 1.3);
   texture_ = cv::Mat(ts, CV_32F, cv::Scalar(mean));
@@ -291,7 +284,7 @@ CrackScene::CrackScene(const CrackSceneSettings& settings) : s_(settings) {
   cv::GaussianBlur(aggregate, aggregate, cv::Size(), 0.7);
   texture_ += aggregate;
   noise_.create(ts, CV_32F);
-  cv::RNG(stream(s_.seed, 0, 2)).fill(noise_, cv::RNG::NORMAL, 0, 1);
+  cv::RNG(stream_seed(s_.seed, 0, 2)).fill(noise_, cv::RNG::NORMAL, 0, 1);
 }
 
 CrackScene::Layers CrackScene::begin(SplitMix64& r, cv::Size size, cv::Mat& truth,
@@ -350,7 +343,7 @@ void CrackScene::compose(cv::Size size, cv::Point texture_at, cv::Point noise_at
 
 void CrackScene::frame(std::uint64_t index, bool bgr, CrackFrame& out) {
   const cv::Size size = s_.size;
-  SplitMix64 r(stream(s_.seed, index, 3));
+  SplitMix64 r(stream_seed(s_.seed, index, 3));
   Layers l = begin(r, size, out.truth, out.distractors, false);
   cv::Point texture_at(int(r.below(texture_.cols - size.width + 1)),
                        int(r.below(texture_.rows - size.height + 1)));
@@ -390,7 +383,7 @@ void CrackScene::frame(std::uint64_t index, bool bgr, CrackFrame& out) {
 
 void CrackScene::patch(std::uint64_t index, bool crack, const CrackPatchSettings& p,
                        CrackFrame& out) {
-  SplitMix64 r(stream(s_.seed, index, 4));
+  SplitMix64 r(stream_seed(s_.seed, index, 4));
   const int side = int(std::ceil(p.size * kCanvas)) + 2;
   const cv::Size canvas(side, side);
   Layers l = begin(r, canvas, truth_, distractors_, true);
@@ -439,7 +432,7 @@ void CrackScene::patch(std::uint64_t index, bool crack, const CrackPatchSettings
     double contrast = r.uniform(0.8, 1.2), brightness = r.uniform(-20, 20);
     out.image.convertTo(out.image, CV_8U, contrast, 128 * (1 - contrast) + brightness);
     patch_noise_.create(size, CV_16S);
-    cv::RNG(stream(s_.seed, index, 5))
+    cv::RNG(stream_seed(s_.seed, index, 5))
         .fill(patch_noise_, cv::RNG::NORMAL, 0, s_.noise_sigma * r.uniform(0.5, 1.5) + 1e-9);
     cv::add(out.image, patch_noise_, out.image, cv::noArray(), CV_8U);
   }

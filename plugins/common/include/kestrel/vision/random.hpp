@@ -34,4 +34,13 @@ class SplitMix64 {
   std::uint64_t state_;
 };
 
+/// The seed of an independent stream per (seed, index, purpose): frame n of a seeded source
+/// is the same whatever was rendered before it.
+inline std::uint64_t stream_seed(std::uint64_t seed, std::uint64_t index, std::uint64_t purpose) {
+  SplitMix64 r(seed * 0x9e3779b97f4a7c15ull ^ (index + 1) * 0xd1b54a32d192ed03ull ^
+               purpose * 0xabc98388fb8fac03ull);
+  r.next();
+  return r.next();
+}
+
 }  // namespace kestrel::vision
