@@ -163,7 +163,10 @@ set_tests_properties(Schema.GraphFilesValidate PROPERTIES LABELS core)
 if(KESTREL_SANITIZE)
   set(KESTREL_GRAPH_ARGS_make_crack_dataset --frames 40)
   set(KESTREL_GRAPH_ARGS_crack_inspection --frames 20)
+  set(KESTREL_GRAPH_ARGS_make_target_dataset --frames 100)
 endif()
+# The circle graph is paced at 10 fps: uncapped here, and 60 of its 200 frames.
+set(KESTREL_GRAPH_ARGS_circle_targets --set executor.max_fps=0 --frames 60)
 file(GLOB KESTREL_SHIPPED_GRAPHS ${PROJECT_SOURCE_DIR}/graphs/*.json)
 foreach(graph ${KESTREL_SHIPPED_GRAPHS})
   get_filename_component(name ${graph} NAME_WE)
@@ -171,8 +174,10 @@ foreach(graph ${KESTREL_SHIPPED_GRAPHS})
     COMMAND kestrel run ${graph} --log-level warn ${KESTREL_GRAPH_ARGS_${name}})
   set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)
 endforeach()
-# Under sanitizers the training graph is left to CapMission.RetrainingFromTheGraphs..., which
-# runs the same training (Debug Eigen makes each run minutes long).
+# Under sanitizers the full training (graphs/train_cap_glvq.json, also run by
+# CapMission.RetrainingFromTheGraphs...) is not run: Debug Eigen makes it three minutes long.
+# The training code and the glvq_train node run under them on small data (vision_test,
+# mission_nodes_test).
 if(KESTREL_SANITIZE)
   set_tests_properties(Graphs.train_cap_glvq PROPERTIES DISABLED TRUE)
 endif()
@@ -184,6 +189,9 @@ set_tests_properties(Graphs.make_crack_dataset PROPERTIES FIXTURES_SETUP crack_d
 if(TEST Graphs.eval_crack_cnn)
   set_tests_properties(Graphs.eval_crack_cnn PROPERTIES FIXTURES_REQUIRED crack_dataset)
 endif()
+# The target data-set graph writes data/targets, which the circle CNN's evaluation reads.
+set_tests_properties(Graphs.make_target_dataset PROPERTIES FIXTURES_SETUP target_dataset)
+set_tests_properties(Graphs.eval_circle_cnn PROPERTIES FIXTURES_REQUIRED target_dataset)
 
 # cmake --install into a fresh prefix gives a runner that works on its own.
 add_test(NAME Install.RunnerWorksFromPrefix

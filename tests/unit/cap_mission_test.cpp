@@ -102,6 +102,12 @@ void expect_behaves_as_shipped(const fs::path& fresh_file, const fs::path& test_
 // Two trainings on one machine give the same bytes; the model behaves as the shipped one,
 // also when Eigen blocks its products for other cache sizes (as on another CPU).
 TEST(CapMission, RetrainingFromTheGraphsBehavesAsTheShippedModel) {
+#ifdef KESTREL_SANITIZED
+  // Three minutes of Debug Eigen for one training under ASan, a tenth of CI's time: the
+  // training code runs under ASan in vision_test on small data, the data-set graph in
+  // Graphs.make_cap_dataset.
+  GTEST_SKIP() << "the full training is not run under sanitizers";
+#endif
   fs::path d = kestrel::test::scratch_dir("cap_mission");
   run_graph("make_cap_dataset.json",
             {"train_set.dir=" + (d / "train").string(), "test_set.dir=" + (d / "test").string()},
@@ -117,7 +123,6 @@ TEST(CapMission, RetrainingFromTheGraphsBehavesAsTheShippedModel) {
   EXPECT_GE(shipped.accuracy, 0.95);
   expect_behaves_as_shipped(d / "model.json", d / "test", shipped);
 
-#ifndef KESTREL_SANITIZED  // minutes under ASan; vision_test checks the same on small data
   train(d / "again.json");
   EXPECT_EQ(bytes(d / "model.json"), bytes(d / "again.json")) << "same data and seed, other bytes";
 
@@ -135,7 +140,6 @@ TEST(CapMission, RetrainingFromTheGraphsBehavesAsTheShippedModel) {
   auto here = kv::GlvqModel::load(d / "model.json"),
        there = kv::GlvqModel::load(d / "other_cpu.json");
   EXPECT_LT((here.prototypes - there.prototypes).cwiseAbs().maxCoeff(), 1e-4);
-#endif
   fs::remove_all(d);
 }
 

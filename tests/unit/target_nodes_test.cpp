@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
+#include <kestrel/pipeline.hpp>
 #include <kestrel/testing.hpp>
 #include <kestrel/types.hpp>
 #include <kestrel/vision/moments.hpp>
@@ -15,6 +17,7 @@
 
 using kestrel::testing::Harness;
 using testing::HasSubstr;
+namespace fs = std::filesystem;
 
 namespace {
 
@@ -232,4 +235,38 @@ TEST(DetectionScore, MatchesBestFirstAtTheIouAndCountsTheRest) {
   h.process();
   EXPECT_EQ(h.metrics().at("frames").get<int>(), 2);
   EXPECT_DOUBLE_EQ(h.metrics().at("recall").get<double>(), 0.5);
+}
+
+// circle_targets.json as shipped (the 3-kernel model), uncapped, on its first 40 held-out
+// scenes (20 under the sanitizers' Debug build). The bounds leave room below what the full
+// 200 scenes score (README: the circle mission).
+TEST(CircleMission, ProposalsAndTheCnnFindTheTargetsOfHeldOutScenes) {
+#if defined(KESTREL_SANITIZED)
+  const int frames = 20;
+#else
+  const int frames = 40;
+#endif
+  auto p = kestrel::Pipeline::load(fs::path(KESTREL_SOURCE_DIR) / "graphs" / "circle_targets.json",
+                                   kestrel::test::registry(), {"executor.max_fps=0"});
+  kestrel::RunOptions o;
+  o.stats_interval_s = 0;
+  o.frames = frames;
+  auto r = p->run(o);
+  ASSERT_TRUE(r.ok) << r.error;
+  auto metric = [&](const char* node, const char* key) {
+    const auto* n = r.find(node);
+    EXPECT_NE(n, nullptr) << node;
+    return n ? n->metrics.at(key).get<double>() : 0.0;
+  };
+  EXPECT_EQ(metric("score", "frames"), frames);
+  // Each scene holds 1-4 targets: the proposals find nearly all, with look-alikes among them;
+  // the CNN keeps the targets and drops most look-alikes.
+  EXPECT_GE(metric("score_proposals", "true_positives") + metric("score_proposals", "misses"),
+            frames);
+  EXPECT_GE(metric("score_proposals", "recall"), 0.95);
+  EXPECT_LT(metric("score_proposals", "precision"), 0.9);
+  EXPECT_GE(metric("score", "recall"), 0.9);
+  EXPECT_GE(metric("score", "precision"), 0.9);
+  EXPECT_GE(metric("score", "mean_iou"), 0.75);
+  EXPECT_GT(metric("cnn", "items"), 1.0);
 }
