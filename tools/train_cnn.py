@@ -1,5 +1,6 @@
 #!/usr/bin/python3
-"""Trains the crack CNN of the thesis (section 2.3, Table 2.2/2.4) and exports it for the `cnn` node.
+"""Trains the thesis's CNNs and exports them for the `cnn` node: the crack CNN (section 2.3,
+Table 2.2/2.4) and, with --arch circle, the circular-target CNN (section 2.4, Table 2.6).
 
 The net: three convolution layers (5x5 x3, 3x3 x3, 3x3 x5 kernels), each followed by ReLU and
 2x2 max pooling, then a fully connected layer of 64, 128 or 256 sigmoid neurons and a linear
@@ -36,10 +37,35 @@ ONNX metadata_props the `cnn` node reads (all strings):
   kestrel.swap_rb "0"|"1"    kestrel.classes "crack,no_crack"   kestrel.head "fc"|"gap"
   kestrel.fc_width "64" (fc head)   kestrel.trainer "tools/train_cnn.py"
 
+--arch circle (thesis section 2.4, Table 2.6-2.8): the classifier of circular-target region
+proposals. 28x28 gray patches (DIR/target/*.png, DIR/other/*.png, as synthetic_targets writes
+them), one convolution layer of --kernels 7x7 kernels with ReLU, a 2x2 max pooling (ours, not
+the thesis's: without it the hidden layer would hold 22*22*K*64 weights, over 1 MB for K = 10;
+with it 11*11*K*64), a hidden layer of 64 sigmoid neurons, a linear layer to the 2 classes.
+Training per Table 2.7: SGD (--lr 0.001, --momentum 0.9), cross-entropy, until the training
+accuracy reaches --goal (0.98) or --epochs run out; the best validation epoch's weights kept.
+Selective kernels (Fig 2.27-2.28): the trained kernels are ranked by the validation accuracy
+lost when each alone is zeroed (ties: the larger L2 norm first), and for each k of --keep one
+model keeps the best k: the same kernels and the hidden layer's weights of their channels
+only (sliced: the k-kernel model is smaller and cheaper), then --finetune-epochs of training
+of the FC layers with the convolution frozen. Its channel c is the trained kernel
+kestrel.kernel_rank[c]. ONNX layers are named conv, conv_relu, pool, flatten, fc,
+fc_sigmoid, out, softmax, so that the cnn node's layer_ms.<layer> metrics sum to Table 2.8's
+convolution (conv) and fully connected (fc, fc_sigmoid, out) times.
+Writes <name>_k<k>.onnx per k (input 1 x 1 x 28 x 28, dynamic batch, output "prob"),
+summary.json (per model: validation and --test accuracy before and after the fine-tune,
+kernels kept, parameters, bytes; the ranking and the accuracy lost per zeroed kernel),
+figures/circle_training.png (loss, training and validation accuracy per epoch),
+figures/circle_kernels.png (the kernels with their rank), figures/circle_kept_accuracy.png
+(accuracy per kept-kernel count) and, with --export-reference, the reference patches.
+Extra metadata: kestrel.arch "circle", kestrel.kernels "k", kestrel.kernel_rank "i,j,...".
+
 Quick run (CI): --epochs 1 --limit 40 --widths 8 trains in seconds.
 Example:
   /usr/bin/python3 tools/train_cnn.py data/crack/train data/crack/val --test data/crack/test \
       --widths 64 128 256 --gap --out build/crack_cnn
+  /usr/bin/python3 tools/train_cnn.py data/targets/train data/targets/val --arch circle \
+      --kernels 10 --keep 10 4 3 --name circle_cnn --out build/circle_cnn
 """
 
 import argparse
@@ -76,7 +102,7 @@ def log(*args):
 # ---- data ---------------------------------------------------------------------------------
 
 
-def read_folder(root, classes=None, limit=0, seed=0):
+def read_folder(root, classes=None, limit=0, seed=0, size=PATCH):
     """Patches of the class folders of `root` as uint8 arrays N x H x W, labels, class names."""
     if not os.path.isdir(root):
         sys.exit(f"train_cnn.py: '{root}' is not a folder")
@@ -96,9 +122,9 @@ def read_folder(root, classes=None, limit=0, seed=0):
             files = sorted(rng.sample(files, limit))
         for f in files:
             img = np.asarray(Image.open(os.path.join(folder, f)).convert("L"))
-            if img.shape != (PATCH, PATCH):
+            if img.shape != (size, size):
                 sys.exit(f"train_cnn.py: '{os.path.join(folder, f)}' is {img.shape[1]}x"
-                         f"{img.shape[0]}, the net takes {PATCH}x{PATCH} patches")
+                         f"{img.shape[0]}, the net takes {size}x{size} patches")
             images.append(img)
             labels.append(label)
     return np.stack(images), np.array(labels, dtype=np.int64), classes
@@ -348,6 +374,309 @@ def figures(results, models, sample, mean, scale, out):
             plt.close(fig)
 
 
+# ---- the circle-target net (thesis section 2.4, Table 2.6-2.8) ----------------------------
+
+CIRCLE_PATCH = 28
+
+
+class CircleNet(nn.Module):
+    """Table 2.6: a 28x28 gray patch, one convolution layer of K 7x7 kernels (ReLU), a hidden
+    layer of 64 sigmoid neurons (as Table 2.4's) and a linear layer to the 2 classes.
+
+    The 2x2 max pooling after the convolution is ours, not the thesis's: without it the hidden
+    layer takes the 22x22 maps whole, 22*22*K*64 weights (over 1 MB of floats for K = 10);
+    with it 11*11*K*64. Module names are the ONNX layer names (conv, fc, out), so the node's
+    per-layer metrics add up to Table 2.8's convolution and fully-connected times."""
+
+    def __init__(self, kernels, classes):
+        super().__init__()
+        self.conv = nn.Conv2d(1, kernels, 7)
+        side = (CIRCLE_PATCH - 6) // 2
+        self.fc = nn.Linear(kernels * side * side, 64)
+        self.out = nn.Linear(64, classes)
+
+    def maps(self, x):
+        return F.relu(self.conv(x))
+
+    def forward(self, x):
+        h = F.max_pool2d(self.maps(x), 2)
+        return self.out(torch.sigmoid(self.fc(torch.flatten(h, 1))))
+
+
+def keep_kernels(net, keep):
+    """A CircleNet with only the kernels `keep` (indices into net's, in that order): the same
+    trained kernels, and the hidden layer's weights of those channels only, so the smaller net
+    computes what `net` computes with the other kernels zeroed, at k/K of the cost."""
+    k, classes = len(keep), net.out.out_features
+    small = CircleNet(k, classes)
+    idx = torch.tensor(keep, dtype=torch.long)
+    with torch.no_grad():
+        small.conv.weight.copy_(net.conv.weight[idx])
+        small.conv.bias.copy_(net.conv.bias[idx])
+        w = net.fc.weight.reshape(net.fc.out_features, net.conv.out_channels, -1)
+        small.fc.weight.copy_(w[:, idx].reshape(net.fc.out_features, -1))
+        small.fc.bias.copy_(net.fc.bias)
+        small.out.load_state_dict(net.out.state_dict())
+    return small
+
+
+def rank_kernels(net, xv, yv):
+    """Kernels best first: by the validation accuracy lost when each alone is zeroed (its maps
+    are then 0 after the ReLU, as if it were not there), ties by the kernel's L2 norm."""
+    base, _ = accuracy(net, xv, yv)
+    lost, norms = [], []
+    for i in range(net.conv.out_channels):
+        saved_w, saved_b = net.conv.weight[i].clone(), net.conv.bias[i].clone()
+        with torch.no_grad():
+            net.conv.weight[i].zero_()
+            net.conv.bias[i].zero_()
+        acc, _ = accuracy(net, xv, yv)
+        with torch.no_grad():
+            net.conv.weight[i].copy_(saved_w)
+            net.conv.bias[i].copy_(saved_b)
+        lost.append(base - acc)
+        norms.append(float(saved_w.norm()))
+    order = sorted(range(len(lost)), key=lambda i: (-lost[i], -norms[i], i))
+    return order, lost, norms
+
+
+def train_sgd(net, params, x, y, xv, yv, args, name, epochs, goal=None, keep_initial=False):
+    """Table 2.7: SGD (--lr, --momentum), cross-entropy, until the training accuracy reaches
+    `goal` or `epochs` have run; the weights of the best validation epoch are kept (with
+    `keep_initial` the weights before the first epoch compete too: a fine-tune that only
+    loses accuracy leaves the net as it was)."""
+    opt = torch.optim.SGD(params, lr=args.lr, momentum=args.momentum)
+    history = {"loss": [], "train_accuracy": [], "val_accuracy": [], "seconds": []}
+    start = time.perf_counter()
+    n = len(x)
+    best_acc, best_state = -1.0, None
+    if keep_initial:
+        best_acc, _ = accuracy(net, xv, yv)
+        best_state = {k: v.clone() for k, v in net.state_dict().items()}
+        history["best_epoch"] = 0
+    for epoch in range(epochs):
+        order = torch.randperm(n)
+        total = 0.0
+        for i in range(0, n, args.batch):
+            idx = order[i:i + args.batch]
+            loss = F.cross_entropy(net(augment(x[idx])), y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss) * len(idx)
+        train_acc, _ = accuracy(net, x, y)
+        acc, _ = accuracy(net, xv, yv)
+        history["loss"].append(total / n)
+        history["train_accuracy"].append(train_acc)
+        history["val_accuracy"].append(acc)
+        history["seconds"].append(time.perf_counter() - start)
+        if acc > best_acc:
+            best_acc, history["best_epoch"] = acc, epoch + 1
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+        log(f"{name} epoch {epoch + 1}/{epochs}: loss {total / n:.4f}, training accuracy "
+            f"{100 * train_acc:.2f}%, val accuracy {100 * acc:.2f}%")
+        if goal is not None and train_acc >= goal:
+            log(f"{name}: training accuracy goal {100 * goal:.1f}% reached")
+            break
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    return history
+
+
+def name_layers(path):
+    """Renames the ONNX nodes after the modules (conv, fc, out and their activations), so that
+    cv::dnn's layer names, and the cnn node's layer_ms.<layer> metrics, are recognisable."""
+    model = onnx.load(path)
+    names = {"Conv": "conv", "Relu": "conv_relu", "MaxPool": "pool", "Flatten": "flatten",
+             "Sigmoid": "fc_sigmoid", "Softmax": "softmax"}
+    gemms = iter(["fc", "out"])
+    used = set()
+    for node in model.graph.node:
+        name = next(gemms) if node.op_type == "Gemm" else names.get(node.op_type)
+        if name is None or name in used:
+            name = node.name.strip("/").replace("/", "_") or node.op_type.lower()
+        used.add(name)
+        node.name = name
+    onnx.save(model, path)
+
+
+def circle_figures(trained, results, ranking, lost, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out, exist_ok=True)
+    h = trained["history"]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    epochs = range(1, len(h["loss"]) + 1)
+    ax[0].plot(epochs, h["loss"], marker=".")
+    ax[0].set_xlabel("epoch")
+    ax[0].set_ylabel("training loss (cross-entropy)")
+    ax[0].set_title("Error drop during training")
+    ax[1].plot(epochs, h["train_accuracy"], marker=".", label="training")
+    ax[1].plot(epochs, h["val_accuracy"], marker=".", label="validation")
+    ax[1].set_xlabel("epoch")
+    ax[1].set_ylabel("accuracy")
+    ax[1].set_title("Accuracy per epoch (goal: Table 2.7)")
+    ax[1].legend()
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "circle_training.png"), dpi=100)
+    plt.close(fig)
+
+    w = trained["net"].conv.weight.detach()[:, 0]
+    cols = len(w)
+    fig, axes = plt.subplots(1, cols, figsize=(1.6 * cols, 2.0), squeeze=False)
+    rank_of = {k: r for r, k in enumerate(ranking)}
+    for i in range(cols):
+        a = axes[0, i]
+        a.imshow(w[i], cmap="gray", interpolation="nearest")
+        a.set_title(f"kernel {i}\nrank {rank_of[i] + 1}, -{100 * lost[i]:.1f}%", fontsize=8)
+        a.axis("off")
+    fig.suptitle("Trained 7x7 kernels, ranked by the validation accuracy lost without each "
+                 "(Fig 2.27-2.28)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "circle_kernels.png"), dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ks = [r["kernels"] for r in results.values()]
+    before = [r["val_accuracy_before_finetune"] for r in results.values()]
+    after = [r["val_accuracy"] for r in results.values()]
+    pos = np.arange(len(ks))
+    ax.bar(pos - 0.2, before, 0.4, label="kept kernels only")
+    ax.bar(pos + 0.2, after, 0.4, label="after FC fine-tune")
+    ax.set_xticks(pos)
+    ax.set_xticklabels([str(k) for k in ks])
+    ax.set_xlabel("kernels kept")
+    ax.set_ylabel("validation accuracy")
+    ax.set_ylim(0, 1)
+    ax.set_title("Selective kernels: accuracy per kept-kernel count")
+    ax.legend(loc="lower right")
+    ax.grid(True, alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "circle_kept_accuracy.png"), dpi=100)
+    plt.close(fig)
+
+
+def main_circle(args):
+    """--arch circle: trains the K-kernel net, ranks its kernels, writes the kept-k models."""
+    if args.kernels < 1:
+        sys.exit("train_cnn.py: --kernels must be at least 1")
+    keep = list(dict.fromkeys(args.keep))  # in the order given, each once
+    for k in keep:
+        if not 1 <= k <= args.kernels:
+            sys.exit(f"train_cnn.py: --keep {k} is not between 1 and --kernels {args.kernels}")
+    xi, y, classes = read_folder(args.train, limit=args.limit, seed=args.seed, size=CIRCLE_PATCH)
+    xvi, yv, _ = read_folder(args.val, classes, limit=args.limit, seed=args.seed,
+                             size=CIRCLE_PATCH)
+    mean = float(f"{float(xi.mean()):.6g}")
+    scale = float(f"{1.0 / max(1.0, float(xi.std())):.6g}")
+    x, xv = to_tensor(xi, mean, scale), to_tensor(xvi, mean, scale)
+    y, yv = torch.from_numpy(y), torch.from_numpy(yv)
+    log(f"{len(x)} training and {len(xv)} validation patches, classes {classes}, "
+        f"mean {mean:.2f}, scale {scale:.5f}")
+    test = None
+    if args.test:
+        xti, yt, _ = read_folder(args.test, classes, size=CIRCLE_PATCH)
+        test = (to_tensor(xti, mean, scale), torch.from_numpy(yt))
+    os.makedirs(args.out, exist_ok=True)
+
+    torch.manual_seed(args.seed)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    net = CircleNet(args.kernels, len(classes))
+    history = train_sgd(net, net.parameters(), x, y, xv, yv, args, f"k{args.kernels}",
+                        args.epochs, goal=args.goal)
+    trained_acc, _ = accuracy(net, xv, yv)
+    ranking, lost, norms = rank_kernels(net, xv, yv)
+    log(f"kernel ranking {ranking}; validation accuracy lost per zeroed kernel "
+        f"{[round(100 * v, 2) for v in lost]}%")
+
+    base_meta = {"kestrel.input_size": f"{CIRCLE_PATCH},{CIRCLE_PATCH}", "kestrel.channels": "1",
+                 "kestrel.mean": f"{mean:.6g}", "kestrel.scale": f"{scale:.6g}",
+                 "kestrel.swap_rb": "0", "kestrel.classes": ",".join(classes),
+                 "kestrel.head": "fc", "kestrel.fc_width": "64", "kestrel.arch": "circle",
+                 "kestrel.trainer": "tools/train_cnn.py"}
+    results, models = {}, {}
+    for k in keep:
+        tag = f"k{k}"
+        small = keep_kernels(net, ranking[:k])
+        before, _ = accuracy(small, xv, yv)
+        tuned = None
+        if k < args.kernels and args.finetune_epochs > 0:
+            # The kept kernels stay as trained; the FC layers adapt to the missing maps.
+            torch.manual_seed(args.seed)
+            random.seed(args.seed)
+            for p in small.conv.parameters():
+                p.requires_grad_(False)
+            tuned = train_sgd(small, list(small.fc.parameters()) + list(small.out.parameters()),
+                              x, y, xv, yv, args, f"{tag} fine-tune", args.finetune_epochs,
+                              keep_initial=True)
+            for p in small.conv.parameters():
+                p.requires_grad_(True)
+        after, _ = accuracy(small, xv, yv)
+        path = os.path.join(args.out, f"{args.name}_{tag}.onnx")
+        meta = dict(base_meta, **{"kestrel.kernels": str(k),
+                                  "kestrel.kernel_rank": ",".join(str(i) for i in ranking[:k])})
+        small.eval()
+        torch.onnx.export(WithSoftmax(small), torch.zeros(1, 1, CIRCLE_PATCH, CIRCLE_PATCH), path,
+                          opset_version=11, input_names=["input"], output_names=["prob"],
+                          dynamic_axes={"input": {0: "batch"}, "prob": {0: "batch"}},
+                          do_constant_folding=True)
+        name_layers(path)
+        model = onnx.load(path)
+        for key, v in meta.items():
+            entry = model.metadata_props.add()
+            entry.key, entry.value = key, str(v)
+        onnx.checker.check_model(model)
+        onnx.save(model, path)
+        r = {"file": os.path.basename(path), "bytes": os.path.getsize(path),
+             "parameters": sum(p.numel() for p in small.parameters()),
+             "conv_parameters": sum(p.numel() for p in small.conv.parameters()),
+             "fc_parameters": sum(p.numel() for p in small.fc.parameters()) +
+             sum(p.numel() for p in small.out.parameters()),
+             "kernels": k, "kernels_kept": ranking[:k],
+             "val_accuracy_before_finetune": before, "val_accuracy": after,
+             "finetune": tuned}
+        log(f"{tag}: validation accuracy {100 * before:.2f}% with the kept kernels"
+            + (f", {100 * after:.2f}% after the FC fine-tune" if tuned else ""))
+        if test is not None:
+            acc, pred = accuracy(small, *test)
+            r["test_accuracy"] = acc
+            r["test_confusion"] = {classes[t]: {classes[p]: int(((test[1] == t) & (pred == p)).sum())
+                                                for p in range(len(classes))}
+                                   for t in range(len(classes))}
+            log(f"{tag}: test accuracy {100 * acc:.2f}% on {len(test[0])} patches")
+        results[tag] = r
+        models[tag] = small
+
+    summary = {"arch": "circle", "classes": classes, "mean": mean, "scale": scale,
+               "train_patches": len(x), "val_patches": len(xv),
+               "test_patches": len(test[0]) if test else 0, "seed": args.seed,
+               "optimizer": {"name": "SGD", "lr": args.lr, "momentum": args.momentum,
+                             "batch": args.batch, "goal": args.goal},
+               "trained": {"kernels": args.kernels, "val_accuracy": trained_acc,
+                           "epochs": len(history["loss"]), "best_epoch": history.get("best_epoch"),
+                           "training_accuracy": history["train_accuracy"][-1]
+                           if history["train_accuracy"] else None,
+                           "goal_reached": bool(history["train_accuracy"]) and
+                           history["train_accuracy"][-1] >= args.goal,
+                           "seconds": history["seconds"][-1] if history["seconds"] else 0.0,
+                           "history": history},
+               "kernel_rank": ranking, "kernel_accuracy_lost": lost, "kernel_norm": norms,
+               "models": results}
+    with open(os.path.join(args.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    if args.export_reference:
+        write_reference(models, xvi, mean, scale, args)
+    if not args.no_figures:
+        circle_figures({"net": net, "history": history}, results, ranking, lost,
+                       os.path.join(args.out, "figures"))
+    log(f"wrote {', '.join(r['file'] for r in results.values())} and summary.json to {args.out}")
+
+
 # ---- main ---------------------------------------------------------------------------------
 
 
@@ -362,10 +691,22 @@ def main():
     ap.add_argument("--widths", type=int, nargs="*", default=[64, 128, 256],
                     help="FC widths to train (Table 2.4); none: only --gap")
     ap.add_argument("--gap", action="store_true", help="also train the GAP variant for CAM")
-    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--arch", choices=["crack", "circle"], default="crack",
+                    help="crack: Table 2.4's nets (64x64); circle: Table 2.6's (28x28)")
+    ap.add_argument("--epochs", type=int, default=None,
+                    help="most epochs (default crack 30, circle 200)")
     ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=3e-3)
-    ap.add_argument("--weight-decay", type=float, default=1e-4)
+    ap.add_argument("--lr", type=float, default=None,
+                    help="learning rate (default crack 3e-3 for Adam, circle 1e-3 for SGD)")
+    ap.add_argument("--weight-decay", type=float, default=1e-4, help="crack: Adam's")
+    ap.add_argument("--momentum", type=float, default=0.9, help="circle: SGD's (Table 2.7)")
+    ap.add_argument("--goal", type=float, default=0.98,
+                    help="circle: stop once the training accuracy reaches this (Table 2.7)")
+    ap.add_argument("--kernels", type=int, default=10, help="circle: 7x7 kernels to train")
+    ap.add_argument("--keep", type=int, nargs="+", default=[10, 4, 3],
+                    help="circle: write a model with the best k kernels for each k")
+    ap.add_argument("--finetune-epochs", type=int, default=3,
+                    help="circle: epochs of FC training (conv frozen) per kept-kernel model")
     ap.add_argument("--limit", type=int, default=0, help="at most this many patches per class")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -373,6 +714,14 @@ def main():
     ap.add_argument("--export-reference", type=int, default=0, metavar="N",
                     help="write N validation patches and PyTorch's outputs for the parity test")
     args = ap.parse_args()
+    if args.epochs is None:
+        args.epochs = 200 if args.arch == "circle" else 30
+    if args.lr is None:
+        args.lr = 1e-3 if args.arch == "circle" else 3e-3
+    torch.set_num_threads(args.threads)
+    torch.use_deterministic_algorithms(True)
+    if args.arch == "circle":
+        return main_circle(args)
     if not args.widths and not args.gap:
         sys.exit("train_cnn.py: nothing to train (no --widths and no --gap)")
 
