@@ -137,11 +137,18 @@ target_link_libraries(live_params_test PRIVATE PkgConfig::HTTPLIB)
 # tools/train_cnn.py (seconds) and runs CnnParity on it. It skips (77) where /usr/bin/python3
 # has no torch.
 kestrel_unit_test(cnn_test unit)
-target_link_libraries(cnn_test PRIVATE kestrel_vision opencv_imgcodecs opencv_imgproc)
+target_link_libraries(cnn_test PRIVATE kestrel_vision opencv_dnn opencv_imgcodecs opencv_imgproc)
 add_test(NAME CnnTool.TrainTinyModel
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tools/train_cnn_tiny.sh ${PROJECT_SOURCE_DIR}
     $<TARGET_FILE:cnn_test> ${CMAKE_CURRENT_BINARY_DIR}/cnn_tiny)
 set_tests_properties(CnnTool.TrainTinyModel PROPERTIES LABELS unit TIMEOUT 120
+  SKIP_RETURN_CODE 77)
+# The circle-target CNN (train_cnn.py --arch circle, selective kernels) the same way: the
+# k10/k4/k3 models, then CnnCircle and CnnParity on them through the `patches` input.
+add_test(NAME CnnTool.TrainCircleModel
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tools/train_circle_cnn_tiny.sh ${PROJECT_SOURCE_DIR}
+    $<TARGET_FILE:cnn_test> ${CMAKE_CURRENT_BINARY_DIR}/cnn_circle_tiny)
+set_tests_properties(CnnTool.TrainCircleModel PROPERTIES LABELS unit TIMEOUT 180
   SKIP_RETURN_CODE 77)
 
 # The benchmarks time optimised code: a sanitizer build has no use for them.

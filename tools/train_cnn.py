@@ -426,7 +426,8 @@ def rank_kernels(net, xv, yv):
     base, _ = accuracy(net, xv, yv)
     lost, norms = [], []
     for i in range(net.conv.out_channels):
-        saved_w, saved_b = net.conv.weight[i].clone(), net.conv.bias[i].clone()
+        saved_w = net.conv.weight[i].detach().clone()
+        saved_b = net.conv.bias[i].detach().clone()
         with torch.no_grad():
             net.conv.weight[i].zero_()
             net.conv.bias[i].zero_()
@@ -532,10 +533,10 @@ def circle_figures(trained, results, ranking, lost, out):
     for i in range(cols):
         a = axes[0, i]
         a.imshow(w[i], cmap="gray", interpolation="nearest")
-        a.set_title(f"kernel {i}\nrank {rank_of[i] + 1}, -{100 * lost[i]:.1f}%", fontsize=8)
+        a.set_title(f"kernel {i}\nrank {rank_of[i] + 1}, {-100 * lost[i]:+.1f}%", fontsize=8)
         a.axis("off")
-    fig.suptitle("Trained 7x7 kernels, ranked by the validation accuracy lost without each "
-                 "(Fig 2.27-2.28)", fontsize=9)
+    fig.suptitle("Trained 7x7 kernels, their rank and the validation accuracy change without "
+                 "each (Fig 2.27-2.28)", fontsize=9)
     fig.tight_layout()
     fig.savefig(os.path.join(out, "circle_kernels.png"), dpi=100)
     plt.close(fig)
@@ -621,8 +622,9 @@ def main_circle(args):
         meta = dict(base_meta, **{"kestrel.kernels": str(k),
                                   "kestrel.kernel_rank": ",".join(str(i) for i in ranking[:k])})
         small.eval()
-        torch.onnx.export(WithSoftmax(small), torch.zeros(1, 1, CIRCLE_PATCH, CIRCLE_PATCH), path,
-                          opset_version=11, input_names=["input"], output_names=["prob"],
+        dummy = torch.zeros(1, 1, CIRCLE_PATCH, CIRCLE_PATCH)
+        torch.onnx.export(WithSoftmax(small), dummy, path, opset_version=11,
+                          input_names=["input"], output_names=["prob"],
                           dynamic_axes={"input": {0: "batch"}, "prob": {0: "batch"}},
                           do_constant_folding=True)
         name_layers(path)
@@ -645,9 +647,10 @@ def main_circle(args):
         if test is not None:
             acc, pred = accuracy(small, *test)
             r["test_accuracy"] = acc
-            r["test_confusion"] = {classes[t]: {classes[p]: int(((test[1] == t) & (pred == p)).sum())
-                                                for p in range(len(classes))}
-                                   for t in range(len(classes))}
+            r["test_confusion"] = {
+                classes[t]: {classes[p]: int(((test[1] == t) & (pred == p)).sum())
+                             for p in range(len(classes))}
+                for t in range(len(classes))}
             log(f"{tag}: test accuracy {100 * acc:.2f}% on {len(test[0])} patches")
         results[tag] = r
         models[tag] = small
@@ -658,7 +661,8 @@ def main_circle(args):
                "optimizer": {"name": "SGD", "lr": args.lr, "momentum": args.momentum,
                              "batch": args.batch, "goal": args.goal},
                "trained": {"kernels": args.kernels, "val_accuracy": trained_acc,
-                           "epochs": len(history["loss"]), "best_epoch": history.get("best_epoch"),
+                           "epochs": len(history["loss"]),
+                           "best_epoch": history.get("best_epoch"),
                            "training_accuracy": history["train_accuracy"][-1]
                            if history["train_accuracy"] else None,
                            "goal_reached": bool(history["train_accuracy"]) and
@@ -725,11 +729,9 @@ def main():
     if not args.widths and not args.gap:
         sys.exit("train_cnn.py: nothing to train (no --widths and no --gap)")
 
-    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     random.seed(args.seed)
     np.random.seed(args.seed)
-    torch.use_deterministic_algorithms(True)
 
     xi, y, classes = read_folder(args.train, limit=args.limit, seed=args.seed)
     xvi, yv, _ = read_folder(args.val, classes, limit=args.limit, seed=args.seed)

@@ -16,8 +16,9 @@ namespace fs = std::filesystem;
 
 // cv::dnn does not expose an ONNX model's metadata_props, so they are read here from the
 // protobuf wire format: ModelProto field 14 is a repeated StringStringEntryProto {key = 1,
-// value = 2}; every other field is skipped by its wire type. A file that does not parse as a
-// ModelProto with an ir_version (field 1) and a graph (field 7) is not an ONNX model.
+// value = 2}, and the graph's first input's shape tells a fixed input size; every other field
+// is skipped by its wire type. A file that does not parse as a ModelProto with an ir_version
+// (field 1) and a graph (field 7) is not an ONNX model.
 class WireReader {
  public:
   WireReader(const std::string& bytes, std::size_t begin, std::size_t end)
@@ -68,50 +69,110 @@ class WireReader {
   std::size_t pos_, end_;
 };
 
-// The model's metadata_props; throws Error naming `where` and the file when it is not ONNX.
-std::map<std::string, std::string> onnx_metadata(const fs::path& path, const std::string& where) {
+// Walks the fields of the message in bytes [begin, end): calls f(field, wire, value, at) for
+// each (for wire type 2, `at` and `value` are the payload's offset and length). False when the
+// bytes are not a protobuf message.
+template <class F>
+bool for_each_field(const std::string& bytes, std::size_t begin, std::size_t end, F&& f) {
+  WireReader r(bytes, begin, end);
+  std::uint32_t field = 0, wire = 0;
+  std::uint64_t value = 0;
+  std::size_t at = 0;
+  while (!r.done()) {
+    if (!r.next(field, wire, value, at)) return false;
+    if (!f(field, wire, value, at)) return false;
+  }
+  return true;
+}
+
+// What the node reads of an ONNX file besides what cv::dnn reads.
+struct OnnxInfo {
+  std::map<std::string, std::string> meta;
+  /// The graph's first input's dims (N, C, H, W for an image model): a dim_value, or -1 for
+  /// a dim_param or a dim with neither; empty when the input has no tensor shape.
+  std::vector<std::int64_t> input_dims;
+};
+
+// ModelProto.graph (7) -> GraphProto.input (11, the first) -> ValueInfoProto.type (2) ->
+// TypeProto.tensor_type (1) -> TypeProto.Tensor.shape (2) -> TensorShapeProto.dim (1) ->
+// Dimension.dim_value (1) | dim_param (2).
+bool first_input_dims(const std::string& bytes, std::size_t begin, std::size_t end,
+                      std::vector<std::int64_t>& dims) {
+  // The payload of the first field `wanted` of wire type 2 in [b, e), or false.
+  auto sub = [&](std::size_t b, std::size_t e, std::uint32_t wanted, std::size_t& sb,
+                 std::size_t& se) {
+    bool found = false;
+    const bool ok = for_each_field(bytes, b, e, [&](auto f, auto w, auto v, auto at) {
+      if (!found && f == wanted && w == 2) {
+        found = true;
+        sb = at;
+        se = at + std::size_t(v);
+      }
+      return true;
+    });
+    return ok && found;
+  };
+  std::size_t b = begin, e = end;
+  for (std::uint32_t field : {11u, 2u, 1u, 2u}) {  // input, type, tensor_type, shape
+    std::size_t nb = 0, ne = 0;
+    if (!sub(b, e, field, nb, ne)) return false;
+    b = nb;
+    e = ne;
+  }
+  return for_each_field(bytes, b, e, [&](auto f, auto w, auto v, auto at) {
+    if (f != 1 || w != 2) return true;
+    std::int64_t d = -1;
+    const bool ok =
+        for_each_field(bytes, at, at + std::size_t(v), [&](auto f2, auto w2, auto v2, auto) {
+          if (f2 == 1 && w2 == 0) d = std::int64_t(v2);
+          return true;
+        });
+    dims.push_back(d);
+    return ok;
+  });
+}
+
+// The model's metadata_props and input shape; throws Error naming `where` and the file when it
+// is not ONNX.
+OnnxInfo onnx_info(const fs::path& path, const std::string& where) {
   std::ifstream in(path, std::ios::binary);
   if (!in)
     throw kestrel::Error(kestrel::ErrorCode::kIo, where + "cannot read '" + path.string() + "'");
   std::ostringstream buf;
   buf << in.rdbuf();
   const std::string bytes = buf.str();
-  std::map<std::string, std::string> meta;
-  bool has_ir = false, has_graph = false, ok = true;
-  WireReader top(bytes, 0, bytes.size());
-  std::uint32_t field = 0, wire = 0;
-  std::uint64_t value = 0;
-  std::size_t at = 0;
-  while (ok && !top.done()) {
-    if (!top.next(field, wire, value, at)) {
-      ok = false;
-      break;
-    }
-    has_ir |= field == 1 && wire == 0;
-    has_graph |= field == 7 && wire == 2;
-    if (field == 14 && wire == 2) {
-      WireReader entry(bytes, at, at + std::size_t(value));
-      std::string key, val;
-      std::uint32_t f = 0, w = 0;
-      std::uint64_t n = 0;
-      std::size_t a = 0;
-      while (!entry.done()) {
-        if (!entry.next(f, w, n, a)) {
-          ok = false;
-          break;
+  OnnxInfo info;
+  bool has_ir = false, has_graph = false, entries_ok = true;
+  const bool ok =
+      for_each_field(bytes, 0, bytes.size(), [&](auto field, auto wire, auto value, auto at) {
+        has_ir |= field == 1 && wire == 0;
+        if (field == 7 && wire == 2) {
+          has_graph = true;
+          // A shape that does not parse is no shape: cv::dnn's trial run still checks the size.
+          std::vector<std::int64_t> dims;
+          if (first_input_dims(bytes, at, at + std::size_t(value), dims)) info.input_dims = dims;
         }
-        if (w == 2 && f == 1) key = bytes.substr(a, std::size_t(n));
-        if (w == 2 && f == 2) val = bytes.substr(a, std::size_t(n));
-      }
-      meta[key] = val;
-    }
+        if (field == 14 && wire == 2) {
+          std::string key, val;
+          entries_ok &= for_each_field(bytes, at, at + std::size_t(value),
+                                       [&](auto f, auto w, auto n, auto a) {
+                                         if (w == 2 && f == 1)
+                                           key = bytes.substr(a, std::size_t(n));
+                                         if (w == 2 && f == 2)
+                                           val = bytes.substr(a, std::size_t(n));
+                                         return true;
+                                       });
+          info.meta[key] = val;
+        }
+        return true;
+      });
+  if (!ok || !entries_ok || !has_ir || !has_graph) {
+    throw kestrel::Error(
+        kestrel::ErrorCode::kParam,
+        where + "'" + path.string() + "' is not an ONNX model (" +
+            (ok && entries_ok ? "no ir_version or graph" : "not a protobuf message") + ")");
   }
-  if (!ok || !has_ir || !has_graph) {
-    throw kestrel::Error(kestrel::ErrorCode::kParam,
-                         where + "'" + path.string() + "' is not an ONNX model (" +
-                             (ok ? "no ir_version or graph" : "not a protobuf message") + ")");
-  }
-  return meta;
+  return info;
 }
 
 std::vector<double> number_list(const std::string& text) {
@@ -137,8 +198,16 @@ class Cnn final : public kestrel::Node {
   static void describe(kestrel::Spec& s) {
     s.doc(
         "Runs an ONNX classifier (tools/train_cnn.py writes them) through OpenCV's cv::dnn.\n"
+        "Exactly one of the inputs `image` and `patches` is wired.\n"
         "mode patch: the image is resized to the model's input size; `classes` has one\n"
-        "verdict, scores = the softmax per class. mode frame: the whole frame goes through a\n"
+        "verdict, scores = the softmax per class. With `patches` (mode patch; thesis section\n"
+        "2.4: region proposals, e.g. crop_resize's 28x28 candidates) every patch is converted\n"
+        "to the model's channels and size and all of a packet's patches go through the net in\n"
+        "one batched forward pass: `classes` has one verdict per patch, in order, roi = the\n"
+        "patch's roi; `detections` the patches whose verdict is target_class, box = roi, score\n"
+        "= that class's probability, best first (in patch mode `detections` is only made when\n"
+        "wired; from an image its box is the whole image). A packet without patches gives\n"
+        "empty outputs, and the net does not run. mode frame: the whole frame goes through a\n"
         "model with a GAP head (convolutions, global average pooling, one linear layer);\n"
         "thesis Fig 2.19's class activation maps CAM_c = sum_k w_{c,k} A_k + b_c over the last\n"
         "convolution maps A_k become, by a softmax over classes at each location, the\n"
@@ -153,19 +222,29 @@ class Cnn final : public kestrel::Node {
         "Input size, mean, scale, swap_rb and class names come from the params, else from\n"
         "the model's metadata_props (kestrel.input_size \"W,H\", kestrel.mean, kestrel.scale,\n"
         "kestrel.swap_rb, kestrel.classes \"a,b\"); pixels go in as (value - mean) * scale.\n"
-        "Metrics: forward_ms and layer_ms.<layer>, means per call from getPerfProfile (0\n"
-        "for a layer cv::dnn fused into the one before). frame_scale < 1 feeds the net a\n"
-        "smaller frame (cheaper; the mask stays full size). One call at a time: a cv::dnn::Net\n"
-        "may not run two forward passes at once.\n"
+        "Metrics: forward_ms and layer_ms.<layer>, means per forward call from getPerfProfile\n"
+        "(0 for a layer cv::dnn fused into the one before); items, the mean patches per call,\n"
+        "and forward_ms_per_item and layer_ms_per_item.<layer>, per patch (Table 2.8's times\n"
+        "per proposal: train_cnn.py --arch circle names the layers conv, fc, out). A model\n"
+        "with a fixed input height and width other than input_size fails at configure.\n"
+        "frame_scale < 1 feeds the net a smaller frame (cheaper; the mask stays full size).\n"
+        "One call at a time: a cv::dnn::Net may not run two forward passes at once.\n"
         "  {\"id\": \"cnn\", \"type\": \"cnn\", \"inputs\": {\"image\": \"camera.image\"},\n"
-        "   \"params\": {\"model\": \"models/crack_cnn.onnx\", \"mode\": \"frame\"}}");
+        "   \"params\": {\"model\": \"models/crack_cnn.onnx\", \"mode\": \"frame\"}}\n"
+        "  {\"id\": \"cnn\", \"type\": \"cnn\", \"inputs\": {\"patches\": \"crop.patches\"},\n"
+        "   \"params\": {\"model\": \"models/circle_cnn_k3.onnx\", \"target_class\": \"target\"}}");
     s.input<kestrel::Image>("image")
+        .optional()
         .encodings({"mono8", "bgr8", "rgb8"})
-        .doc("converted to the model's channels");
+        .doc("converted to the model's channels (wire this or patches)");
+    s.input<kestrel::vision::Patches>("patches").optional().doc(
+        "mode patch: one frame's patches (mono8, bgr8 or rgb8), one batched forward pass");
     s.output<kestrel::vision::Classes>("classes").doc(
-        "one verdict for the image (frame: the GAP output), scores per class");
+        "one verdict per patch, or for the image (frame: the GAP output), scores per class");
     s.output<kestrel::Detections>("detections")
-        .doc("frame mode: target-class regions of the CAM, best first, and heat_map");
+        .doc(
+            "frame mode: target-class regions of the CAM, best first, and heat_map; patch "
+            "mode: the target-class patches, best first");
     s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"}).doc(
         "frame mode: 0/255 target-class pixels, the frame's size");
     s.param<fs::path>("model", fs::path(), "ONNX model file").existing_file().required();
@@ -182,7 +261,7 @@ class Cnn final : public kestrel::Node {
         .choices({"model", "true", "false"});
     s.param("class_names", nlohmann::json::array(),
             "names of the model's outputs in order; [] = kestrel.classes, else class<i>");
-    s.param("target_class", "crack", "class of the heat map, mask and detections (frame)");
+    s.param("target_class", "crack", "class of the heat map, mask and detections");
     s.param<double>("cam_threshold", 0.7, "least probability of target_class in a region")
         .range(0, 1);
     s.param("refine", "dark", "mask inside the regions: all pixels, or the dark ones")
@@ -205,7 +284,8 @@ class Cnn final : public kestrel::Node {
       throw kestrel::Error(kestrel::ErrorCode::kParam, where_ + "model is required");
     frame_mode_ = p.get<std::string>("mode") == "frame";
     // The metadata parse is cheap and catches a file that is not ONNX at validate time.
-    const auto meta = onnx_metadata(path_, where_);
+    const OnnxInfo info = onnx_info(path_, where_);
+    const auto& meta = info.meta;
     auto meta_numbers = [&](const char* key) {
       auto it = meta.find(key);
       try {
@@ -230,6 +310,17 @@ class Cnn final : public kestrel::Node {
                                  "to 65536");
       }
       input_size_ = cv::Size(int(size[0]), int(size[1]));
+      // A model exported with a fixed height and width takes nothing else: say so now, with
+      // both sizes, rather than as cv::dnn's shape error at start.
+      const auto& d = info.input_dims;
+      if (d.size() == 4 && d[2] > 0 && d[3] > 0 &&
+          (d[3] != input_size_.width || d[2] != input_size_.height)) {
+        throw kestrel::Error(kestrel::ErrorCode::kParam,
+                             where_ + "model '" + path_.string() + "' takes " +
+                                 std::to_string(d[3]) + "x" + std::to_string(d[2]) +
+                                 " inputs, input_size is " + std::to_string(input_size_.width) +
+                                 "x" + std::to_string(input_size_.height));
+      }
     } else if (!frame_mode_) {
       throw kestrel::Error(kestrel::ErrorCode::kParam,
                            where_ + "model '" + path_.string() +
@@ -315,10 +406,11 @@ class Cnn final : public kestrel::Node {
                                                            " channels; the node feeds 1 or 3");
     }
     if (frame_mode_) find_gap_head(file);
-    if (!frame_mode_ && (context().connected("detections") || context().connected("mask"))) {
+    if (!frame_mode_ && context().connected("mask")) {
       throw kestrel::Error(kestrel::ErrorCode::kParam,
-                           where_ + "outputs detections and mask come from mode frame only");
+                           where_ + "output mask comes from mode frame only");
     }
+    patch_detections_ = !frame_mode_ && context().connected("detections");
     // A trial run at the input size: a size the model does not take fails here, not on the
     // first frame.
     const cv::Size trial = input_size_.empty() ? cv::Size(64, 64) : input_size_;
@@ -345,17 +437,33 @@ class Cnn final : public kestrel::Node {
     for (int i = 0; i < outputs_; ++i) {
       if (class_names_[std::size_t(i)] == target_name_) target_ = i;
     }
-    if (frame_mode_ && target_ < 0) {
+    if ((frame_mode_ || patch_detections_) && target_ < 0) {
       throw kestrel::Error(kestrel::ErrorCode::kParam, where_ + "target_class '" + target_name_ +
                                                            "' is not a class of " + file);
     }
     layer_ticks_.assign(layer_names_.size(), 0.0);
     total_ticks_ = 0;
     calls_ = 0;
+    items_ = 0;
   }
 
   void process(kestrel::Context& ctx) override {
+    auto patches = ctx.input<kestrel::vision::Patches>("patches");
     auto in = ctx.input<kestrel::Image>("image");
+    // A node cannot see its wiring before its first call; a cnn with neither input wired
+    // runs as a source, and its first call lands here with nothing.
+    if (patches && in) {
+      throw kestrel::Error(kestrel::ErrorCode::kGraph,
+                           where_ + "inputs image and patches are both wired: wire one of them");
+    }
+    if (!patches && !in) {
+      throw kestrel::Error(kestrel::ErrorCode::kGraph,
+                           where_ + "neither input image nor patches is wired: wire one of them");
+    }
+    if (patches) {
+      classify_patches(ctx, *patches);
+      return;
+    }
     if (in->mat.empty()) throw kestrel::Error(kestrel::ErrorCode::kNode, where_ + "empty image");
     // Views of the input must not outlive the call, a throw included: a pooled frame still
     // shared when its producer reuses it loses its block (Recycle), and a steady stream would
@@ -404,7 +512,7 @@ class Cnn final : public kestrel::Node {
                                                           std::to_string(in->mat.rows) + " " +
                                                           in->encoding + " image: " + e.err);
     }
-    account(ctx);
+    account(ctx, 1);
     const cv::Mat& prob = frame_mode_ ? outs_[1] : outs_[0];
     auto classes = ctx.reuse<kestrel::vision::Classes>("classes");
     classes->frame_size = in->mat.size();
@@ -417,6 +525,7 @@ class Cnn final : public kestrel::Node {
     c.mu = 0;
     c.roi = cv::Rect(cv::Point(), in->mat.size());
     c.shape = cv::Rect2f();
+    if (patch_detections_) emit_patch_detections(ctx, *classes);
     ctx.emit("classes", std::move(classes));
     if (frame_mode_) emit_cam(ctx, *in);
   }
@@ -426,6 +535,116 @@ class Cnn final : public kestrel::Node {
   }
 
  private:
+  // Thesis section 2.4: a frame's region proposals, all in one forward pass (N x C x H x W).
+  void classify_patches(kestrel::Context& ctx, const kestrel::vision::Patches& p) {
+    if (frame_mode_) {
+      throw kestrel::Error(kestrel::ErrorCode::kNode,
+                           where_ + "mode frame takes an image, not patches");
+    }
+    const std::size_t n = p.images.size();
+    if (p.rois.size() != n) {
+      throw kestrel::Error(kestrel::ErrorCode::kNode, where_ + "a packet of " + std::to_string(n) +
+                                                          " patches has " +
+                                                          std::to_string(p.rois.size()) + " rois");
+    }
+    // The views into the frame go at the end of the call, a throw included (see process).
+    struct DropViews {
+      std::vector<cv::Mat>& batch;
+      ~DropViews() {
+        for (cv::Mat& m : batch) m.release();
+      }
+    } drop{batch_};
+    batch_.resize(n);
+    if (patch_bufs_.size() < n) patch_bufs_.resize(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      batch_[i] = patch_channels(p.images[i], p.encoding, i, patch_bufs_[i]);
+    }
+    auto classes = ctx.reuse<kestrel::vision::Classes>("classes");
+    classes->frame_size = p.frame_size;
+    classes->items.resize(n);
+    if (n) {
+      // blobFromImages resizes each patch to the input size where it differs.
+      cv::dnn::blobFromImages(batch_, blob_, scale_, input_size_, mean_, swap_rb_, false, CV_32F);
+      try {
+        net_.setInput(blob_);
+        outs_.resize(1);
+        outs_[0] = net_.forward();
+      } catch (const cv::Exception& e) {
+        throw kestrel::Error(kestrel::ErrorCode::kNode, where_ + "cv::dnn failed on " +
+                                                            std::to_string(n) + " " + p.encoding +
+                                                            " patches: " + e.err);
+      }
+      account(ctx, n);
+      const cv::Mat& prob = outs_[0];  // N x classes
+      if (prob.total() != n * std::size_t(outputs_)) {
+        throw kestrel::Error(kestrel::ErrorCode::kNode,
+                             where_ + "the net gave " + std::to_string(prob.total()) +
+                                 " values for " + std::to_string(n) + " patches of " +
+                                 std::to_string(outputs_) + " classes");
+      }
+      const float* v = prob.ptr<float>();
+      for (std::size_t i = 0; i < n; ++i) {
+        auto& c = classes->items[i];
+        c.scores.assign(v + i * std::size_t(outputs_), v + (i + 1) * std::size_t(outputs_));
+        c.label = int(std::max_element(c.scores.begin(), c.scores.end()) - c.scores.begin());
+        c.name = class_names_[std::size_t(c.label)];
+        c.distance = 0;
+        c.mu = 0;
+        c.roi = p.rois[i];
+        c.shape = cv::Rect2f();
+      }
+    }
+    if (patch_detections_) emit_patch_detections(ctx, *classes);
+    ctx.emit("classes", std::move(classes));
+  }
+
+  // Patch mode's detections: the verdicts of target_class, box = the roi, best first.
+  void emit_patch_detections(kestrel::Context& ctx, const kestrel::vision::Classes& classes) {
+    auto dets = ctx.reuse<kestrel::Detections>("detections");
+    dets->frame_size = classes.frame_size;
+    dets->heat_map.release();
+    dets->items.clear();
+    for (const auto& c : classes.items) {
+      if (c.label != target_) continue;
+      auto& d = dets->items.emplace_back();
+      d.label = target_;
+      d.name = target_name_;
+      d.score = c.scores[std::size_t(target_)];
+      d.box = cv::Rect2f(c.roi);
+    }
+    std::stable_sort(dets->items.begin(), dets->items.end(),
+                     [](const auto& x, const auto& y) { return x.score > y.score; });
+    ctx.emit("detections", std::move(dets));
+  }
+
+  // Patch i in the model's channels: the patch itself (a view) or `buf`.
+  const cv::Mat& patch_channels(const cv::Mat& m, const std::string& encoding, std::size_t i,
+                                cv::Mat& buf) {
+    const bool mono = encoding == "mono8";
+    if (m.empty()) {
+      throw kestrel::Error(kestrel::ErrorCode::kNode,
+                           where_ + "patch " + std::to_string(i) + " is empty");
+    }
+    if (m.depth() != CV_8U || (mono ? m.channels() != 1 : m.channels() != 3) ||
+        (!mono && encoding != "bgr8" && encoding != "rgb8")) {
+      throw kestrel::Error(kestrel::ErrorCode::kNode,
+                           where_ + "takes mono8, bgr8 or rgb8 patches, not " + encoding +
+                               " (patch " + std::to_string(i) + " has " +
+                               std::to_string(m.channels()) + " channels)");
+    }
+    if (channels_ == 1) {
+      if (mono) return m;
+      cv::cvtColor(m, buf, encoding == "bgr8" ? cv::COLOR_BGR2GRAY : cv::COLOR_RGB2GRAY);
+    } else if (mono) {
+      cv::cvtColor(m, buf, cv::COLOR_GRAY2BGR);
+    } else if (encoding == "rgb8") {  // blobFromImages's swap_rb expects BGR
+      cv::cvtColor(m, buf, cv::COLOR_RGB2BGR);
+    } else {
+      return m;
+    }
+    return buf;
+  }
+
   // The GAP head: the output layer's input chain, back from the softmax, must be one linear
   // layer on a global average pooling; the pooling's input is the maps A_k of Fig 2.19.
   void find_gap_head(const std::string& file) {
@@ -586,7 +805,8 @@ class Cnn final : public kestrel::Node {
     }
   }
 
-  void account(kestrel::Context& ctx) {
+  void account(kestrel::Context& ctx, std::size_t items) {
+    items_ += std::int64_t(items);
     std::vector<double>& t = timings_;
     total_ticks_ += double(net_.getPerfProfile(t));
     for (std::size_t i = 0; i < t.size() && i < layer_ticks_.size(); ++i) layer_ticks_[i] += t[i];
@@ -595,15 +815,19 @@ class Cnn final : public kestrel::Node {
   }
 
   void publish(kestrel::Context& ctx) {
-    const double ms = 1000.0 / cv::getTickFrequency() / double(calls_);
+    const double tick_ms = 1000.0 / cv::getTickFrequency();
+    const double ms = tick_ms / double(calls_), item_ms = tick_ms / double(items_);
     ctx.metric("forward_ms", total_ticks_ * ms);
+    ctx.metric("forward_ms_per_item", total_ticks_ * item_ms);
     for (std::size_t i = 0; i < layer_names_.size(); ++i) {
       std::string name = layer_names_[i];
       if (name.rfind("onnx_node!", 0) == 0) name = name.substr(10);
       if (!name.empty() && name[0] == '/') name = name.substr(1);
       ctx.metric("layer_ms." + name, layer_ticks_[i] * ms);
+      ctx.metric("layer_ms_per_item." + name, layer_ticks_[i] * item_ms);
     }
     ctx.metric("calls", calls_);
+    ctx.metric("items", double(items_) / double(calls_));
   }
 
   fs::path path_;
@@ -630,12 +854,13 @@ class Cnn final : public kestrel::Node {
   cv::Mat fc_weights_, fc_bias_;
   std::vector<double> layer_ticks_, timings_;
   double total_ticks_ = 0;
-  std::int64_t calls_ = 0;
+  std::int64_t calls_ = 0, items_ = 0;
+  bool patch_detections_ = false;  // patch mode with detections wired
   // Work buffers (the node is not reentrant: cv::dnn::Net::forward is not safe concurrently).
   cv::Mat gray_, color_, gray_or_color_, scaled_, blob_, cam_, prob_small_, region_, labels_,
       stats_, centroids_, local_mean_, darker_, dark_, blob_labels_, blob_stats_, blob_centroids_;
   std::vector<std::uint8_t> keep_;
-  std::vector<cv::Mat> outs_;
+  std::vector<cv::Mat> outs_, batch_, patch_bufs_;
   std::vector<float> best_;
 };
 

@@ -4,6 +4,7 @@
 // and points KESTREL_CNN_MODELS at it.
 #include <gtest/gtest.h>
 
+#include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <kestrel/testing.hpp>
@@ -11,6 +12,7 @@
 #include <kestrel/vision/types.hpp>
 #include <nlohmann/json.hpp>
 #include <numeric>
+#include <opencv2/dnn.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -169,10 +171,27 @@ TEST(Cnn, GarbageModelIsNamedAtConfigure) {
               HasSubstr("is not an ONNX model"));
 }
 
-TEST(Cnn, InputSizeTheModelDoesNotTakeIsNamedAtStart) {
-  auto e = error_of({{"model", fc_model()}, {"input_size", {32, 32}}}, {"detections", "mask"});
+TEST(Cnn, InputSizeTheModelDoesNotTakeIsNamed) {
+  // The fc model is exported with a fixed 64x64 input: its graph's input shape says so, and
+  // configure (validate time) names both sizes.
+  auto e = error_of({{"model", fc_model()}, {"input_size", {28, 28}}}, {"detections", "mask"});
   EXPECT_THAT(e, HasSubstr("cnn '"));
-  EXPECT_THAT(e, HasSubstr("model '" + fc_model() + "' does not take a 32x32 input"));
+  EXPECT_THAT(e, HasSubstr("model '" + fc_model() + "' takes 64x64 inputs, input_size is 28x28"));
+  try {
+    Harness h("cnn", {{"model", fc_model()}, {"input_size", {32, 28}}});
+    FAIL() << "no throw at configure";
+  } catch (const kestrel::Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("takes 64x64 inputs, input_size is 32x28"));
+  }
+  // The shipped crack model (the GAP variant) takes any height and width: 28x28 runs.
+  const std::string shipped =
+      (fs::path(KESTREL_SOURCE_DIR) / "graphs/models/crack_cnn.onnx").string();
+  Harness h("cnn", {{"model", shipped}, {"input_size", {28, 28}}});
+  h.unwire("detections");
+  h.unwire("mask");
+  h.input("image", gray(cv::Mat(28, 28, CV_8UC1, cv::Scalar(128))));
+  h.process();
+  EXPECT_EQ(h.outputs<kestrel::vision::Classes>("classes").at(0)->items.at(0).scores.size(), 2u);
   EXPECT_THAT(error_of({{"model", fc_model()}, {"input_size", {64}}}),
               HasSubstr("input_size must be [width, height]"));
 }
@@ -184,7 +203,9 @@ TEST(Cnn, CamFromAModelWithoutGapHeadIsNamedAtStart) {
 
 TEST(Cnn, OtherBadSetupsAreNamed) {
   EXPECT_THAT(error_of({{"model", fc_model()}}),  // patch mode has no mask
-              HasSubstr("outputs detections and mask come from mode frame only"));
+              HasSubstr("output mask comes from mode frame only"));
+  EXPECT_THAT(error_of({{"model", fc_model()}, {"target_class", "cat"}}, {"mask"}),
+              HasSubstr("target_class 'cat' is not a class of model"));
   EXPECT_THAT(error_of({{"model", gap_model()}, {"mode", "frame"}, {"target_class", "cat"}}),
               HasSubstr("target_class 'cat' is not a class of model"));
   EXPECT_THAT(
@@ -195,6 +216,294 @@ TEST(Cnn, OtherBadSetupsAreNamed) {
   h.unwire("mask");
   h.input("image", kestrel::Image{cv::Mat(8, 8, CV_32F), "f32"});
   EXPECT_THROW(h.process(), kestrel::Error);
+}
+
+// One frame's region proposals: patches cut from a frame, each with its roi.
+kestrel::vision::Patches proposals(const std::vector<cv::Mat>& images, cv::Size frame) {
+  kestrel::vision::Patches p;
+  p.frame_size = frame;
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    p.images.push_back(images[i]);
+    p.rois.emplace_back(int(10 + 70 * i), int(5 + 3 * i), images[i].cols, images[i].rows);
+  }
+  return p;
+}
+
+std::vector<cv::Mat> toy_patches(int side) {
+  std::vector<cv::Mat> v;
+  for (int i = 0; i < 5; ++i) {
+    cv::Mat m(side, side, CV_8UC1, cv::Scalar(120 + 10 * i));
+    if (i % 2) cv::line(m, {0, 2 * i}, {side - 1, side - 3 * i}, cv::Scalar(30), 2);
+    if (i == 4) cv::circle(m, {side / 2, side / 2}, side / 3, cv::Scalar(230), 2);
+    v.push_back(m);
+  }
+  return v;
+}
+
+// Patches in, one batched forward: the same scores as one image at a time, one verdict per
+// patch with its roi, and the target-class patches as detections, best first.
+TEST(CnnPatches, OneBatchGivesEachPatchsVerdictAndTheTargetsAsDetections) {
+  const auto patches = toy_patches(64);
+  Harness single("cnn", {{"model", fc_model()}});
+  single.unwire("detections");
+  single.unwire("mask");
+  for (const auto& m : patches) {
+    single.input("image", gray(m));
+    single.process();
+  }
+  const auto one_by_one = single.outputs<kestrel::vision::Classes>("classes");
+  ASSERT_EQ(one_by_one.size(), patches.size());
+  std::size_t seen = 0;
+  for (const std::string target : {"crack", "no_crack"}) {
+    Harness h("cnn", {{"model", fc_model()}, {"target_class", target}});
+    h.unwire("mask");
+    h.input("patches", proposals(patches, {400, 120}));
+    h.process();
+    auto classes = h.outputs<kestrel::vision::Classes>("classes").at(0);
+    auto dets = h.outputs<kestrel::Detections>("detections").at(0);
+    ASSERT_EQ(classes->items.size(), patches.size());
+    EXPECT_EQ(classes->frame_size, cv::Size(400, 120));
+    EXPECT_EQ(dets->frame_size, cv::Size(400, 120));
+    EXPECT_TRUE(dets->heat_map.empty());
+    std::vector<cv::Rect2f> want;
+    for (std::size_t i = 0; i < patches.size(); ++i) {
+      const auto& c = classes->items[i];
+      EXPECT_EQ(c.roi, cv::Rect(int(10 + 70 * i), int(5 + 3 * i), 64, 64));
+      ASSERT_EQ(c.scores.size(), 2u);
+      for (std::size_t k = 0; k < 2; ++k) {
+        EXPECT_NEAR(c.scores[k], one_by_one[i]->items[0].scores[k], 1e-5) << i;
+      }
+      if (c.name == target) want.push_back(cv::Rect2f(c.roi));
+    }
+    ASSERT_EQ(dets->items.size(), want.size()) << target;
+    seen += want.size();
+    for (std::size_t j = 0; j < dets->items.size(); ++j) {
+      const auto& d = dets->items[j];
+      EXPECT_EQ(d.name, target);
+      EXPECT_NE(std::find(want.begin(), want.end(), d.box), want.end());
+      if (j) EXPECT_GE(dets->items[j - 1].score, d.score);
+      // The score is that patch's probability of the target class.
+      for (const auto& c : classes->items) {
+        if (cv::Rect2f(c.roi) == d.box) EXPECT_NEAR(d.score, c.scores[std::size_t(d.label)], 1e-6);
+      }
+    }
+    h.stop();
+    auto m = h.metrics();
+    EXPECT_EQ(m["calls"], 1);  // one forward pass for the five
+    EXPECT_NEAR(m["items"].get<double>(), 5.0, 1e-9);
+    EXPECT_NEAR(m["forward_ms_per_item"].get<double>() * 5, m["forward_ms"].get<double>(), 1e-9);
+    EXPECT_TRUE(m.contains("layer_ms_per_item.net/fc/Gemm")) << m.dump();
+  }
+  EXPECT_EQ(seen, patches.size());  // every patch is one class or the other
+}
+
+TEST(CnnPatches, PatchesOfOtherSizesAndEncodingsAreConverted) {
+  auto patches = toy_patches(64);
+  std::vector<cv::Mat> mixed;
+  for (std::size_t i = 0; i < patches.size(); ++i) {
+    cv::Mat m;
+    cv::resize(patches[i], m, {96, 96});
+    mixed.push_back(m);
+  }
+  Harness h("cnn", {{"model", fc_model()}});
+  h.unwire("mask");
+  h.unwire("detections");
+  h.input("patches", proposals(patches, {400, 120}));
+  h.process();
+  h.input("patches", proposals(mixed, {400, 120}));
+  h.process();
+  auto p = proposals(mixed, {400, 120});
+  p.encoding = "bgr8";
+  for (auto& m : p.images) cv::cvtColor(cv::Mat(m), m, cv::COLOR_GRAY2BGR);
+  h.input("patches", p);
+  h.process();
+  auto out = h.outputs<kestrel::vision::Classes>("classes");
+  ASSERT_EQ(out.size(), 3u);
+  for (std::size_t i = 0; i < patches.size(); ++i) {
+    // Resizing changes the pixels a little, the verdict not much; gray from bgr is exact.
+    EXPECT_NEAR(out[1]->items[i].scores[0], out[0]->items[i].scores[0], 0.05) << i;
+    EXPECT_NEAR(out[2]->items[i].scores[0], out[1]->items[i].scores[0], 1e-5) << i;
+    EXPECT_EQ(out[1]->items[i].roi.size(), cv::Size(96, 96));
+  }
+}
+
+TEST(CnnPatches, AnEmptyPacketGivesEmptyOutputsWithoutRunningTheNet) {
+  Harness h("cnn", {{"model", fc_model()}});
+  h.unwire("mask");
+  h.input("patches", proposals({}, {320, 240}));
+  h.process();
+  auto classes = h.outputs<kestrel::vision::Classes>("classes");
+  auto dets = h.outputs<kestrel::Detections>("detections");
+  ASSERT_EQ(classes.size(), 1u);
+  ASSERT_EQ(dets.size(), 1u);
+  EXPECT_TRUE(classes[0]->items.empty());
+  EXPECT_TRUE(dets[0]->items.empty());
+  EXPECT_EQ(dets[0]->frame_size, cv::Size(320, 240));
+  h.stop();
+  EXPECT_FALSE(h.metrics().contains("calls"));  // no forward pass, nothing to report
+}
+
+TEST(CnnPatches, BothOrNeitherInputIsNamed) {
+  auto e = [](bool image, bool patches) {
+    try {
+      Harness h("cnn", {{"model", fc_model()}});
+      h.unwire("mask");
+      if (image) h.input("image", gray(cv::Mat(64, 64, CV_8UC1, cv::Scalar(128))));
+      if (patches) h.input("patches", proposals(toy_patches(64), {400, 120}));
+      h.process();
+    } catch (const kestrel::Error& e) {
+      return std::string(e.what());
+    }
+    return std::string();
+  };
+  EXPECT_THAT(e(true, true), HasSubstr("cnn 'cnn': inputs image and patches are both wired"));
+  EXPECT_THAT(e(false, false), HasSubstr("cnn 'cnn': neither input image nor patches is wired"));
+  EXPECT_EQ(e(true, false), "");
+  EXPECT_EQ(e(false, true), "");
+  // Frame mode's CAM needs a whole frame.
+  Harness h("cnn", {{"model", gap_model()}, {"mode", "frame"}});
+  h.input("patches", proposals(toy_patches(64), {400, 120}));
+  EXPECT_THAT(
+      [&] {
+        try {
+          h.process();
+        } catch (const kestrel::Error& e) {
+          return std::string(e.what());
+        }
+        return std::string();
+      }(),
+      HasSubstr("mode frame takes an image, not patches"));
+}
+
+// The circle-target models that CnnTool.TrainCircleModel trains (train_cnn.py --arch circle,
+// selective kernels): KESTREL_CNN_CIRCLE is their name prefix in KESTREL_CNN_MODELS.
+std::string circle_prefix() {
+  const char* env = std::getenv("KESTREL_CNN_CIRCLE");
+  return env ? env : "";
+}
+
+// The layer of `net` that the ONNX node `name` became (cv::dnn may prefix "onnx_node!").
+cv::Ptr<cv::dnn::Layer> onnx_layer(cv::dnn::Net& net, const std::string& name) {
+  for (const auto& l : net.getLayerNames()) {
+    if (l == name || l == "onnx_node!" + name) return net.getLayer(net.getLayerId(l));
+  }
+  return nullptr;
+}
+
+TEST(CnnCircle, KeptKernelModelsAreSlicedNotZeroed) {
+  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
+  for (int k : {10, 4, 3}) {
+    const auto file = models() / (circle_prefix() + "_k" + std::to_string(k) + ".onnx");
+    cv::dnn::Net net = cv::dnn::readNetFromONNX(file.string());
+    cv::Ptr<cv::dnn::Layer> conv = onnx_layer(net, "conv");
+    ASSERT_TRUE(conv) << file;
+    EXPECT_EQ(conv->type, "Convolution");
+    ASSERT_EQ(conv->blobs.at(0).dims, 4);
+    EXPECT_EQ(conv->blobs[0].size[0], k) << file;  // out x in x 7 x 7
+    EXPECT_EQ(conv->blobs[0].size[1], 1);
+    EXPECT_EQ(conv->blobs[0].size[2], 7);
+    // The hidden layer takes k maps of 11x11 after the pooling.
+    cv::Ptr<cv::dnn::Layer> fc = onnx_layer(net, "fc");
+    ASSERT_TRUE(fc) << file;
+    EXPECT_EQ(fc->blobs.at(0).size[0], 64);
+    EXPECT_EQ(fc->blobs[0].size[1], k * 11 * 11) << file;
+  }
+}
+
+// The reference patches in one Patches packet (one batched forward pass) against PyTorch,
+// per model; the layer metrics per patch are named after the trainer's modules.
+TEST(CnnCircle, PatchesThroughCvDnnMatchPyTorchInOneBatch) {
+  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
+  const fs::path ref_dir = models() / "reference";
+  std::ifstream in(ref_dir / "reference.json");
+  ASSERT_TRUE(in) << (ref_dir / "reference.json");
+  const auto ref = nlohmann::json::parse(in);
+  std::vector<cv::Mat> images;
+  for (const auto& name : ref["patches"]) {
+    images.push_back(
+        cv::imread((ref_dir / name.get<std::string>()).string(), cv::IMREAD_GRAYSCALE));
+    ASSERT_FALSE(images.back().empty()) << name;
+  }
+  ASSERT_GE(images.size(), 3u);
+  int checked = 0;
+  for (int k : {10, 4, 3}) {
+    const std::string file = circle_prefix() + "_k" + std::to_string(k) + ".onnx";
+    const auto& expected = ref["models"][file]["patch_prob"];
+    ASSERT_EQ(expected.size(), images.size()) << file;
+    Harness h("cnn", {{"model", (models() / file).string()}, {"target_class", "target"}});
+    h.unwire("mask");
+    h.input("patches", proposals(images, {640, 480}));
+    h.process();
+    auto classes = h.outputs<kestrel::vision::Classes>("classes").at(0);
+    auto dets = h.outputs<kestrel::Detections>("detections").at(0);
+    ASSERT_EQ(classes->items.size(), images.size());
+    std::size_t targets = 0;
+    for (std::size_t i = 0; i < images.size(); ++i) {
+      const auto& c = classes->items[i];
+      ASSERT_EQ(c.scores.size(), 2u);
+      for (std::size_t j = 0; j < 2; ++j) {
+        EXPECT_NEAR(c.scores[j], expected[i][j].get<double>(), 1e-4) << file << " " << i;
+        ++checked;
+      }
+      EXPECT_EQ(c.name, c.label == 0 ? "other" : "target");  // sorted folder names
+      if (c.name == "target") {
+        ++targets;
+        EXPECT_TRUE(std::any_of(dets->items.begin(), dets->items.end(),
+                                [&](const auto& d) { return d.box == cv::Rect2f(c.roi); }));
+      }
+    }
+    EXPECT_EQ(dets->items.size(), targets);
+    h.stop();
+    auto m = h.metrics();
+    EXPECT_EQ(m["calls"], 1);
+    EXPECT_NEAR(m["items"].get<double>(), double(images.size()), 1e-9);
+    for (const char* layer : {"conv", "fc", "out"}) {
+      EXPECT_TRUE(m.contains(std::string("layer_ms_per_item.") + layer)) << m.dump();
+    }
+  }
+  EXPECT_GE(checked, 18);
+}
+
+// Table 2.8's convolution and fully connected times per proposal, as the node reports them:
+// printed, not asserted (a loaded CI machine times anything).
+TEST(CnnCircle, LayerTimesPerProposalAreReported) {
+  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
+  std::vector<cv::Mat> images;
+  for (int i = 0; i < 20; ++i) {
+    cv::Mat m(28, 28, CV_8UC1, cv::Scalar(100 + 5 * i));
+    cv::circle(m, {14, 14}, 4 + i % 6, cv::Scalar(20), 2);
+    images.push_back(m);
+  }
+  for (int k : {10, 4, 3}) {
+    const std::string file = circle_prefix() + "_k" + std::to_string(k) + ".onnx";
+    Harness h("cnn", {{"model", (models() / file).string()}, {"target_class", "target"}});
+    h.unwire("mask");
+    for (int call = 0; call < 30; ++call) {
+      h.input("patches", proposals(images, {640, 480}));
+      h.process();
+    }
+    h.stop();
+    auto m = h.metrics();
+    const double conv = m.value("layer_ms_per_item.conv", 0.0) +
+                        m.value("layer_ms_per_item.conv_relu", 0.0) +
+                        m.value("layer_ms_per_item.pool", 0.0);
+    const double fc = m.value("layer_ms_per_item.fc", 0.0) +
+                      m.value("layer_ms_per_item.fc_sigmoid", 0.0) +
+                      m.value("layer_ms_per_item.out", 0.0);
+    EXPECT_NEAR(m["items"].get<double>(), 20.0, 1e-9);
+    std::printf(
+        "%s: %d kernels, 20 patches per forward: %.4f ms per patch (conv+relu+pool "
+        "%.4f, fc+sigmoid+out %.4f), %.3f ms per forward\n",
+        file.c_str(), k, m["forward_ms_per_item"].get<double>(), conv, fc,
+        m["forward_ms"].get<double>());
+  }
+}
+
+TEST(CnnCircle, ACrackSizedInputSizeIsNamed) {
+  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
+  const std::string file = (models() / (circle_prefix() + "_k3.onnx")).string();
+  EXPECT_THAT(error_of({{"model", file}, {"input_size", {64, 64}}}, {"detections", "mask"}),
+              HasSubstr("model '" + file + "' takes 28x28 inputs, input_size is 64x64"));
 }
 
 // tools/train_cnn.py --export-reference: the same PNGs through cv::dnn (this node) and
