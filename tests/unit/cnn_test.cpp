@@ -375,6 +375,45 @@ TEST(CnnPatches, BothOrNeitherInputIsNamed) {
       HasSubstr("mode frame takes an image, not patches"));
 }
 
+// In a graph: crop's Patches into `patches`, and the wiring errors at run time naming the node.
+std::string crack_graph(const std::string& cnn_inputs) {
+  return R"({"name": "g", "executor": {"kind": "sequential"}, "nodes": [
+    {"id": "cam", "type": "synthetic_crack",
+     "params": {"count": 3, "width": 96, "height": 64, "encoding": "mono8"}},
+    {"id": "crop", "type": "crop", "inputs": {"image": "cam.image"}},
+    {"id": "cnn", "type": "cnn", "inputs": )" +
+         cnn_inputs + R"(, "params": {"model": ")" + fc_model() + R"("}}]})";
+}
+
+TEST(CnnGraph, CropsPatchesAreClassifiedInTheGraph) {
+  auto p = kestrel::test::load(crack_graph(R"({"patches": "crop.patches"})"));
+  kestrel::test::Collector classes, dets;
+  p->tap("cnn.classes", classes.fn());
+  p->tap("cnn.detections", dets.fn());
+  auto r = p->run({});
+  ASSERT_TRUE(r.ok) << r.error;
+  ASSERT_EQ(classes.packets.size(), 3u);
+  ASSERT_EQ(dets.packets.size(), 3u);
+  for (const auto& pk : classes.packets) {
+    auto c = pk.as<kestrel::vision::Classes>();
+    ASSERT_EQ(c->items.size(), 1u);  // crop without rois: the whole frame, resized to 64x64
+    EXPECT_EQ(c->items[0].roi, cv::Rect(0, 0, 96, 64));
+    EXPECT_EQ(c->frame_size, cv::Size(96, 64));
+  }
+}
+
+TEST(CnnGraph, BothOrNeitherInputFailsTheRunNamingTheNode) {
+  auto both =
+      kestrel::test::load(crack_graph(R"({"image": "cam.image", "patches": "crop.patches"})"));
+  auto r = both->run({});
+  EXPECT_FALSE(r.ok);
+  EXPECT_THAT(r.error, HasSubstr("cnn 'cnn': inputs image and patches are both wired"));
+  auto neither = kestrel::test::load(crack_graph("{}"));
+  r = neither->run({});
+  EXPECT_FALSE(r.ok);
+  EXPECT_THAT(r.error, HasSubstr("cnn 'cnn': neither input image nor patches is wired"));
+}
+
 // The circle-target models that CnnTool.TrainCircleModel trains (train_cnn.py --arch circle,
 // selective kernels): KESTREL_CNN_CIRCLE is their name prefix in KESTREL_CNN_MODELS.
 std::string circle_prefix() {
