@@ -709,7 +709,7 @@ def main():
     ap.add_argument("--kernels", type=int, default=10, help="circle: 7x7 kernels to train")
     ap.add_argument("--keep", type=int, nargs="+", default=[10, 4, 3],
                     help="circle: write a model with the best k kernels for each k")
-    ap.add_argument("--finetune-epochs", type=int, default=3,
+    ap.add_argument("--finetune-epochs", type=int, default=30,
                     help="circle: epochs of FC training (conv frozen) per kept-kernel model")
     ap.add_argument("--limit", type=int, default=0, help="at most this many patches per class")
     ap.add_argument("--seed", type=int, default=1)
