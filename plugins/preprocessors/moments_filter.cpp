@@ -46,8 +46,10 @@ class MomentsFilter final : public kestrel::Node {
         "times the blob box's longer side, on the box's centre. Its invariants scaled by the\n"
         "ellipse's I1 (an ellipse is (1, 0, 0), a square (1.097, 0, 0)) must lie within\n"
         "max_distance (Euclidean) of one of `reference` (ellipse, square, triangle), and it\n"
-        "must cover at least min_fill of the region. Regions keep their order. Metrics:\n"
-        "regions, kept (totals), kept_share.\n"
+        "must cover at least min_fill of the region. A kept region whose box overlaps one\n"
+        "kept before it by merge_iou (IoU) is merged into that one (two circles found on\n"
+        "one target). Regions keep their order. Metrics: regions, kept, merged (totals),\n"
+        "kept_share.\n"
         "  {\"id\": \"round\", \"type\": \"moments_filter\",\n"
         "   \"inputs\": {\"image\": \"gray.image\", \"rois\": \"hough.rois\"},\n"
         "   \"params\": {\"reference\": [\"ellipse\"], \"max_distance\": 0.05}}");
@@ -55,7 +57,7 @@ class MomentsFilter final : public kestrel::Node {
     s.input<kestrel::Rois>("rois").doc("candidate regions");
     s.output<kestrel::Rois>("rois").doc("the regions kept, in their order");
     s.output<kestrel::Detections>("candidates")
-        .doc("every region, score = its distance, label 0 kept / 1 not");
+        .doc("every region, score = its distance, label 0 kept / 1 not (name rejected or merged)");
     s.param("reference", nlohmann::json::array({"ellipse"}),
             "shapes to keep: any of ellipse, square, triangle");
     s.param<double>("max_distance", 0.05, "largest distance to a reference").range(0, 100);
@@ -64,6 +66,9 @@ class MomentsFilter final : public kestrel::Node {
     s.param<bool>("refine", true, "a kept region becomes the square around its blob");
     s.param<double>("margin", 1.0, "refine: square side / the blob box's longer side")
         .range(0.5, 4);
+    s.param<double>("merge_iou", 0.5, "a kept region overlapping an earlier one this much is "
+                    "merged into it (intersection over union; 1: never)")
+        .range(0.01, 1);
     s.reentrant();
   }
 
@@ -86,6 +91,7 @@ class MomentsFilter final : public kestrel::Node {
     min_fill_ = p.get<double>("min_fill");
     refine_ = p.get<bool>("refine");
     margin_ = p.get<double>("margin");
+    merge_iou_ = p.get<double>("merge_iou");
   }
 
   void process(kestrel::Context& ctx) override {
@@ -100,16 +106,26 @@ class MomentsFilter final : public kestrel::Node {
     out->frame_size = candidates->frame_size = image->mat.size();
     out->boxes.clear();
     candidates->items.resize(in->boxes.size());
-    auto& w = ctx.scratch<Work>();  // the calling context's: calls may overlap
+    auto& w = ctx.scratch<Work>();
+    std::int64_t merged = 0;  // the calling context's: calls may overlap
     for (std::size_t i = 0; i < in->boxes.size(); ++i) {
       const cv::Rect& box = in->boxes[i];
       const Blob blob = measure(image->mat, box, w);
-      const bool keep = blob.distance <= max_distance_;
+      bool keep = blob.distance <= max_distance_;
       const cv::Rect& kept = refine_ && keep ? blob.box : box;
+      // Two circles of one target (its inner and outer edge, found a few pixels apart) box
+      // the same blob: the first, with more votes, stands for both.
+      const bool duplicate =
+          keep && std::any_of(out->boxes.begin(), out->boxes.end(), [&](const cv::Rect& b) {
+            const double inter = (b & kept).area();
+            return inter >= merge_iou_ * (b.area() + kept.area() - inter);
+          });
+      keep = keep && !duplicate;
+      merged += duplicate;
       if (keep) out->boxes.push_back(kept);
       auto& c = candidates->items[i];
       c.label = keep ? 0 : 1;
-      c.name = keep ? "kept" : "rejected";
+      c.name = keep ? "kept" : duplicate ? "merged" : "rejected";
       c.score = float(blob.distance);
       c.box = cv::Rect2f(kept);
     }
@@ -118,6 +134,7 @@ class MomentsFilter final : public kestrel::Node {
     ctx.metric("regions", regions);
     ctx.metric("kept", kept);
     ctx.metric("kept_share", regions ? double(kept) / double(regions) : 1.0);
+    ctx.metric("merged", merged_ += merged);
     ctx.emit("rois", std::move(out));
     ctx.emit("candidates", std::move(candidates));
   }
@@ -202,9 +219,9 @@ class MomentsFilter final : public kestrel::Node {
   }
 
   std::vector<cv::Vec3d> references_;
-  double max_distance_ = 0.05, context_ = 2.0, min_fill_ = 0.2, margin_ = 1.0;
+  double max_distance_ = 0.05, context_ = 2.0, min_fill_ = 0.2, margin_ = 1.0, merge_iou_ = 0.5;
   bool refine_ = true;
-  std::atomic<std::int64_t> regions_{0}, kept_{0};
+  std::atomic<std::int64_t> regions_{0}, kept_{0}, merged_{0};
 };
 
 }  // namespace

@@ -182,6 +182,14 @@ TEST(MomentsFilter, KeepsTheRoundBlobsAndBoxesTheWholeTarget) {
   EXPECT_EQ(all->items[2].label, 1);
   EXPECT_EQ(h.metrics().at("kept").get<int>(), 1);
   EXPECT_EQ(h.metrics().at("regions").get<int>(), 3);
+  // The ring's outer edge proposed as well: it boxes the same blob, and is merged into the
+  // first proposal.
+  h.input("image", frame);
+  h.input("rois", rois({{38, 38, 44, 44}, {21, 21, 80, 80}}, {400, 120}));
+  h.process();
+  EXPECT_EQ(h.outputs<kestrel::Rois>("rois").at(1)->boxes.size(), 1u);
+  EXPECT_EQ(h.outputs<kestrel::Detections>("candidates").at(1)->items.at(1).name, "merged");
+  EXPECT_EQ(h.metrics().at("merged").get<int>(), 1);
   // With a square among the references the square is kept too.
   Harness both("moments_filter", {{"reference", {"ellipse", "square"}}});
   both.input("image", frame);
