@@ -414,11 +414,19 @@ TEST(CnnGraph, BothOrNeitherInputFailsTheRunNamingTheNode) {
   EXPECT_THAT(r.error, HasSubstr("cnn 'cnn': neither input image nor patches is wired"));
 }
 
-// The circle-target models that CnnTool.TrainCircleModel trains (train_cnn.py --arch circle,
-// selective kernels): KESTREL_CNN_CIRCLE is their name prefix in KESTREL_CNN_MODELS.
+// The circle-target models (train_cnn.py --arch circle, selective kernels): those that
+// CnnTool.TrainCircleModel trains (KESTREL_CNN_CIRCLE is their name prefix in
+// KESTREL_CNN_MODELS), else the shipped graphs/models/circle_cnn_k*.onnx. The parity test needs
+// the trainer's reference outputs, so it runs on the trained ones only.
 std::string circle_prefix() {
   const char* env = std::getenv("KESTREL_CNN_CIRCLE");
   return env ? env : "";
+}
+fs::path circle_model(int kernels) {
+  const bool trained = !circle_prefix().empty();
+  return (trained ? models() : fs::path(KESTREL_SOURCE_DIR) / "graphs/models") /
+         ((trained ? circle_prefix() : std::string("circle_cnn")) + "_k" + std::to_string(kernels) +
+          ".onnx");
 }
 
 // The layer of `net` that the ONNX node `name` became (cv::dnn may prefix "onnx_node!").
@@ -430,9 +438,8 @@ cv::Ptr<cv::dnn::Layer> onnx_layer(cv::dnn::Net& net, const std::string& name) {
 }
 
 TEST(CnnCircle, KeptKernelModelsAreSlicedNotZeroed) {
-  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
   for (int k : {10, 4, 3}) {
-    const auto file = models() / (circle_prefix() + "_k" + std::to_string(k) + ".onnx");
+    const auto file = circle_model(k);
     cv::dnn::Net net = cv::dnn::readNetFromONNX(file.string());
     cv::Ptr<cv::dnn::Layer> conv = onnx_layer(net, "conv");
     ASSERT_TRUE(conv) << file;
@@ -506,7 +513,6 @@ TEST(CnnCircle, PatchesThroughCvDnnMatchPyTorchInOneBatch) {
 // Table 2.8's convolution and fully connected times per proposal, as the node reports them:
 // printed, not asserted (a loaded CI machine times anything).
 TEST(CnnCircle, LayerTimesPerProposalAreReported) {
-  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
   std::vector<cv::Mat> images;
   for (int i = 0; i < 20; ++i) {
     cv::Mat m(28, 28, CV_8UC1, cv::Scalar(100 + 5 * i));
@@ -514,8 +520,8 @@ TEST(CnnCircle, LayerTimesPerProposalAreReported) {
     images.push_back(m);
   }
   for (int k : {10, 4, 3}) {
-    const std::string file = circle_prefix() + "_k" + std::to_string(k) + ".onnx";
-    Harness h("cnn", {{"model", (models() / file).string()}, {"target_class", "target"}});
+    const std::string file = circle_model(k).filename().string();
+    Harness h("cnn", {{"model", circle_model(k).string()}, {"target_class", "target"}});
     h.unwire("mask");
     for (int call = 0; call < 30; ++call) {
       h.input("patches", proposals(images, {640, 480}));
@@ -539,8 +545,7 @@ TEST(CnnCircle, LayerTimesPerProposalAreReported) {
 }
 
 TEST(CnnCircle, ACrackSizedInputSizeIsNamed) {
-  if (circle_prefix().empty()) GTEST_SKIP() << "KESTREL_CNN_CIRCLE is not set";
-  const std::string file = (models() / (circle_prefix() + "_k3.onnx")).string();
+  const std::string file = circle_model(3).string();
   EXPECT_THAT(error_of({{"model", file}, {"input_size", {64, 64}}}, {"detections", "mask"}),
               HasSubstr("model '" + file + "' takes 28x28 inputs, input_size is 64x64"));
 }
