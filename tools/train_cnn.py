@@ -48,7 +48,8 @@ Selective kernels (Fig 2.27-2.28): the trained kernels are ranked by the validat
 lost when each alone is zeroed (ties: the larger L2 norm first), and for each k of --keep one
 model keeps the best k: the same kernels and the hidden layer's weights of their channels
 only (sliced: the k-kernel model is smaller and cheaper), then --finetune-epochs of training
-of the FC layers with the convolution frozen. Its channel c is the trained kernel
+of the whole smaller net from there (--finetune all, the default) or of its FC layers alone
+with the convolution frozen (--finetune fc). Its channel c is the trained kernel
 kestrel.kernel_rank[c]. ONNX layers are named conv, conv_relu, pool, flatten, fc,
 fc_sigmoid, out, softmax, so that the cnn node's layer_ms.<layer> metrics sum to Table 2.8's
 convolution (conv) and fully connected (fc, fc_sigmoid, out) times.
@@ -607,13 +608,20 @@ def main_circle(args):
         before, _ = accuracy(small, xv, yv)
         tuned = None
         if k < args.kernels and args.finetune_epochs > 0:
-            # The kept kernels stay as trained; the FC layers adapt to the missing maps.
+            # fc: the kept kernels stay as trained and the FC layers adapt to the missing maps;
+            # all: the kept kernels, as trained, are the start of a training of the whole
+            # smaller net (with only 3 or 4 maps left the kernels must take over the work of
+            # the dropped ones: FC alone recovers 5-10 points less).
             torch.manual_seed(args.seed)
             random.seed(args.seed)
+            frozen = args.finetune == "fc"
             for p in small.conv.parameters():
-                p.requires_grad_(False)
-            tuned = train_sgd(small, list(small.fc.parameters()) + list(small.out.parameters()),
-                              x, y, xv, yv, args, f"{tag} fine-tune", args.finetune_epochs,
+                p.requires_grad_(not frozen)
+            params = list(small.fc.parameters()) + list(small.out.parameters())
+            if not frozen:
+                params += list(small.conv.parameters())
+            tuned = train_sgd(small, params, x, y, xv, yv, args, f"{tag} fine-tune",
+                              args.finetune_epochs, goal=None if frozen else args.goal,
                               keep_initial=True)
             for p in small.conv.parameters():
                 p.requires_grad_(True)
@@ -643,7 +651,7 @@ def main_circle(args):
              "val_accuracy_before_finetune": before, "val_accuracy": after,
              "finetune": tuned}
         log(f"{tag}: validation accuracy {100 * before:.2f}% with the kept kernels"
-            + (f", {100 * after:.2f}% after the FC fine-tune" if tuned else ""))
+            + (f", {100 * after:.2f}% after the fine-tune ({args.finetune})" if tuned else ""))
         if test is not None:
             acc, pred = accuracy(small, *test)
             r["test_accuracy"] = acc
@@ -710,7 +718,10 @@ def main():
     ap.add_argument("--keep", type=int, nargs="+", default=[10, 4, 3],
                     help="circle: write a model with the best k kernels for each k")
     ap.add_argument("--finetune-epochs", type=int, default=30,
-                    help="circle: epochs of FC training (conv frozen) per kept-kernel model")
+                    help="circle: epochs of fine-tune per kept-kernel model")
+    ap.add_argument("--finetune", choices=["all", "fc"], default="all",
+                    help="circle: what the fine-tune of a kept-kernel model trains: the whole "
+                    "net from the kept kernels, or only the FC layers (conv frozen)")
     ap.add_argument("--limit", type=int, default=0, help="at most this many patches per class")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
