@@ -7,6 +7,7 @@ add_library(kestrel_vision SHARED
   src/ccd.cpp
   src/crack_scene.cpp
   src/crack_segment.cpp
+  src/device.cpp
   src/floor_scene.cpp
   src/glvq_model.cpp
   src/grid.cpp

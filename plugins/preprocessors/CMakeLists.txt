@@ -2,7 +2,7 @@
 kestrel_vision_plugin(kestrel_preprocessors
   SOURCES blur.cpp canny.cpp ccd.cpp contours.cpp crack_segmenter.cpp crop.cpp flatten.cpp
           grayscale.cpp gray_slice.cpp grid_check.cpp mask_overlay.cpp morphology.cpp pca.cpp
-          threshold.cpp
-  LINK opencv_imgproc)
+          saliency.cpp threshold.cpp
+  LINK opencv_imgproc opencv_saliency)
 # pca.cpp sets Eigen's stack limit before it includes Eigen: no precompiled header for it.
 set_source_files_properties(pca.cpp PROPERTIES SKIP_PRECOMPILE_HEADERS ON)

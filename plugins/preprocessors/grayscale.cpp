@@ -1,4 +1,5 @@
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/device.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace {
@@ -9,12 +10,16 @@ class Grayscale final : public kestrel::Node {
   static void describe(kestrel::Spec& s) {
     s.doc(
         "Converts a bgr8 or rgb8 frame to mono8 (ITU-R BT.601 weights); mono8 passes through\n"
-        "unchanged, without a copy.\n"
+        "unchanged, without a copy. device opencl: the conversion runs as OpenCV's OpenCL\n"
+        "kernel (upload, cvtColor on a cv::UMat, download); mono8 still passes through.\n"
         "  {\"id\": \"gray\", \"type\": \"grayscale\", \"inputs\": {\"image\": \"camera.image\"}}");
     s.input<kestrel::Image>("image").encodings({"bgr8", "rgb8", "mono8"});
     s.output<kestrel::Image>("image").follows("image").encodings({"mono8"}).doc("the input's size");
+    kestrel::vision::DeviceParam::declare(s);
     s.reentrant();
   }
+  void configure(const kestrel::Params& p) override { device_.configure(p); }
+  void start() override { device_.start(context()); }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");
     if (in->encoding == "mono8") return ctx.forward("image", "image");
@@ -27,10 +32,19 @@ class Grayscale final : public kestrel::Node {
       throw kestrel::Error(kestrel::ErrorCode::kNode,
                            "grayscale takes bgr8, rgb8 or mono8, not " + in->encoding);
     auto out = ctx.reuse<kestrel::Image>("image");  // a frame of the same size keeps its block
-    cv::cvtColor(in->mat, out->mat, code);
+    if (device_.opencl()) {
+      kestrel::vision::on_umat(ctx, in->mat, out->mat, [&](const cv::UMat& src, cv::UMat& dst) {
+        cv::cvtColor(src, dst, code);
+      });
+    } else {
+      cv::cvtColor(in->mat, out->mat, code);
+    }
     out->encoding = "mono8";
     ctx.emit("image", std::move(out));
   }
+
+ private:
+  kestrel::vision::DeviceParam device_;  // resolved in start, only read after
 };
 
 }  // namespace

@@ -1,4 +1,5 @@
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/device.hpp>
 #include <kestrel/vision/gray.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -13,7 +14,8 @@ class Morphology final : public kestrel::Node {
         "Grey-level morphology (cv::morphologyEx) with a size x size kernel of `shape`, the\n"
         "operation repeated `iterations` times (open: that many erosions, then as many\n"
         "dilations). Colour frames are filtered per channel and keep their encoding.\n"
-        "Pixels beyond the border are neutral (they never win a min or a max).\n"
+        "Pixels beyond the border are neutral (they never win a min or a max). device\n"
+        "opencl: the same operation as OpenCV's OpenCL kernels on a cv::UMat.\n"
         "  {\"id\": \"open\", \"type\": \"morphology\", \"inputs\": {\"image\": \"gray.image\"},\n"
         "   \"params\": {\"op\": \"open\", \"shape\": \"ellipse\", \"size\": 5}}");
     s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
@@ -25,8 +27,10 @@ class Morphology final : public kestrel::Node {
     s.param("shape", "rect", "kernel shape").choices({"rect", "ellipse", "cross"});
     s.param<int>("size", 3, "kernel width and height in pixels, odd").range(1, 99);
     s.param<int>("iterations", 1, "times the operation is applied").range(1, 100);
+    kestrel::vision::DeviceParam::declare(s);
     s.reentrant();
   }
+  void start() override { device_.start(context()); }
   void configure(const kestrel::Params& p) override {
     const int size = p.get<int>("size");
     if (size % 2 == 0) {
@@ -48,12 +52,19 @@ class Morphology final : public kestrel::Node {
                                                              : cv::MORPH_CROSS,
                                         {size, size});
     iterations_ = p.get<int>("iterations");
+    device_.configure(p);
   }
   void process(kestrel::Context& ctx) override {
     auto in = ctx.input<kestrel::Image>("image");
     kestrel::vision::check_8bit(*in, "morphology");
     auto out = ctx.reuse<kestrel::Image>("image");  // a frame of the same size keeps its block
-    cv::morphologyEx(in->mat, out->mat, op_, kernel_, {-1, -1}, iterations_);
+    if (device_.opencl()) {
+      kestrel::vision::on_umat(ctx, in->mat, out->mat, [&](const cv::UMat& src, cv::UMat& dst) {
+        cv::morphologyEx(src, dst, op_, kernel_, {-1, -1}, iterations_);
+      });
+    } else {
+      cv::morphologyEx(in->mat, out->mat, op_, kernel_, {-1, -1}, iterations_);
+    }
     out->encoding = in->encoding;
     ctx.emit("image", std::move(out));
   }
@@ -61,6 +72,7 @@ class Morphology final : public kestrel::Node {
  private:
   int op_ = cv::MORPH_ERODE, iterations_ = 1;
   cv::Mat kernel_;  // made in configure, only read after
+  kestrel::vision::DeviceParam device_;
 };
 
 }  // namespace
