@@ -30,7 +30,7 @@ class Saliency final : public kestrel::Node {
         "   \"params\": {\"method\": \"spectral_residual\", \"device\": \"opencl\"}}");
     s.input<kestrel::Image>("image").encodings({"mono8", "bgr8", "rgb8"});
     s.output<kestrel::Image>("map").follows("image").encodings({"mono8"}).doc(
-        "saliency 0..255 (255 at the frame's most salient pixel), the input's size");
+        "saliency 0..255 (scaled by its maximum: 255 at the most salient point), the input's size");
     s.output<kestrel::Image>("mask").follows("image").encodings({"mono8"}).doc(
         "255 where the map is above its Otsu level, else 0; the input's size");
     s.output<kestrel::Rois>("rois").doc("boxes of the mask's connected regions (when wired)");
