@@ -14,15 +14,15 @@
 # first frame only. Builds nothing; exits 0 whatever the figures: timings are not tests.
 #
 #   tests/bench/table2_1.sh [BUILD]                  BUILD: the build tree (default: build)
-#   RUNS=5 FRAMES=300 tests/bench/table2_1.sh BUILD
+#   RUNS=3 FRAMES=100 tests/bench/table2_1.sh BUILD
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
 kestrel="$build/bin/kestrel"
 [[ -x "$kestrel" ]] || { echo "no $kestrel: build first (make build)" >&2; exit 1; }
 command -v jq >/dev/null || bash "$root/.ci/install-deps" --bench
-runs=${RUNS:-5}
-frames=${FRAMES:-300}
+runs=${RUNS:-3}
+frames=${FRAMES:-100}
 graph="$root/graphs/saliency.json"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
