@@ -175,6 +175,9 @@ TEST_F(DeviceAgreement, SaliencySpectralResidual) {
 
 // The runner with OpenCV's device selection disabled (OPENCV_OPENCL_DEVICE=disabled: OpenCV
 // then creates no OpenCL context, as on a machine without a device), on a two-node graph.
+// The helper then loads no OpenCL runtime either: under LeakSanitizer, a runner that had
+// PoCL loaded by dlopen (its LLVM with thread-local storage) crashed at exit in LSan's tracer
+// ("Tracer caught signal 11", as tests/CMakeLists.txt describes for cv::dnn's libraries).
 kestrel::test::Command run_without_opencl(const std::string& device, const std::string& name) {
   auto dir = kestrel::test::scratch_dir(name);
   std::ofstream(dir / "g.json") << R"({"nodes": [
@@ -188,8 +191,8 @@ kestrel::test::Command run_without_opencl(const std::string& device, const std::
 TEST(Device, OpenclWithoutADeviceFailsAtStartNamingTheNode) {
   auto c = run_without_opencl("opencl", "device_opencl");
   EXPECT_NE(c.status, 0) << c.out;
-  EXPECT_THAT(c.out, HasSubstr("node 'smooth' (blur): device opencl: OpenCV has no default "
-                               "OpenCL device"));
+  EXPECT_THAT(c.out, HasSubstr("node 'smooth' (blur): device opencl: OPENCV_OPENCL_DEVICE is "
+                               "\"disabled\""));
 }
 
 TEST(Device, AutoWithoutADeviceFallsBackToTheCpuWithAWarning) {

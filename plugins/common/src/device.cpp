@@ -43,9 +43,14 @@ std::string opencl_device(std::string* why) {
     if (why) *why = std::move(reason);
     return std::string();
   };
-  // haveOpenCL() loads the runtime (libOpenCL, the ICD loader) and asks for platforms;
-  // getDefault() creates OpenCV's default context on the device OPENCV_OPENCL_DEVICE names
-  // (default: the first GPU, else any), an empty Device when that fails or is "disabled".
+  // OpenCV's own off switch: then not even the runtime is loaded (haveOpenCL() would dlopen
+  // libOpenCL and through it every ICD, PoCL and its LLVM among them). Otherwise
+  // haveOpenCL() loads the runtime and asks for platforms; getDefault() makes OpenCV's
+  // default context on the device OPENCV_OPENCL_DEVICE names (unset: a GPU; see above), an
+  // empty Device when there is none.
+  const char* config = std::getenv("OPENCV_OPENCL_DEVICE");
+  if (config != nullptr && std::string(config) == "disabled")
+    return fail("OPENCV_OPENCL_DEVICE is \"disabled\"");
   if (!cv::ocl::haveOpenCL()) return fail("OpenCV finds no OpenCL runtime or platform");
   try {
     prefer_any_device_without_a_gpu();
