@@ -56,6 +56,7 @@ bench: build
 	bash .ci/install-deps --bench
 	bash tests/bench/passthrough.sh $(BUILD)
 	bash tests/bench/cores.sh $(BUILD)
+	bash tests/bench/table2_1.sh $(BUILD)
 	$(BUILD)/bin/cap_vs_loop
 
 # Regenerates schemas/graph.schema.json from the node contracts (a test checks it).
