@@ -52,8 +52,8 @@ for k in 10 4 3; do
   q "$root/graphs/circle_targets.json" --frames 100 --set "cnn.model=$model" \
     --report "$out/run_k$k.json"
   r="$out/run_k$k.json"
-  conv=$(js "$r" "($layers)(/^conv/)")
-  fc=$(js "$r" "($layers)(/^(fc|out|Sigmoid|Softmax|Flatten|Reshape)/)")
+  conv=$(js "$r" "($layers)(/^(conv|pool)/i)")
+  fc=$(js "$r" "($layers)(/^(fc|out|softmax|flatten)/i)")
   fwd=$(js "$r" 'r.nodes.cnn.metrics.forward_ms_per_item.toFixed(3)')
   acc=$(js "$out/eval_k$k.json" '(100 * r.nodes.eval.metrics.accuracy).toFixed(2) + "%"')
   rec=$(js "$r" 'r.nodes.score.metrics.recall.toFixed(3)')
@@ -64,8 +64,9 @@ for k in 10 4 3; do
 done
 echo
 echo "ms: per proposal, the mean over the run of the cnn node's batched forward passes"
-echo "divided by the proposals in each; conv = the conv layer (cv::dnn fuses its ReLU), FC ="
-echo "the hidden and output layers with their sigmoid and softmax; accuracy: the held-out"
+echo "divided by the proposals in each (cv::dnn's getPerfProfile); conv = the conv layer, its"
+echo "ReLU (fused into it) and the pooling; FC = the hidden and output layers with their"
+echo "sigmoid and softmax; forward = the whole pass; accuracy: the held-out"
 echo "test patches (seed 301); recall and precision: boxes at IoU >= 0.5; CPU %: the"
 echo "process's CPU share of one core at the graph's 10 fps (every node, the source's drawing"
 echo "included)."
