@@ -442,6 +442,37 @@ def rank_kernels(net, xv, yv):
     return order, lost, norms
 
 
+def best_subset(net, xv, yv, k, ranking, most=300):
+    """The k kernels that together keep the most validation accuracy with the others zeroed:
+    every subset when there are at most `most` of them (120 for 3 of 10), else the best k of
+    `ranking`. Kernels that matter alone may repeat each other; the best three together need
+    not be the best three apart. In ranking order; ties go to the subset ranked higher."""
+    import itertools
+    import math
+    n = net.conv.out_channels
+    if k >= n or math.comb(n, k) > most:
+        return ranking[:k]
+    saved_w = net.conv.weight.detach().clone()
+    saved_b = net.conv.bias.detach().clone()
+    position = {c: i for i, c in enumerate(ranking)}
+    best, best_key = None, None
+    for subset in itertools.combinations(range(n), k):
+        with torch.no_grad():
+            net.conv.weight.zero_()
+            net.conv.bias.zero_()
+            for c in subset:
+                net.conv.weight[c].copy_(saved_w[c])
+                net.conv.bias[c].copy_(saved_b[c])
+        acc, _ = accuracy(net, xv, yv)
+        key = (-acc, sorted(position[c] for c in subset))
+        if best_key is None or key < best_key:
+            best, best_key = subset, key
+    with torch.no_grad():
+        net.conv.weight.copy_(saved_w)
+        net.conv.bias.copy_(saved_b)
+    return sorted(best, key=lambda c: position[c])
+
+
 def train_sgd(net, params, x, y, xv, yv, args, name, epochs, goal=None, keep_initial=False):
     """Table 2.7: SGD (--lr, --momentum), cross-entropy, until the training accuracy reaches
     `goal` or `epochs` have run; the weights of the best validation epoch are kept (with
@@ -604,7 +635,8 @@ def main_circle(args):
     results, models = {}, {}
     for k in keep:
         tag = f"k{k}"
-        small = keep_kernels(net, ranking[:k])
+        kept = best_subset(net, xv, yv, k, ranking)
+        small = keep_kernels(net, kept)
         before, _ = accuracy(small, xv, yv)
         tuned = None
         if k < args.kernels and args.finetune_epochs > 0:
@@ -628,7 +660,7 @@ def main_circle(args):
         after, _ = accuracy(small, xv, yv)
         path = os.path.join(args.out, f"{args.name}_{tag}.onnx")
         meta = dict(base_meta, **{"kestrel.kernels": str(k),
-                                  "kestrel.kernel_rank": ",".join(str(i) for i in ranking[:k])})
+                                  "kestrel.kernel_rank": ",".join(str(i) for i in kept)})
         small.eval()
         dummy = torch.zeros(1, 1, CIRCLE_PATCH, CIRCLE_PATCH)
         torch.onnx.export(WithSoftmax(small), dummy, path, opset_version=11,
@@ -647,7 +679,7 @@ def main_circle(args):
              "conv_parameters": sum(p.numel() for p in small.conv.parameters()),
              "fc_parameters": sum(p.numel() for p in small.fc.parameters()) +
              sum(p.numel() for p in small.out.parameters()),
-             "kernels": k, "kernels_kept": ranking[:k],
+             "kernels": k, "kernels_kept": kept,
              "val_accuracy_before_finetune": before, "val_accuracy": after,
              "finetune": tuned}
         log(f"{tag}: validation accuracy {100 * before:.2f}% with the kept kernels"
