@@ -57,6 +57,7 @@ bench: build
 	bash tests/bench/passthrough.sh $(BUILD)
 	bash tests/bench/cores.sh $(BUILD)
 	bash tests/bench/table2_1.sh $(BUILD)
+	bash tests/bench/table2_8.sh $(BUILD)
 	$(BUILD)/bin/cap_vs_loop
 
 # Regenerates schemas/graph.schema.json from the node contracts (a test checks it).

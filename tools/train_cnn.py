@@ -46,11 +46,13 @@ Training per Table 2.7: SGD (--lr 0.001, --momentum 0.9), cross-entropy, until t
 accuracy reaches --goal (0.98) or --epochs run out; the best validation epoch's weights kept.
 Selective kernels (Fig 2.27-2.28): the trained kernels are ranked by the validation accuracy
 lost when each alone is zeroed (ties: the larger L2 norm first), and for each k of --keep one
-model keeps the best k: the same kernels and the hidden layer's weights of their channels
-only (sliced: the k-kernel model is smaller and cheaper), then --finetune-epochs of training
-of the whole smaller net from there (--finetune all, the default) or of its FC layers alone
+model keeps the k that together keep the most validation accuracy with the others zeroed
+(every subset tried while there are at most 300, else the best k of the ranking): the same
+kernels and the hidden layer's weights of their channels only (sliced: the k-kernel model
+is smaller and cheaper), then up to --finetune-epochs (200) of training of the whole smaller
+net from there, to the same --goal (--finetune all, the default), or of its FC layers alone
 with the convolution frozen (--finetune fc). Its channel c is the trained kernel
-kestrel.kernel_rank[c]. ONNX layers are named conv, conv_relu, pool, flatten, fc,
+kestrel.kernel_rank[c] (the kept kernels in ranking order). ONNX layers are named conv, conv_relu, pool, flatten, fc,
 fc_sigmoid, out, softmax, so that the cnn node's layer_ms.<layer> metrics sum to Table 2.8's
 convolution (conv) and fully connected (fc, fc_sigmoid, out) times.
 Writes <name>_k<k>.onnx per k (input 1 x 1 x 28 x 28, dynamic batch, output "prob"),
@@ -579,7 +581,7 @@ def circle_figures(trained, results, ranking, lost, out):
     after = [r["val_accuracy"] for r in results.values()]
     pos = np.arange(len(ks))
     ax.bar(pos - 0.2, before, 0.4, label="kept kernels only")
-    ax.bar(pos + 0.2, after, 0.4, label="after FC fine-tune")
+    ax.bar(pos + 0.2, after, 0.4, label="after the fine-tune")
     ax.set_xticks(pos)
     ax.set_xticklabels([str(k) for k in ks])
     ax.set_xlabel("kernels kept")
@@ -749,7 +751,7 @@ def main():
     ap.add_argument("--kernels", type=int, default=10, help="circle: 7x7 kernels to train")
     ap.add_argument("--keep", type=int, nargs="+", default=[10, 4, 3],
                     help="circle: write a model with the best k kernels for each k")
-    ap.add_argument("--finetune-epochs", type=int, default=30,
+    ap.add_argument("--finetune-epochs", type=int, default=200,
                     help="circle: epochs of fine-tune per kept-kernel model")
     ap.add_argument("--finetune", choices=["all", "fc"], default="all",
                     help="circle: what the fine-tune of a kept-kernel model trains: the whole "

@@ -557,7 +557,8 @@ class Cnn final : public kestrel::Node {
     batch_.resize(n);
     if (patch_bufs_.size() < n) patch_bufs_.resize(n);
     for (std::size_t i = 0; i < n; ++i) {
-      batch_[i] = patch_channels(p.images[i], p.encoding, i, patch_bufs_[i]);
+      batch_[i] = patch_channels(p.images[i], p.encoding, "patch " + std::to_string(i),
+                                 patch_bufs_[i]);
     }
     auto classes = ctx.reuse<kestrel::vision::Classes>("classes");
     classes->frame_size = p.frame_size;
@@ -618,19 +619,23 @@ class Cnn final : public kestrel::Node {
   }
 
   // Patch i in the model's channels: the patch itself (a view) or `buf`.
-  const cv::Mat& patch_channels(const cv::Mat& m, const std::string& encoding, std::size_t i,
-                                cv::Mat& buf) {
+  // `m` in the model's channels: `m` itself, or converted into `buf`. `which` names a patch
+  // ("patch 3") in the errors; empty for the image input.
+  const cv::Mat& patch_channels(const cv::Mat& m, const std::string& encoding,
+                                const std::string& which, cv::Mat& buf) {
     const bool mono = encoding == "mono8";
     if (m.empty()) {
       throw kestrel::Error(kestrel::ErrorCode::kNode,
-                           where_ + "patch " + std::to_string(i) + " is empty");
+                           where_ + (which.empty() ? "empty image" : which + " is empty"));
     }
     if (m.depth() != CV_8U || (mono ? m.channels() != 1 : m.channels() != 3) ||
         (!mono && encoding != "bgr8" && encoding != "rgb8")) {
       throw kestrel::Error(kestrel::ErrorCode::kNode,
-                           where_ + "takes mono8, bgr8 or rgb8 patches, not " + encoding +
-                               " (patch " + std::to_string(i) + " has " +
-                               std::to_string(m.channels()) + " channels)");
+                           where_ + "takes mono8, bgr8 or rgb8 " +
+                               (which.empty() ? "images" : "patches") + ", not " + encoding +
+                               (which.empty() ? std::string()
+                                              : " (" + which + " has " +
+                                                    std::to_string(m.channels()) + " channels)"));
     }
     if (channels_ == 1) {
       if (mono) return m;
@@ -688,27 +693,8 @@ class Cnn final : public kestrel::Node {
   void to_channels(const kestrel::Image& in) {
     const cv::Mat& m = in.mat;
     const bool mono = in.encoding == "mono8";
-    if (m.depth() != CV_8U || (mono ? m.channels() != 1 : m.channels() != 3) ||
-        (!mono && in.encoding != "bgr8" && in.encoding != "rgb8")) {
-      throw kestrel::Error(kestrel::ErrorCode::kNode,
-                           where_ + "takes mono8, bgr8 or rgb8 images, not " + in.encoding);
-    }
-    if (channels_ == 1) {
-      if (mono) {
-        gray_or_color_ = m;
-      } else {
-        cv::cvtColor(m, gray_, in.encoding == "bgr8" ? cv::COLOR_BGR2GRAY : cv::COLOR_RGB2GRAY);
-        gray_or_color_ = gray_;
-      }
-    } else if (mono) {
-      cv::cvtColor(m, color_, cv::COLOR_GRAY2BGR);
-      gray_or_color_ = color_;
-    } else if (in.encoding == "rgb8") {  // blobFromImage's swap_rb expects BGR
-      cv::cvtColor(m, color_, cv::COLOR_RGB2BGR);
-      gray_or_color_ = color_;
-    } else {
-      gray_or_color_ = m;
-    }
+    // The model's channels: gray into gray_ (refine dark reads it), colour into color_.
+    gray_or_color_ = patch_channels(m, in.encoding, std::string(), channels_ == 1 ? gray_ : color_);
     if (frame_mode_ && refine_dark_) {
       if (mono) {
         gray_ = m;

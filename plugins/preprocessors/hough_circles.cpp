@@ -2,6 +2,7 @@
 #include <atomic>
 #include <cmath>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace {
@@ -25,14 +26,17 @@ class HoughCircles final : public kestrel::Node {
     s.input<kestrel::Image>("image").encodings({"mono8"}).doc("a gray frame (blurred helps)");
     s.output<kestrel::Rois>("rois").doc("one square box per circle, most votes first");
     s.output<kestrel::Detections>("circles").doc(
-        "the same boxes with score = the votes (gradient) or perfectness (gradient_alt)");
+        "the same boxes with score = the accumulator's votes (gradient) or the count of edge "
+        "points supporting the circle (gradient_alt)");
     s.param("method", "gradient", "cv::HOUGH_GRADIENT or cv::HOUGH_GRADIENT_ALT")
         .choices({"gradient", "gradient_alt"});
     s.param<double>("dp", 1.5, "image / accumulator resolution").range(1, 4);
     s.param<double>("min_dist_px", 20, "least distance between centres").range(1, 4096);
     s.param<double>("canny_high", 100, "Canny's high threshold (low = half)").range(1, 1000);
     s.param<double>("votes", 28, "gradient: least accumulator votes for a centre").range(1, 1000);
-    s.param<double>("perfectness", 0.8, "gradient_alt: least circle perfectness").range(0.01, 1);
+    // OpenCV takes gradient_alt's param2 below 1 (later versions refuse 1; 4.6 finds nothing).
+    s.param<double>("perfectness", 0.8, "gradient_alt: least circle perfectness")
+        .range(0.01, 0.99);
     s.param<std::vector<double>>("radius_px", {12, 48}, "[min, max] radius, pixels")
         .range(1, 4096);
     s.param<int>("max_circles", 64, "most circles per frame").range(1, 10000);
@@ -78,9 +82,8 @@ class HoughCircles final : public kestrel::Node {
     circles->items.resize(found.size());
     for (std::size_t i = 0; i < found.size(); ++i) {
       const auto& c = found[i];
-      const double half = c[2] * margin_;
-      const cv::Rect box(int(std::lround(c[0] - half)), int(std::lround(c[1] - half)),
-                         int(std::lround(2 * half)), int(std::lround(2 * half)));
+      const cv::Rect box =
+          kestrel::vision::square_around({c[0], c[1]}, 2.0 * double(c[2]) * margin_);
       rois->boxes.push_back(box);
       auto& d = circles->items[i];
       d.label = 0;

@@ -2,6 +2,7 @@
 #include <atomic>
 #include <cmath>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/moments.hpp>
 #include <numbers>
 #include <opencv2/imgproc.hpp>
@@ -67,7 +68,7 @@ class MomentsFilter final : public kestrel::Node {
     s.param<double>("margin", 1.0, "refine: square side / the blob box's longer side")
         .range(0.5, 4);
     s.param<double>("merge_iou", 0.5, "a kept region overlapping an earlier one this much is "
-                    "merged into it (intersection over union; 1: never)")
+                    "merged into it (intersection over union; 1: only the same box)")
         .range(0.01, 1);
     s.reentrant();
   }
@@ -117,8 +118,7 @@ class MomentsFilter final : public kestrel::Node {
       // the same blob: the first, with more votes, stands for both.
       const bool duplicate =
           keep && std::any_of(out->boxes.begin(), out->boxes.end(), [&](const cv::Rect& b) {
-            const double inter = (b & kept).area();
-            return inter >= merge_iou_ * (b.area() + kept.area() - inter);
+            return kestrel::vision::iou(b, kept) >= merge_iou_;
           });
       keep = keep && !duplicate;
       merged += duplicate;
@@ -211,10 +211,8 @@ class MomentsFilter final : public kestrel::Node {
                       w.stats.at<int>(best, cv::CC_STAT_TOP) + window.y,
                       w.stats.at<int>(best, cv::CC_STAT_WIDTH),
                       w.stats.at<int>(best, cv::CC_STAT_HEIGHT));
-    const double side = std::max(bb.width, bb.height) * margin_;
-    const cv::Point2d bc(bb.x + bb.width / 2.0, bb.y + bb.height / 2.0);
-    out.box = cv::Rect(int(std::lround(bc.x - side / 2)), int(std::lround(bc.y - side / 2)),
-                       int(std::lround(side)), int(std::lround(side)));
+    out.box = kestrel::vision::square_around({bb.x + bb.width / 2.0, bb.y + bb.height / 2.0},
+                                             std::max(bb.width, bb.height) * margin_);
     return out;
   }
 

@@ -2,17 +2,12 @@
 #include <filesystem>
 #include <kestrel/plugin.hpp>
 #include <kestrel/vision/atomic_file.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <optional>
 
 namespace {
 
 namespace fs = std::filesystem;
-
-double iou(const cv::Rect2f& a, const cv::Rect2f& b) {
-  const float inter = (a & b).area();
-  const float uni = a.area() + b.area() - inter;
-  return uni > 0 ? double(inter) / double(uni) : 0.0;
-}
 
 // Thesis §2.4's detections scored as a detector is: by boxes matched to the truth.
 class DetectionScore final : public kestrel::Node {
@@ -66,7 +61,7 @@ class DetectionScore final : public kestrel::Node {
       double best_iou = min_iou_;
       for (std::size_t t = 0; t < truth->items.size(); ++t) {
         if (taken_[t]) continue;
-        const double o = iou(found->items[i].box, truth->items[t].box);
+        const double o = kestrel::vision::iou(found->items[i].box, truth->items[t].box);
         if (o >= best_iou) best_iou = o, best = int(t);
       }
       if (best >= 0) {

@@ -26,8 +26,8 @@ class SyntheticTargets final : public kestrel::Node {
         "brightness gradient, faint strokes and blobs (clutter), sensor noise.\n"
         "mode frames: `image` (bgr8 or mono8, width x height), `truth` (the targets' boxes,\n"
         "label 0, name the shape), `decoys` (the look-alikes', label 1). Frame n depends only\n"
-        "on (seed, n). mode patches: mono8 patch_size patches with `label` (target = 0,\n"
-        "other = 1; exactly target_fraction of them target, interleaved), cut as a proposal\n"
+        "on (seed, n). mode patches: mono8 patch_size patches with `label` (other = 0,\n"
+        "target = 1; exactly target_fraction of them target, interleaved), cut as a proposal\n"
         "box of side 2 r patch_margin around the object would be, its centre and radius off\n"
         "by up to patch_jitter of r; an `other` patch holds a look-alike (decoy_share of\n"
         "them) or plain ground; `truth` / `decoys` hold the object in the patch's canvas.\n"
@@ -44,7 +44,7 @@ class SyntheticTargets final : public kestrel::Node {
         .doc("a bgr8 / mono8 frame, or a mono8 patch");
     s.output<kestrel::Detections>("truth").doc("the targets: box, label 0, name the shape");
     s.output<kestrel::Detections>("decoys").doc("the look-alikes: box, label 1, name the shape");
-    s.output<kestrel::vision::Label>("label").doc("patches mode: target (0) or other (1)");
+    s.output<kestrel::vision::Label>("label").doc("patches mode: other (0) or target (1)");
     s.param("mode", "frames", "frames or labelled patches").choices({"frames", "patches"});
     s.param<std::int64_t>("count", 0, "ticks before end of stream; 0: endless").range(0, 1e12);
     s.param<std::int64_t>("seed", 1, "seed of the ground and of every frame").range(0, 1e15);
@@ -130,7 +130,8 @@ class SyntheticTargets final : public kestrel::Node {
     ctx.emit("truth", std::move(truth));
     ctx.emit("decoys", std::move(decoys));
     if (patches_) {
-      ctx.emit("label", kestrel::vision::Label{target ? 0 : 1, target ? "target" : "other"});
+      // Label ids index the sorted class names: other 0, target 1.
+      ctx.emit("label", kestrel::vision::Label{target ? 1 : 0, target ? "target" : "other"});
     }
   }
 

@@ -65,12 +65,17 @@ assert sorted(rank) == list(range(10)), rank
 assert len(s["kernel_accuracy_lost"]) == 10
 for k in (10, 4, 3):
     m = s["models"][f"k{k}"]
-    assert m["kernels"] == k and m["kernels_kept"] == rank[:k], m
+    # The best subset together: k distinct trained kernels, in ranking order (all of them for
+    # k = 10).
+    kept = m["kernels_kept"]
+    assert m["kernels"] == k and len(set(kept)) == k, m
+    assert kept == sorted(kept, key=rank.index), (kept, rank)
+    assert k < 10 or kept == rank, (kept, rank)
     assert 0 <= m["val_accuracy"] <= 1 and m["bytes"] > 0, m
     meta = {p.key: p.value for p in onnx.load(f"{d}/tiny_circle_k{k}.onnx").metadata_props}
     assert meta["kestrel.arch"] == "circle", meta
     assert meta["kestrel.kernels"] == str(k), meta
-    assert meta["kestrel.kernel_rank"] == ",".join(map(str, rank[:k])), meta
+    assert meta["kestrel.kernel_rank"] == ",".join(map(str, kept)), meta
     assert meta["kestrel.input_size"] == "28,28", meta
     assert meta["kestrel.classes"] == "other,target", meta
 # Sliced, not zeroed: fewer parameters with fewer kernels.

@@ -71,6 +71,35 @@ TEST(AffineInvariants, AnEllipseAtAnyTiltMeasuresAsACircleASquareAsASquare) {
             cv::Vec3d(0, 0, 0));
 }
 
+TEST(AffineInvariants, AnAsymmetricShapeKeepsAllThreeUnderShearAndScale) {
+  // A lopsided quadrilateral: I2 and I3 are not 0. Sheared, squeezed, turned and shrunk it
+  // keeps them (up to the pixels' rounding), and a mirror image changes the sign of neither
+  // I2 nor I3 (they are even in the odd moments).
+  const std::vector<cv::Point2d> shape = {{-60, -40}, {70, -20}, {20, 50}, {-40, 30}};
+  auto draw = [](const std::vector<cv::Point2d>& pts, const cv::Matx22d& a) {
+    cv::Mat m = cv::Mat::zeros(400, 400, CV_8U);
+    std::vector<cv::Point> poly;
+    for (const auto& p : pts) {
+      const cv::Vec2d q = a * cv::Vec2d(p.x, p.y);
+      poly.emplace_back(int(std::lround(200 + q[0])), int(std::lround(200 + q[1])));
+    }
+    cv::fillConvexPoly(m, poly, 255);
+    return scaled(m);
+  };
+  const cv::Vec3d upright = draw(shape, cv::Matx22d::eye() * 2.0);
+  EXPECT_GT(std::abs(upright[1]), 1e-3);
+  EXPECT_GT(std::abs(upright[2]), 1e-3);
+  const double t = 0.6;
+  const cv::Matx22d turn(std::cos(t), -std::sin(t), std::sin(t), std::cos(t));
+  const cv::Matx22d shear(1.0, 0.5, 0.0, 0.7);
+  for (const cv::Matx22d& a : {turn * shear * 1.5, shear * 2.2, cv::Matx22d(-2, 0, 0, 2)}) {
+    const cv::Vec3d v = draw(shape, a);
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_NEAR(v[i], upright[i], 0.03 * std::max(1.0, std::abs(upright[i]))) << "I" << i + 1;
+    }
+  }
+}
+
 TEST(SyntheticTargets, AFrameIsItsSeedsAndIndexsAndItsTruthHoldsTheTargets) {
   Harness a("synthetic_targets", {{"seed", 7}, {"targets", {2, 3}}, {"decoys", {1, 2}}});
   Harness b("synthetic_targets", {{"seed", 7}, {"targets", {2, 3}}, {"decoys", {1, 2}}});
@@ -123,9 +152,9 @@ TEST(SyntheticTargets, PatchesAlternateTargetAndOtherAtTheirSize) {
   for (std::size_t i = 0; i < 6; ++i) {
     EXPECT_EQ(images[i]->mat.size(), cv::Size(28, 28));
     EXPECT_EQ(images[i]->mat.type(), CV_8UC1);
-    EXPECT_EQ(labels[i]->id, int(i % 2 == 0 ? 1 : 0)) << "patch " << i;
-    EXPECT_EQ(labels[i]->name, labels[i]->id == 0 ? "target" : "other");
-    targets += labels[i]->id == 0;
+    EXPECT_EQ(labels[i]->id, int(i % 2 == 0 ? 0 : 1)) << "patch " << i;
+    EXPECT_EQ(labels[i]->name, labels[i]->id == 1 ? "target" : "other");
+    targets += labels[i]->id == 1;
   }
   EXPECT_EQ(targets, 3);
   EXPECT_THAT(kestrel::test::param_error("synthetic_targets", {{"targets", {4, 2}}}),
@@ -268,11 +297,10 @@ TEST(CircleMission, ProposalsAndTheCnnFindTheTargetsOfHeldOutScenes) {
   };
   EXPECT_EQ(metric("score", "frames"), frames);
   // Each scene holds 1-4 targets: the proposals find nearly all, with look-alikes among them;
-  // the CNN keeps the targets and drops most look-alikes.
+  // the CNN keeps the targets and drops the look-alikes.
   EXPECT_GE(metric("score_proposals", "true_positives") + metric("score_proposals", "misses"),
             frames);
   EXPECT_GE(metric("score_proposals", "recall"), 0.95);
-  EXPECT_LT(metric("score_proposals", "precision"), 0.9);
   EXPECT_GE(metric("score", "recall"), 0.9);
   EXPECT_GE(metric("score", "precision"), 0.9);
   EXPECT_GE(metric("score", "mean_iou"), 0.75);

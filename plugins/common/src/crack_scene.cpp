@@ -1,6 +1,7 @@
 #include <algorithm>
 #include <cmath>
 #include <kestrel/vision/crack_scene.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/random.hpp>
 #include <numbers>
 #include <opencv2/imgproc.hpp>
@@ -22,10 +23,9 @@ constexpr int kMargin = 64;
 // Patches are rendered on a canvas this much larger than the patch, so that a rotation or a
 // scale of the augmentation never reaches past its border.
 constexpr double kCanvas = 1.5;
-// Sub-pixel drawing: OpenCV's fixed-point coordinates with 4 fractional bits.
-constexpr int kShift = 4;
-
-cv::Point fixed(cv::Point2d p) { return {cvRound(p.x * 16), cvRound(p.y * 16)}; }
+// Sub-pixel drawing: OpenCV's fixed-point coordinates (geometry.hpp).
+constexpr int kShift = kSubpixelShift;
+cv::Point fixed(cv::Point2d p) { return subpixel(p); }
 
 
 double smoothstep(double x) {

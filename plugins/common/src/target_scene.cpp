@@ -1,5 +1,6 @@
 #include <algorithm>
 #include <cmath>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/random.hpp>
 #include <kestrel/vision/target_scene.hpp>
 #include <numbers>
@@ -100,10 +101,10 @@ cv::Rect2f TargetScene::draw(const TargetObject& o, std::uint64_t seed, cv::Mat&
   const int side = 2 * int(std::ceil(R * 1.5)) + 6;
   const cv::Point2d c(side / 2.0, side / 2.0);
   shape_ = cv::Mat::zeros(side, side, CV_8U);
-  // Sub-pixel drawing: fixed point with 4 fractional bits.
-  constexpr int kShift = 4;
-  auto fx = [](cv::Point2d p) { return cv::Point(cvRound(p.x * 16), cvRound(p.y * 16)); };
-  auto fr = [](double v) { return cvRound(v * 16); };
+  // Sub-pixel drawing (geometry.hpp).
+  constexpr int kShift = kSubpixelShift;
+  auto fx = [](cv::Point2d p) { return subpixel(p); };
+  auto fr = [](double v) { return subpixel(v); };
   auto disc = [&](double radius, int value) {
     cv::circle(shape_, fx(c), fr(radius), value, -1, cv::LINE_AA, kShift);
   };
@@ -271,11 +272,7 @@ void TargetScene::patch(std::uint64_t index, bool target, const TargetPatchSetti
   const double R = o.radius * r.uniform(1 - p.jitter, 1 + p.jitter);
   const cv::Point2d at(o.center.x + o.radius * r.uniform(-p.jitter, p.jitter),
                        o.center.y + o.radius * r.uniform(-p.jitter, p.jitter));
-  const double half = R * p.margin;
-  const cv::Rect box =
-      cv::Rect(cv::Point(int(std::lround(at.x - half)), int(std::lround(at.y - half))),
-               cv::Size(int(std::lround(2 * half)), int(std::lround(2 * half)))) &
-      cv::Rect(cv::Point(), canvas);
+  const cv::Rect box = square_around(at, 2 * R * p.margin) & cv::Rect(cv::Point(), canvas);
   canvas_(box).convertTo(gray_, CV_8U);
   cv::resize(gray_, out.image, cv::Size(p.size, p.size), 0, 0, cv::INTER_AREA);
 }
