@@ -41,10 +41,12 @@ layers='(re) => { let t = 0; const m = r.nodes.cnn.metrics;
 
 echo "Table 2.8 (circle_targets.json: 100 held-out 640x480 scenes at max_fps 10, sequential)"
 echo
-printf '| %-7s | %8s | %14s | %10s | %9s | %6s | %9s | %8s |\n' "kernels" "conv ms" "FC ms" \
-  "forward ms" "accuracy" "recall" "precision" "CPU %"
-printf '|%s|%s|%s|%s|%s|%s|%s|%s|\n' "---------" "---------:" "---------------:" \
-  "-----------:" "----------:" "-------:" "----------:" "---------:"
+printf '| %-7s | %8s | %6s | %10s | %13s | %11s | %9s | %6s | %9s | %6s |\n' "kernels" \
+  "conv ms" "FC ms" "forward ms" "conv ms at 20" "FC ms at 20" "accuracy" "recall" \
+  "precision" "CPU %"
+printf '|%s|%s|%s|%s|%s|%s|%s|%s|%s|%s|\n' "---------" "---------:" "-------:" \
+  "-----------:" "--------------:" "------------:" "----------:" "-------:" "----------:" \
+  "-------:"
 for k in 10 4 3; do
   model="$models/circle_cnn_k$k.onnx"
   q "$root/graphs/eval_circle_cnn.json" --set "data.dir=$out/data/test" --set "cnn.model=$model" \
@@ -59,11 +61,19 @@ for k in 10 4 3; do
   rec=$(js "$r" 'r.nodes.score.metrics.recall.toFixed(3)')
   prec=$(js "$r" 'r.nodes.score.metrics.precision.toFixed(3)')
   cpu=$(js "$r" '(100 * r.process.cpu_share).toFixed(1)')
-  printf '| %-7s | %8s | %14s | %10s | %9s | %6s | %9s | %8s |\n' "$k" "$conv" "$fc" "$fwd" \
-    "$acc" "$rec" "$prec" "$cpu"
+  # The same model on scenes of 20 targets: batches of 20, the per-pass overheads shared.
+  r20="$out/run20_k$k.json"
+  q "$root/graphs/circle_targets.json" --frames 50 --set executor.max_fps=0 \
+    --set "cnn.model=$model" --set 'camera.targets=[20,20]' --set 'camera.decoys=[0,0]' \
+    --set 'camera.radius_px=[10,24]' --set 'hough.radius_px=[8,28]' --report "$r20"
+  conv20=$(js "$r20" "($layers)(/^(conv|pool)/i)")
+  fc20=$(js "$r20" "($layers)(/^(fc|out|softmax|flatten)/i)")
+  printf '| %-7s | %8s | %6s | %10s | %13s | %11s | %9s | %6s | %9s | %6s |\n' "$k" "$conv" \
+    "$fc" "$fwd" "$conv20" "$fc20" "$acc" "$rec" "$prec" "$cpu"
 done
 echo
-echo "ms: per proposal, the mean over the run of the cnn node's batched forward passes"
+echo "ms: per proposal, the mean over the run of the cnn node's batched forward passes (about"
+echo "3.4 proposals a frame; \"at 20\": scenes of 20 targets, uncapped)"
 echo "divided by the proposals in each (cv::dnn's getPerfProfile); conv = the conv layer, its"
 echo "ReLU (fused into it) and the pooling; FC = the hidden and output layers with their"
 echo "sigmoid and softmax; forward = the whole pass; accuracy: the held-out"
