@@ -133,6 +133,26 @@ def read_folder(root, classes=None, limit=0, seed=0, size=PATCH):
     return np.stack(images), np.array(labels, dtype=np.int64), classes
 
 
+def load_sets(args, size):
+    """The training, validation and (--test) test sets as tensors, with the validation images
+    as read (for the figures and the reference), the class names and the pixel mean and scale.
+    One mean and scale for all pixels, from the training set, stored in the model; rounded as
+    the metadata stores them, so PyTorch and cv::dnn see the same inputs."""
+    xi, y, classes = read_folder(args.train, limit=args.limit, seed=args.seed, size=size)
+    xvi, yv, _ = read_folder(args.val, classes, limit=args.limit, seed=args.seed, size=size)
+    mean = float(f"{float(xi.mean()):.6g}")
+    scale = float(f"{1.0 / max(1.0, float(xi.std())):.6g}")
+    x, xv = to_tensor(xi, mean, scale), to_tensor(xvi, mean, scale)
+    y, yv = torch.from_numpy(y), torch.from_numpy(yv)
+    log(f"{len(x)} training and {len(xv)} validation patches, classes {classes}, "
+        f"mean {mean:.2f}, scale {scale:.5f}")
+    test = None
+    if args.test:
+        xti, yt, _ = read_folder(args.test, classes, size=size)
+        test = (to_tensor(xti, mean, scale), torch.from_numpy(yt))
+    return x, y, xv, yv, xvi, test, classes, mean, scale
+
+
 def to_tensor(images, mean, scale):
     return (torch.from_numpy(images.astype(np.float32))[:, None] - mean) * scale
 
@@ -603,19 +623,7 @@ def main_circle(args):
     for k in keep:
         if not 1 <= k <= args.kernels:
             sys.exit(f"train_cnn.py: --keep {k} is not between 1 and --kernels {args.kernels}")
-    xi, y, classes = read_folder(args.train, limit=args.limit, seed=args.seed, size=CIRCLE_PATCH)
-    xvi, yv, _ = read_folder(args.val, classes, limit=args.limit, seed=args.seed,
-                             size=CIRCLE_PATCH)
-    mean = float(f"{float(xi.mean()):.6g}")
-    scale = float(f"{1.0 / max(1.0, float(xi.std())):.6g}")
-    x, xv = to_tensor(xi, mean, scale), to_tensor(xvi, mean, scale)
-    y, yv = torch.from_numpy(y), torch.from_numpy(yv)
-    log(f"{len(x)} training and {len(xv)} validation patches, classes {classes}, "
-        f"mean {mean:.2f}, scale {scale:.5f}")
-    test = None
-    if args.test:
-        xti, yt, _ = read_folder(args.test, classes, size=CIRCLE_PATCH)
-        test = (to_tensor(xti, mean, scale), torch.from_numpy(yt))
+    x, y, xv, yv, xvi, test, classes, mean, scale = load_sets(args, CIRCLE_PATCH)
     os.makedirs(args.out, exist_ok=True)
 
     torch.manual_seed(args.seed)
@@ -778,20 +786,7 @@ def main():
     random.seed(args.seed)
     np.random.seed(args.seed)
 
-    xi, y, classes = read_folder(args.train, limit=args.limit, seed=args.seed)
-    xvi, yv, _ = read_folder(args.val, classes, limit=args.limit, seed=args.seed)
-    # One mean and scale for all pixels, from the training set, stored in the model.
-    # Rounded as the metadata stores them, so PyTorch and cv::dnn see the same inputs.
-    mean = float(f"{float(xi.mean()):.6g}")
-    scale = float(f"{1.0 / max(1.0, float(xi.std())):.6g}")
-    x, xv = to_tensor(xi, mean, scale), to_tensor(xvi, mean, scale)
-    y, yv = torch.from_numpy(y), torch.from_numpy(yv)
-    log(f"{len(x)} training and {len(xv)} validation patches, classes {classes}, "
-        f"mean {mean:.2f}, scale {scale:.5f}")
-    test = None
-    if args.test:
-        xti, yt, _ = read_folder(args.test, classes)
-        test = (to_tensor(xti, mean, scale), torch.from_numpy(yt))
+    x, y, xv, yv, xvi, test, classes, mean, scale = load_sets(args, PATCH)
 
     os.makedirs(args.out, exist_ok=True)
     base_meta = {"kestrel.input_size": f"{PATCH},{PATCH}", "kestrel.channels": "1",

@@ -70,12 +70,7 @@ class Jsonl final : public kestrel::Node {
       }
       return;
     }
-    if (context().run_failed()) {
-      out_->discard();
-      kestrel::vision::log_discarded(context().log(), file_);
-    } else {
-      out_->commit();
-    }
+    kestrel::vision::finish_run_file(*out_, context().run_failed(), context().log(), file_);
     out_.reset();
   }
 

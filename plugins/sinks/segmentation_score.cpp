@@ -141,12 +141,7 @@ class SegmentationScore final : public kestrel::Node {
   }
   void stop() override {
     if (out_) {
-      if (context().run_failed()) {
-        out_->discard();
-        kestrel::vision::log_discarded(context().log(), file_);
-      } else {
-        out_->commit();
-      }
+      kestrel::vision::finish_run_file(*out_, context().run_failed(), context().log(), file_);
       out_.reset();
     }
     if (!frames_) return;

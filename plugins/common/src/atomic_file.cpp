@@ -144,6 +144,16 @@ void log_discarded(const NodeLog& log, const fs::path& target) {
   log.warn("the run failed; '" + target.string() + "' left as it was");
 }
 
+void finish_run_file(AtomicFile& file, bool run_failed, const NodeLog& log,
+                     const fs::path& target) {
+  if (run_failed) {
+    file.discard();
+    log_discarded(log, target);
+  } else {
+    file.commit();
+  }
+}
+
 void write_file_atomic(const fs::path& target, std::string_view bytes, bool durable) {
   AtomicFile f(target);
   f.write(bytes);

@@ -68,6 +68,11 @@ class AtomicFile {
 /// run failed: it left `target` as it was.
 void log_discarded(const kestrel::NodeLog& log, const std::filesystem::path& target);
 
+/// How a writer ends its file at stop: discarded (and log_discarded) when the run failed,
+/// else committed.
+void finish_run_file(AtomicFile& file, bool run_failed, const kestrel::NodeLog& log,
+                     const std::filesystem::path& target);
+
 /// Writes `bytes` as the whole of `target`, atomically (AtomicFile in one go).
 void write_file_atomic(const std::filesystem::path& target, std::string_view bytes,
                        bool durable = true);
