@@ -217,7 +217,9 @@ TEST_P(Accounting, LatencyGrowsAlongTheChain) {
     {"id": "b", "type": "test_slow", "inputs": {"image": "a.image"}, "params": {"micros": 1000}}]})");
   double la = r.find("a")->latency_ns.quantile(0.5), lb = r.find("b")->latency_ns.quantile(0.5);
   EXPECT_GT(la, 1.0e6);       // at least a's own sleep
-  EXPECT_GT(lb - la, 1.0e6);  // b adds its own
+  // b adds its own. Medians of two distributions: under load a's median holds waits that b's
+  // does not repeat (measured 0.995 ms once), so within a tenth of the sleep.
+  EXPECT_GT(lb - la, 0.9e6);
   EXPECT_LT(lb, 20.0e6);
 }
 

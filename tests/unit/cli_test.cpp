@@ -250,8 +250,12 @@ TEST(Cli, SecondSigintStopsAtOnceAndStillReports) {
      "inputs": {"image": {"from": "src.image", "queue": 64}}},
     {"id": "out", "type": "test_sink", "inputs": {"image": "slow.image"},
      "params": {"log": "seqs.txt"}}]})";
-  BackgroundRun run(dir, "run g.json --report run.json");
+  BackgroundRun run(dir, "run g.json --report run.json --stats-interval 0.1");
   ASSERT_TRUE(run.wait_for_log("running 3 nodes with the pipelined executor")) << run.err();
+  // The first stats line: the run has gone on for 0.1 s, in which the unpaced source has
+  // filled the queue (on a loaded machine the first SIGINT once came before it had, the
+  // drain took one frame and the run ended with 0 before the second signal).
+  ASSERT_TRUE(run.wait_for_log("] t=0.")) << run.err();
   run.signal(SIGINT);
   ASSERT_TRUE(run.wait_for_log("stopping sources and draining")) << run.err();
   run.signal(SIGINT);  // draining 64 packets would take 3.2 s
