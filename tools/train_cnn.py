@@ -306,13 +306,18 @@ def convergence_seconds(history):
 # ---- export -------------------------------------------------------------------------------
 
 
-def export(net, path, meta, dynamic):
+def export(net, path, meta, dynamic, size=PATCH, rename=None):
+    """`net` with a softmax as ONNX at `path` (a dynamic batch; with `dynamic` also any height
+    and width, else size x size), `rename(path)` run on the file, then `meta` as its
+    metadata_props."""
     net.eval()
-    dummy = torch.zeros(1, 1, PATCH, PATCH)
+    dummy = torch.zeros(1, 1, size, size)
     axes = {"input": {0: "batch", 2: "height", 3: "width"}, "prob": {0: "batch"}} if dynamic \
         else {"input": {0: "batch"}, "prob": {0: "batch"}}
     torch.onnx.export(WithSoftmax(net), dummy, path, opset_version=11, input_names=["input"],
                       output_names=["prob"], dynamic_axes=axes, do_constant_folding=True)
+    if rename:
+        rename(path)
     model = onnx.load(path)
     for k, v in meta.items():
         entry = model.metadata_props.add()
@@ -671,19 +676,7 @@ def main_circle(args):
         path = os.path.join(args.out, f"{args.name}_{tag}.onnx")
         meta = dict(base_meta, **{"kestrel.kernels": str(k),
                                   "kestrel.kernel_rank": ",".join(str(i) for i in kept)})
-        small.eval()
-        dummy = torch.zeros(1, 1, CIRCLE_PATCH, CIRCLE_PATCH)
-        torch.onnx.export(WithSoftmax(small), dummy, path, opset_version=11,
-                          input_names=["input"], output_names=["prob"],
-                          dynamic_axes={"input": {0: "batch"}, "prob": {0: "batch"}},
-                          do_constant_folding=True)
-        name_layers(path)
-        model = onnx.load(path)
-        for key, v in meta.items():
-            entry = model.metadata_props.add()
-            entry.key, entry.value = key, str(v)
-        onnx.checker.check_model(model)
-        onnx.save(model, path)
+        export(small, path, meta, dynamic=False, size=CIRCLE_PATCH, rename=name_layers)
         r = {"file": os.path.basename(path), "bytes": os.path.getsize(path),
              "parameters": sum(p.numel() for p in small.parameters()),
              "conv_parameters": sum(p.numel() for p in small.conv.parameters()),
