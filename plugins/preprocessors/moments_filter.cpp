@@ -107,8 +107,8 @@ class MomentsFilter final : public kestrel::Node {
     out->frame_size = candidates->frame_size = image->mat.size();
     out->boxes.clear();
     candidates->items.resize(in->boxes.size());
-    auto& w = ctx.scratch<Work>();
-    std::int64_t merged = 0;  // the calling context's: calls may overlap
+    auto& w = ctx.scratch<Work>();  // the calling context's: calls may overlap
+    std::int64_t merged = 0;
     for (std::size_t i = 0; i < in->boxes.size(); ++i) {
       const cv::Rect& box = in->boxes[i];
       const Blob blob = measure(image->mat, box, w);
