@@ -281,6 +281,12 @@ std::string Pipeline::prometheus() const {
            "\n";
   each("kestrel_node_run_seconds_total", "counter", "wall time inside process",
        [](auto& n) { return double(n.stats.run_ns()) / 1e9; });
+  each("kestrel_node_wait_seconds_total", "counter", "time waiting for input or for a tick",
+       [](auto& n) { return double(n.stats.wait_ns) / 1e9; });
+  each("kestrel_node_blocked_seconds_total", "counter", "time waiting for room downstream",
+       [](auto& n) { return double(n.stats.blocked_ns) / 1e9; });
+  each("kestrel_node_queued_seconds_total", "counter", "pool: time ready, waiting for a worker",
+       [](auto& n) { return double(n.stats.queued_ns) / 1e9; });
   each("kestrel_node_live_bytes", "gauge", "bytes allocated by the node and not yet freed",
        [](auto& n) { return double(detail::mem::read(n.mem_tag).live_bytes); });
   each("kestrel_node_peak_live_bytes", "gauge", "most live bytes at once",
@@ -552,6 +558,7 @@ RunResult Pipeline::run(const RunOptions& options) {
     s.run_s = double(n.stats.run_ns()) / 1e9;
     s.wait_s = double(n.stats.wait_ns) / 1e9;
     s.blocked_s = double(n.stats.blocked_ns) / 1e9;
+    s.queued_s = double(n.stats.queued_ns) / 1e9;
     s.cpu_s = monitor.node_cpu_ns[i] / 1e9;
     s.cpu_share = wall_s > 0 ? s.cpu_s / wall_s : 0;
     s.start = lifecycle(n.start_phase);

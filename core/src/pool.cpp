@@ -70,6 +70,13 @@ struct Task {
   };
   std::vector<Parked> parked;
   std::optional<SourceClock> clock;  // sources only
+  // Where the node's time goes between calls: waiting for input (or a paced source for its
+  // tick), held back by a full output queue, or ready and waiting for a worker. The phase
+  // changes under the lock; each change charges the time since the last one.
+  enum class Phase { kIdle, kBlocked, kQueued, kRunning, kDone };
+  Phase phase = Phase::kIdle;
+  std::uint64_t phase_since = 0;  // cycles
+  bool blocked = false;           // has a set or a tick, and an output queue is full
 };
 
 struct Worker {
@@ -109,9 +116,14 @@ class Pool final : public Executor {
     bool finished(std::size_t e) const { return p.edges_[e].closed && p.edges_[e].q.size() == 0; }
   };
 
+  enum class Verdict { kRun, kBlocked, kNo };
+
   void work(Worker& w);
-  bool can_run(const Task& t) const;
+  Verdict verdict(const Task& t) const;
+  bool can_run(const Task& t) const { return verdict(t) == Verdict::kRun; }
   void evaluate(Task& t);
+  void settle(Task& t);
+  void charge(Task& t, std::uint64_t now);
   void evaluate_neighbours(const Task& t);
   void push(std::size_t e, Packet&& p);
   void complete(Task& t, Context* ctx, bool ok, std::uint64_t ticket);
@@ -144,35 +156,77 @@ class Pool final : public Executor {
   bool stop_seen_ = false, halt_ = false;
 };
 
-bool Pool::can_run(const Task& t) const {
-  if (t.done || t.exhausted) return false;
+Pool::Verdict Pool::verdict(const Task& t) const {
+  if (t.done || t.exhausted) return Verdict::kNo;
   const RtNode& n = *t.n;
   // A live change waits for the calls under way to end: it is applied between calls.
   if (t.running > 0 &&
       (n.source || !n.reentrant || n.live_pending.load(std::memory_order_acquire)))
-    return false;
-  if (t.free_ctx.empty()) return false;  // every context is in a call, or waits to deliver
-  for (const auto& out : n.out_edges) {
-    for (std::size_t e : out) {
-      if (edges_[e].q.full()) return false;  // back-pressure: its consumer is behind
+    return Verdict::kNo;
+  if (t.free_ctx.empty()) return Verdict::kNo;  // every context is in a call or waits to deliver
+  bool work = false;
+  if (n.source) {
+    work = !t.timed;
+  } else {
+    for (std::size_t port : n.match_inputs) {
+      const Edge& e = edges_[static_cast<std::size_t>(n.input_edge[port])];
+      if (e.q.size() > 0 || e.closed) {
+        work = true;
+        break;
+      }
     }
   }
-  if (n.source) return !t.timed;
-  for (std::size_t port : n.match_inputs) {
-    const Edge& e = edges_[static_cast<std::size_t>(n.input_edge[port])];
-    if (e.q.size() > 0 || e.closed) return true;
+  if (!work) return Verdict::kNo;
+  for (const auto& out : n.out_edges) {
+    for (std::size_t e : out) {
+      if (edges_[e].q.full()) return Verdict::kBlocked;  // back-pressure: its consumer is behind
+    }
   }
-  return false;
+  return Verdict::kRun;
 }
 
 void Pool::evaluate(Task& t) {
-  if (t.queued || !can_run(t)) return;
-  t.queued = true;
-  if (t.n->source) {
-    ready_sources_.push_back(t.index);
-  } else {
-    heap_.push_back(t.rank);
-    std::push_heap(heap_.begin(), heap_.end());
+  if (t.queued) {
+    settle(t);  // a reentrant node's last running call may just have ended
+    return;
+  }
+  Verdict v = verdict(t);
+  t.blocked = v == Verdict::kBlocked;
+  if (v == Verdict::kRun) {
+    t.queued = true;
+    if (t.n->source) {
+      ready_sources_.push_back(t.index);
+    } else {
+      heap_.push_back(t.rank);
+      std::push_heap(heap_.begin(), heap_.end());
+    }
+  }
+  settle(t);
+}
+
+void Pool::settle(Task& t) {
+  using P = Task::Phase;
+  P now = t.done          ? P::kDone
+          : t.running > 0 ? P::kRunning
+          : t.queued      ? P::kQueued
+          : t.blocked     ? P::kBlocked
+                          : P::kIdle;
+  if (now == t.phase) return;
+  std::uint64_t c = CycleClock::now();
+  charge(t, c);
+  t.phase = now;
+  t.phase_since = c;
+}
+
+void Pool::charge(Task& t, std::uint64_t now) {
+  std::uint64_t ns = CycleClock::to_ns(now - t.phase_since);
+  LiveStats& s = t.n->stats;
+  switch (t.phase) {
+    case Task::Phase::kIdle: s.wait_ns += ns; break;
+    case Task::Phase::kBlocked: s.blocked_ns += ns; break;
+    case Task::Phase::kQueued: s.queued_ns += ns; break;
+    case Task::Phase::kRunning:
+    case Task::Phase::kDone: break;
   }
 }
 
@@ -218,6 +272,7 @@ void Pool::complete(Task& t, Context* ctx, bool ok, std::uint64_t ticket) {
 // inputs discard (counted) from now on: nothing is held back by a queue nobody will read.
 void Pool::finish(Task& t) {
   t.done = true;
+  settle(t);
   if (t.timed) {
     t.timed = false;
     --timed_;
@@ -358,7 +413,10 @@ void Pool::work(Worker& w) {
       continue;
     }
     t->queued = false;
-    if (!can_run(*t)) continue;  // its state changed since it was queued
+    if (!can_run(*t)) {  // its state changed since it was queued
+      evaluate(*t);
+      continue;
+    }
     RtNode& n = *t->n;
     Context* ctx = nullptr;
     std::uint64_t ticket = 0;
@@ -374,6 +432,7 @@ void Pool::work(Worker& w) {
         if (clock.next_due_ns > now) {
           t->timed = true;
           ++timed_;
+          settle(*t);
           // A keeper asleep until a later tick wakes to sleep until this one.
           if (keeper_ && clock.next_due_ns < keeper_deadline_) wake(*keeper_);
           continue;
@@ -397,12 +456,16 @@ void Pool::work(Worker& w) {
         if (t->running == 0 && t->parked.empty()) finish(*t);
         continue;
       }
-      if (st == SetState::kWaiting) continue;
+      if (st == SetState::kWaiting) {
+        settle(*t);
+        continue;
+      }
       t->free_ctx.pop_back();
       ticket = t->next_ticket++;
     }
     ++t->running;
     ++running_;
+    settle(*t);
     // Decided under the lock: with a change pending no other call of the node starts (see
     // can_run) until apply_live has cleared it, so none overlaps the new configure.
     const bool apply = t->running == 1 && n.live_pending.load(std::memory_order_acquire);
@@ -433,6 +496,7 @@ void Pool::work(Worker& w) {
       // a worker runs out of downstream work. Held back by a full queue, or with another
       // source waiting its turn, it queues as any node does.
       again = t;
+      settle(*t);
       evaluate_neighbours(*t);
     } else {
       evaluate(*t);
@@ -454,6 +518,7 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
   }
   tasks_.resize(g.nodes.size());
   by_rank_ = g.order;
+  const std::uint64_t c_start = CycleClock::now();
   bool paced = false;
   for (std::size_t r = 0; r < g.order.size(); ++r) {
     std::size_t i = g.order[r];
@@ -465,6 +530,7 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
     t.staged.resize(n.input_edge.size());
     t.latest.resize(n.input_edge.size());
     t.free_ctx.push_back(n.ctx.get());
+    t.phase_since = c_start;
     if (n.reentrant && !n.source) {
       // A context per call that may run at once.
       for (std::size_t k = 1; k < workers_n_; ++k) {
@@ -526,6 +592,9 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
 #endif
   for (auto& t : threads) t.join();
   control.set_stop_hook({});
+
+  const std::uint64_t c_end = CycleClock::now();
+  for (Task& t : tasks_) charge(t, c_end);  // a node that never finished: its last phase
 
   // What is still queued (sets that never matched, or what an abort or a stall left) is
   // dropped and counted, and so is the part of a set that was staged but never completed.

@@ -84,6 +84,7 @@ json report_json(const RunResult& r, const GraphDecl& g) {
                    {"run_s", n.run_s},
                    {"wait_s", n.wait_s},
                    {"blocked_s", n.blocked_s},
+                   {"queued_s", n.queued_s},
                    {"cpu_s", n.cpu_s},
                    {"cpu_share", n.cpu_share},
                    {"start", lifecycle_json(n.start)},

@@ -59,7 +59,7 @@ struct LiveInput {
 /// What the executors count while a run goes on; NodeStats is made from it at the end.
 struct LiveStats {
   Counter calls, packets_out, errors;
-  Counter wait_ns, blocked_ns;
+  Counter wait_ns, blocked_ns, queued_ns;
   std::deque<LiveInput> inputs;
   Histogram wall_ns, latency_ns;
   /// Time spent in process calls: the sum of the wall times, not a counter of its own.

@@ -223,6 +223,48 @@ TEST_P(Accounting, LatencyGrowsAlongTheChain) {
   EXPECT_LT(lb, 20.0e6);
 }
 
+TEST_P(Accounting, WaitBlockedAndQueuedTimesSayWhereTheTimeWent) {
+  // A fast source held back by a 2 ms stage behind a one-packet queue, and a sink after it:
+  // the source waits for room (blocked), the sink for input (wait). Lower bounds only: a
+  // loaded machine adds to every one of them.
+  auto r = run(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 50, "width": 4, "height": 4}},
+    {"id": "slow", "type": "test_slow", "params": {"micros": 2000},
+     "inputs": {"image": {"from": "src.image", "queue": 1}}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "slow.image"}}]})");
+  const auto *src = r.find("src"), *slow = r.find("slow"), *out = r.find("out");
+  ASSERT_EQ(out->calls, 50u);
+  ASSERT_GE(slow->run_s, 0.1);  // 50 sleeps of 2 ms
+  if (GetParam() == "sequential") {  // one thread: nothing waits, it is simply not running
+    for (const auto* n : {src, slow, out}) {
+      EXPECT_EQ(n->wait_s, 0) << n->id;
+      EXPECT_EQ(n->blocked_s, 0) << n->id;
+      EXPECT_EQ(n->queued_s, 0) << n->id;
+    }
+    return;
+  }
+  EXPECT_GE(src->blocked_s, 0.5 * slow->run_s);
+  EXPECT_GE(out->wait_s, 0.5 * slow->run_s);
+  EXPECT_LT(slow->blocked_s, 0.5 * slow->run_s);  // the sink never keeps it waiting long
+  if (GetParam() != "pool") {
+    EXPECT_EQ(src->queued_s, 0);
+    return;
+  }
+  // The pool's phases do not overlap for a node whose calls do not: they add up to no more
+  // than the run.
+  const double wall = r.process.run.wall_s;
+  for (const auto* n : {src, slow, out}) {
+    EXPECT_LE(n->run_s + n->wait_s + n->blocked_s + n->queued_s, 1.02 * wall + 0.005) << n->id;
+  }
+  // One worker and two 2 ms branches per frame: one of them waits for the worker while the
+  // other runs, 2 ms a frame.
+  auto q = run(R"({"executor": {"threads": 1}, "nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 30, "width": 4, "height": 4}},
+    {"id": "a", "type": "test_slow", "inputs": {"image": "src.image"}, "params": {"micros": 2000}},
+    {"id": "b", "type": "test_slow", "inputs": {"image": "src.image"}, "params": {"micros": 2000}}]})");
+  EXPECT_GE(q.find("a")->queued_s + q.find("b")->queued_s, 0.5 * 30 * 0.002);
+}
+
 TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
   auto r = run(R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 50, "width": 4, "height": 4}},

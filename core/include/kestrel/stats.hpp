@@ -87,8 +87,13 @@ struct NodeStats {
   Histogram wall_ns;           ///< wall time per process call
   Histogram latency_ns;        ///< capture time to the end of the node's process call
   double run_s = 0;            ///< wall time inside process
-  double wait_s = 0;           ///< pipelined: time waiting for input; sequential: 0
-  double blocked_s = 0;        ///< pipelined: time waiting for room downstream
+  /// Time waiting for input (a paced source: for its tick). Pipelined: the node's thread
+  /// waiting; pool: no call running or ready. Sequential: 0.
+  double wait_s = 0;
+  /// Time waiting for room downstream: with a set or a tick, held back by a full `block`
+  /// queue. Pipelined and pool; sequential: 0.
+  double blocked_s = 0;
+  double queued_s = 0;         ///< pool: time ready and waiting for a worker; others: 0
   double cpu_s = 0;            ///< sampled thread CPU time of process calls attributed to the node
   double cpu_share = 0;        ///< cpu_s over the wall time of the run phase (1.0 = one core)
   LifecycleStats start, stop;  ///< start() and stop(), outside cpu_s and run_s
