@@ -3,8 +3,13 @@
 BUILD ?= build
 JOBS ?= 2
 # -g1 (line tables, no variables): enough for profiles and sanitizer stacks, and a third less
-# compile time than -g. KESTREL_PCH precompiles each target's heavy headers.
-FAST_BUILD = -DKESTREL_PCH=ON
+# compile time than -g. KESTREL_PCH precompiles each target's heavy headers. A unity build
+# compiles each library's sources in batches of 8 as one translation unit: the templates that
+# every core file instantiates (json, fmt, std) are then compiled once a batch, not once a
+# file. Measured on a clean -j2 build here: libkestrel 369 -> 183 s of CPU, the plugins 393 ->
+# 246 s. Incremental work is better off without it (one edit rebuilds a batch): `cmake -S . -B
+# build` alone sets neither.
+FAST_BUILD = -DKESTREL_PCH=ON -DCMAKE_UNITY_BUILD=ON
 CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O2 -g1 -DNDEBUG" \
   $(FAST_BUILD)
 

@@ -27,6 +27,8 @@ kestrel_add_plugin(duplicate_node NO_INSTALL SOURCES plugins/bad/duplicate_node.
   OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/duplicate_node)
 kestrel_add_plugin(no_nodes NO_INSTALL SOURCES plugins/bad/no_nodes.cpp
   OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/no_nodes)
+# wrong_abi defines its own entry beside the generated one: two translation units, never one.
+set_target_properties(wrong_abi duplicate_node no_nodes PROPERTIES UNITY_BUILD OFF)
 add_library(not_a_plugin MODULE plugins/bad/not_a_plugin.cpp)
 set_target_properties(not_a_plugin PROPERTIES PREFIX ""
   LIBRARY_OUTPUT_DIRECTORY ${KESTREL_BAD_PLUGIN_DIR}/not_a_plugin)
@@ -213,6 +215,15 @@ set_tests_properties(Install.RunnerWorksFromPrefix PROPERTIES LABELS install)
 add_test(NAME Report.SchemaAndBrowser
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/graphs/check_report.sh ${PROJECT_SOURCE_DIR} $<TARGET_FILE:kestrel> ${KESTREL_AJV})
 set_tests_properties(Report.SchemaAndBrowser PROPERTIES LABELS report SKIP_REGULAR_EXPRESSION "SKIP browser check")
+
+# Under sanitizers, not the tests whose time goes to code the sanitizers do not instrument:
+# PyTorch training (the cnn node itself runs under them in cnn_test on the committed models),
+# ajv on the graph files, Chromium on the report (the runner's --report is in Graphs.* and
+# cli_test).
+if(KESTREL_SANITIZE)
+  set_tests_properties(CnnTool.TrainTinyModel CnnTool.TrainCircleModel Schema.GraphFilesValidate
+    Report.SchemaAndBrowser PROPERTIES DISABLED TRUE)
+endif()
 
 # The installed SDK: examples and a generated skeleton built against a clean prefix. Not under
 # sanitizers: the examples are built without them and cannot link a sanitized libkestrel.

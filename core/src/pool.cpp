@@ -79,7 +79,7 @@ struct Task {
   bool blocked = false;           // has a set or a tick, and an output queue is full
 };
 
-struct Worker {
+struct PoolWorker {
   Doorbell bell;
   std::atomic<bool> wanted{false};  // a waker's message: look for work
   bool listed = false;              // in Pool::sleepers_ (under the lock)
@@ -118,7 +118,7 @@ class Pool final : public Executor {
 
   enum class Verdict { kRun, kBlocked, kNo };
 
-  void work(Worker& w);
+  void work(PoolWorker& w);
   Verdict verdict(const Task& t) const;
   bool can_run(const Task& t) const { return verdict(t) == Verdict::kRun; }
   void evaluate(Task& t);
@@ -132,7 +132,7 @@ class Pool final : public Executor {
   std::int64_t earliest_timer() const;
   void wake_one();
   void wake_all();
-  void wake(Worker& w);
+  void wake(PoolWorker& w);
   bool halted() const { return halt_ || control_->aborting(); }
   std::string stall() const;
 
@@ -147,11 +147,11 @@ class Pool final : public Executor {
   std::vector<std::size_t> heap_;     // ranks of ready downstream nodes, highest on top
   std::deque<std::size_t> ready_sources_;
   std::vector<std::size_t> sources_;
-  std::vector<Worker*> sleepers_;
-  std::deque<Worker> workers_;
+  std::vector<PoolWorker*> sleepers_;
+  std::deque<PoolWorker> workers_;
   std::size_t done_ = 0, running_ = 0, timed_ = 0;
   // The worker asleep until the earliest paced tick, and that tick's time.
-  Worker* keeper_ = nullptr;
+  PoolWorker* keeper_ = nullptr;
   std::int64_t keeper_deadline_ = 0;
   bool stop_seen_ = false, halt_ = false;
 };
@@ -316,13 +316,13 @@ void Pool::wake_one() {
   if (sleepers_.empty()) return;
   auto it = sleepers_.end() - 1;
   if (*it == keeper_ && sleepers_.size() > 1) --it;
-  Worker* w = *it;
+  PoolWorker* w = *it;
   sleepers_.erase(it);
   w->listed = false;
   w->wake();
 }
 
-void Pool::wake(Worker& w) {
+void Pool::wake(PoolWorker& w) {
   if (!w.listed) return;
   sleepers_.erase(std::find(sleepers_.begin(), sleepers_.end(), &w));
   w.listed = false;
@@ -330,7 +330,7 @@ void Pool::wake(Worker& w) {
 }
 
 void Pool::wake_all() {
-  for (Worker* w : sleepers_) {
+  for (PoolWorker* w : sleepers_) {
     w->listed = false;
     w->wake();
   }
@@ -345,7 +345,7 @@ std::string Pool::stall() const {
   return stall_message(*g_, "pool", full);
 }
 
-void Pool::work(Worker& w) {
+void Pool::work(PoolWorker& w) {
   RtGraph& g = *g_;
   RunControl& control = *control_;
   w.slot->enter();
@@ -552,7 +552,7 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
   // A stop (or an abort, or an error) wakes every sleeping worker; lock-free, since a tap
   // that throws requests it from inside the pool's bookkeeping.
   control.set_stop_hook([this] {
-    for (Worker& w : workers_) w.wake();
+    for (PoolWorker& w : workers_) w.wake();
   });
   // Paced ticks are met within a microsecond of their deadline, not up to 50 us late.
   auto punctual = [paced] {
@@ -562,7 +562,7 @@ RunResult Pool::run(RtGraph& g, RunControl& control, const RunOptions& options) 
     (void)paced;
 #endif
   };
-  // Worker 0 is the calling thread, as under the sequential executor: one thread fewer, and
+  // PoolWorker 0 is the calling thread, as under the sequential executor: one thread fewer, and
   // with one worker the pool runs every call where sequential would (the same thread, and so
   // the same malloc arena and the same caches).
   std::vector<std::thread> threads;

@@ -4,5 +4,7 @@ kestrel_vision_plugin(kestrel_preprocessors
           flatten.cpp grayscale.cpp gray_slice.cpp grid_check.cpp hough_circles.cpp
           mask_overlay.cpp moments_filter.cpp morphology.cpp pca.cpp saliency.cpp threshold.cpp
   LINK opencv_imgproc opencv_saliency)
-# pca.cpp sets Eigen's stack limit before it includes Eigen: no precompiled header for it.
-set_source_files_properties(pca.cpp PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
+# pca.cpp sets Eigen's stack limit before it includes Eigen: no precompiled header for it,
+# and in a unity build a translation unit of its own.
+set_source_files_properties(pca.cpp PROPERTIES SKIP_PRECOMPILE_HEADERS ON
+  SKIP_UNITY_BUILD_INCLUSION ON)

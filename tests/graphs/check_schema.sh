@@ -12,22 +12,29 @@ if [[ ! -x "$ajv" ]]; then
   exit 1
 fi
 failures=0
-check() {  # expect(pass|fail) file
-  local want=$1 file=$2 out
-  out=$("$ajv" validate --spec=draft7 --strict=false --all-errors -s "$schema" -d "$file" 2>&1)
-  local rc=$?
-  if [[ $want == pass && $rc -ne 0 ]] || [[ $want == fail && $rc -eq 0 ]]; then
-    echo "FAIL: expected $file to $want the schema; ajv said:"
-    echo "$out"
-    failures=$((failures + 1))
+# One ajv run per schema for all its files (a run costs a second of start-up and schema
+# compile); ajv prints "FILE valid" or "FILE invalid" for each, and each must say what is
+# expected of it.
+check() {  # schema "pass files..." "fail files..."
+  local schema=$1 pass=($2) fail=($3) out args=() f
+  for f in "${pass[@]}" "${fail[@]}"; do args+=(-d "$f"); done
+  out=$("$ajv" validate --spec=draft7 --strict=false --all-errors -s "$schema" "${args[@]}" 2>&1)
+  for f in "${pass[@]}"; do verdict "$f" valid pass "$out"; done
+  for f in "${fail[@]}"; do verdict "$f" invalid fail "$out"; done
+}
+verdict() {  # file word(valid|invalid) want output
+  if grep -qxF "$1 $2" <<<"$4"; then
+    echo "ok ($3 as expected): $1"
   else
-    echo "ok ($want as expected): $file"
+    echo "FAIL: expected $1 to $3 the schema $(basename "$schema"); ajv said:"
+    echo "$4"
+    failures=$((failures + 1))
   fi
 }
-for f in "$root"/graphs/*.json "$root"/tests/graphs/*.json; do check pass "$f"; done
-for f in unknown_type bad_param unknown_key; do check fail "$root/tests/graphs/invalid/$f.json"; done
+invalid="$root/tests/graphs/invalid"
+check "$schema" "$(echo "$root"/graphs/*.json "$root"/tests/graphs/*.json)" \
+  "$invalid/unknown_type.json $invalid/bad_param.json $invalid/unknown_key.json"
 schema="$root/schemas/glvq_model.schema.json"
-for f in "$root"/graphs/models/*.json; do check pass "$f"; done
-check fail "$root/tests/graphs/invalid/bad_model.json"
+check "$schema" "$(echo "$root"/graphs/models/*.json)" "$invalid/bad_model.json"
 echo "$failures schema check(s) failed"
 [[ $failures -eq 0 ]]

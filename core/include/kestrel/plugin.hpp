@@ -81,12 +81,14 @@ struct NodeRegistrar {
 #define KESTREL_CONCAT_INNER(a, b) a##b
 #define KESTREL_CONCAT(a, b) KESTREL_CONCAT_INNER(a, b)
 
-/// Registers node class `Class` under graph type name `Name` in this plugin.
-#define KESTREL_NODE(Class, Name)                                                         \
-  namespace {                                                                             \
-  const ::kestrel::detail::NodeRegistrar KESTREL_CONCAT(kestrel_node_,                    \
-                                                        __LINE__){::kestrel::NodeFactory{ \
-      Name, &Class::describe, []() -> ::kestrel::Node* { return new Class(); }}};         \
+/// Registers node class `Class` under graph type name `Name` in this plugin. The registrar's
+/// name comes from __COUNTER__, not __LINE__: two nodes on the same line of two files built as
+/// one translation unit (a unity build) stay two.
+#define KESTREL_NODE(Class, Name)                                                   \
+  namespace {                                                                       \
+  const ::kestrel::detail::NodeRegistrar KESTREL_CONCAT(kestrel_node_, __COUNTER__){ \
+      ::kestrel::NodeFactory{Name, &Class::describe,                                \
+                             []() -> ::kestrel::Node* { return new Class(); }}};    \
   }
 
 /// Defines the plugin's exported entry point: once per shared object.

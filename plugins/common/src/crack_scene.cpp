@@ -16,7 +16,6 @@ namespace kestrel::vision {
 
 namespace {
 
-constexpr double kPi = std::numbers::pi;
 // Texture margin on each side of the frame: frames take the texture at a random offset, so
 // the frames of one seed differ in texture too.
 constexpr int kMargin = 64;
@@ -24,9 +23,7 @@ constexpr int kMargin = 64;
 // scale of the augmentation never reaches past its border.
 constexpr double kCanvas = 1.5;
 // Sub-pixel drawing: OpenCV's fixed-point coordinates (geometry.hpp).
-constexpr int kShift = kSubpixelShift;
 cv::Point fixed(cv::Point2d p) { return subpixel(p); }
-
 
 double smoothstep(double x) {
   x = std::clamp(x, 0.0, 1.0);
@@ -92,8 +89,9 @@ struct CrackScene::Layers {
       int thickness = std::max(1, int(std::lround(w)));
       // Thin stretches are shallower, so they look lighter.
       double d = std::clamp(darkness + ddev, 0.25, 0.85) * (0.75 + 0.25 * std::min(1.0, w / 3));
-      cv::line(dark, fixed(p), fixed(q), cv::Scalar(d * 255), thickness, cv::LINE_AA, kShift);
-      cv::line(truth, fixed(p), fixed(q), cv::Scalar(255), thickness, cv::LINE_8, kShift);
+      cv::line(dark, fixed(p), fixed(q), cv::Scalar(d * 255), thickness, cv::LINE_AA,
+               kSubpixelShift);
+      cv::line(truth, fixed(p), fixed(q), cv::Scalar(255), thickness, cv::LINE_8, kSubpixelShift);
       if (r.uniform() < branch_p) {
         double side = r.uniform() < 0.5 ? -1 : 1;
         crack_walk(q, a + side * r.uniform(0.35, 1.1), (steps - k) * step * r.uniform(0.3, 0.8),
@@ -106,13 +104,13 @@ struct CrackScene::Layers {
 
   // A crack through `c`: two halves walking away from it in opposite directions.
   void crack(cv::Point2d c, double length) {
-    double angle = r.uniform(0, 2 * kPi);
+    double angle = r.uniform(0, 2 * std::numbers::pi);
     // More thin cracks than wide ones, as on a real surface.
     double width = width_min + (width_max - width_min) * std::pow(r.uniform(), 1.5);
     double darkness = r.uniform(0.3, 0.75);
     double split = r.uniform(0.3, 0.7);
     crack_walk(c, angle, length * split, width, darkness, 0);
-    crack_walk(c, angle + kPi, length * (1 - split), width, darkness, 0);
+    crack_walk(c, angle + std::numbers::pi, length * (1 - split), width, darkness, 0);
   }
 
   // A stain: a few overlapping ellipses blurred into one soft dark blob. Its mask is where
@@ -133,7 +131,7 @@ struct CrackScene::Layers {
       cv::Size axes(int(radius * r.uniform(0.35, 0.8) * 16 / q) + 8,
                     int(radius * r.uniform(0.35, 0.8) * 16 / q) + 8);
       cv::ellipse(small, fixed(at), axes, r.uniform(0, 180), 0, 360, cv::Scalar(255), cv::FILLED,
-                  cv::LINE_AA, kShift);
+                  cv::LINE_AA, kSubpixelShift);
     }
     cv::GaussianBlur(small, small, cv::Size(), radius * 0.25 / q);
     cv::resize(small, blob, cv::Size(2 * half, 2 * half), 0, 0, cv::INTER_LINEAR);
@@ -160,8 +158,9 @@ struct CrackScene::Layers {
     int width = 2 + int(r.below(4));
     double darkness = r.uniform(0.3, 0.55);
     auto [a, b] = across(c, angle, size());
-    cv::line(dark, fixed(a), fixed(b), cv::Scalar(darkness * 255), width, cv::LINE_AA, kShift);
-    cv::line(distractors, fixed(a), fixed(b), cv::Scalar(255), width, cv::LINE_8, kShift);
+    cv::line(dark, fixed(a), fixed(b), cv::Scalar(darkness * 255), width, cv::LINE_AA,
+             kSubpixelShift);
+    cv::line(distractors, fixed(a), fixed(b), cv::Scalar(255), width, cv::LINE_8, kSubpixelShift);
     ++drawn;
   }
 
@@ -175,7 +174,7 @@ struct CrackScene::Layers {
     }
     double depth = r.uniform(0.25, 0.5);
     if (r.uniform() < 0.5) {
-      double angle = r.uniform(0, 2 * kPi), nx = std::cos(angle), ny = std::sin(angle);
+      double angle = r.uniform(0, 2 * std::numbers::pi), nx = std::cos(angle), ny = std::sin(angle);
       double soft = patch ? r.uniform(10, 60) : r.uniform(30, 160);
       const float fx = float(nx / soft), fy = float(ny / soft), d = float(depth);
       for (int y = 0; y < size().height; ++y) {
@@ -190,7 +189,7 @@ struct CrackScene::Layers {
       }
     } else {
       double ra = patch ? r.uniform(25, 60) : r.uniform(60, 200), rb = ra * r.uniform(0.5, 1);
-      double angle = r.uniform(0, kPi), ca = std::cos(angle), sa = std::sin(angle);
+      double angle = r.uniform(0, std::numbers::pi), ca = std::cos(angle), sa = std::sin(angle);
       cv::Rect clip = cv::Rect(int(c.x - ra), int(c.y - ra), int(2 * ra) + 1, int(2 * ra) + 1) &
                       cv::Rect(cv::Point(), size());
       for (int y = clip.y; y < clip.y + clip.height; ++y) {
@@ -211,18 +210,19 @@ struct CrackScene::Layers {
 
   // A scratch: a thin straight line, lighter than the concrete (mostly) or faintly dark.
   void scratch(cv::Point2d c, bool long_one) {
-    double angle = r.uniform(0, kPi);
+    double angle = r.uniform(0, std::numbers::pi);
     double length = long_one ? std::hypot(size().width, size().height) : r.uniform(30, 200);
     cv::Point2d d(std::cos(angle) * length / 2, std::sin(angle) * length / 2);
     int width = r.uniform() < 0.2 ? 2 : 1;
     if (r.uniform() < 0.6) {
       cv::line(light, fixed(c - d), fixed(c + d), cv::Scalar(r.uniform(0.08, 0.25) * 255), width,
-               cv::LINE_AA, kShift);
+               cv::LINE_AA, kSubpixelShift);
     } else {
       cv::line(dark, fixed(c - d), fixed(c + d), cv::Scalar(r.uniform(0.05, 0.15) * 255), width,
-               cv::LINE_AA, kShift);
+               cv::LINE_AA, kSubpixelShift);
     }
-    cv::line(distractors, fixed(c - d), fixed(c + d), cv::Scalar(255), width, cv::LINE_8, kShift);
+    cv::line(distractors, fixed(c - d), fixed(c + d), cv::Scalar(255), width, cv::LINE_8,
+             kSubpixelShift);
     ++drawn;
   }
 
@@ -233,7 +233,7 @@ struct CrackScene::Layers {
         stain(place(r, size(), at, jitter));
         break;
       case 1:
-        joint(place(r, size(), at, jitter), r.uniform(0, kPi));
+        joint(place(r, size(), at, jitter), r.uniform(0, std::numbers::pi));
         break;
       case 2:
         shadow(place(r, size(), at, jitter));
@@ -275,11 +275,11 @@ CrackScene::CrackScene(const CrackSceneSettings& settings) : s_(settings) {
     double u = r.uniform();
     double radius = 0.8 + 3.0 * u * u;
     cv::circle(aggregate, fixed(random_point(r, ts)), int(radius * 16),
-               cv::Scalar(r.normal() * 10 * grain), cv::FILLED, cv::LINE_8, kShift);
+               cv::Scalar(r.normal() * 10 * grain), cv::FILLED, cv::LINE_8, kSubpixelShift);
   }
   for (int i = 0, n = int(area / 700); i < n; ++i) {
     cv::circle(aggregate, fixed(random_point(r, ts)), int(r.uniform(0.6, 2.2) * 16),
-               cv::Scalar(-r.uniform(20, 50)), cv::FILLED, cv::LINE_8, kShift);
+               cv::Scalar(-r.uniform(20, 50)), cv::FILLED, cv::LINE_8, kSubpixelShift);
   }
   cv::GaussianBlur(aggregate, aggregate, cv::Size(), 0.7);
   texture_ += aggregate;
@@ -358,7 +358,7 @@ void CrackScene::frame(std::uint64_t index, bool bgr, CrackFrame& out) {
     l.scratch(random_point(r, size), false);
   }
   int joints = int(r.below(s_.joints + 1));
-  double joint_angle = (r.below(2) ? kPi / 2 : 0) + r.normal() * 0.03;
+  double joint_angle = (r.below(2) ? std::numbers::pi / 2 : 0) + r.normal() * 0.03;
   cv::Point2d joint_at = random_point(r, size);
   for (int i = 0; i < joints; ++i) {
     // A grid of saw cuts: parallel at a regular spacing, or square to the first.
@@ -366,7 +366,7 @@ void CrackScene::frame(std::uint64_t index, bool bgr, CrackFrame& out) {
       double spacing = r.uniform(150, 300) * (r.below(2) ? 1 : -1);
       joint_at += cv::Point2d(-std::sin(joint_angle), std::cos(joint_angle)) * spacing;
     } else if (i > 0) {
-      joint_angle += kPi / 2;
+      joint_angle += std::numbers::pi / 2;
     }
     l.joint(joint_at, joint_angle);
   }

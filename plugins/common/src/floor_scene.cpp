@@ -7,14 +7,13 @@
 #include <numbers>
 #include <opencv2/imgproc.hpp>
 
+#include "kestrel/vision/geometry.hpp"
 #include "kestrel/vision/random.hpp"
 
 namespace kestrel::vision {
 namespace {
 
-constexpr double kPi = std::numbers::pi;
-constexpr int kShift = 4;  // sub-pixel bits for fillPoly
-constexpr double kSub = 1 << kShift;
+constexpr double kSub = 1 << kSubpixelShift;
 
 // Calls f with the n + 1 points of an elliptic arc, from angle `from` to `to`.
 template <class F>
@@ -58,16 +57,16 @@ std::vector<cv::Point2d> placed(cv::Point2d c, double rot, const std::vector<cv:
   return out;
 }
 
-// cv::circle(img, centre, radius, colour, FILLED, LINE_AA, kShift), pixel for pixel, with the
-// outline in `work` instead of the two lists cv::circle grows at every call: the steps of
+// cv::circle(img, centre, radius, colour, FILLED, LINE_AA, kSubpixelShift), pixel for pixel, with
+// the outline in `work` instead of the two lists cv::circle grows at every call: the steps of
 // OpenCV's EllipseEx (the outline at 16 fractional bits, then a convex fill).
 void fill_circle(cv::Mat& img, cv::Point centre, int radius, const cv::Scalar& colour,
                  RenderWork& work) {
   constexpr int kXyShift = 16;
   constexpr std::int64_t kXyOne = std::int64_t(1) << kXyShift;
-  const std::int64_t cx = std::int64_t(centre.x) << (kXyShift - kShift);
-  const std::int64_t cy = std::int64_t(centre.y) << (kXyShift - kShift);
-  const std::int64_t r = std::abs(std::int64_t(radius) << (kXyShift - kShift));
+  const std::int64_t cx = std::int64_t(centre.x) << (kXyShift - kSubpixelShift);
+  const std::int64_t cy = std::int64_t(centre.y) << (kXyShift - kSubpixelShift);
+  const std::int64_t r = std::abs(std::int64_t(radius) << (kXyShift - kSubpixelShift));
   int delta = int((r + (kXyOne >> 1)) >> kXyShift);
   delta = delta < 3 ? 90 : delta < 10 ? 30 : delta < 15 ? 18 : 5;
   cv::ellipse2Poly(cv::Point2d(double(cx), double(cy)), cv::Size2d(double(r), double(r)), 0, 0, 360,
@@ -93,7 +92,7 @@ void fill_circle(cv::Mat& img, cv::Point centre, int radius, const cv::Scalar& c
 }  // namespace
 
 double floor_pixels_per_metre(double altitude_m, double hfov_deg, int width) {
-  double ground = 2.0 * altitude_m * std::tan(hfov_deg * kPi / 360.0);
+  double ground = 2.0 * altitude_m * std::tan(hfov_deg * std::numbers::pi / 360.0);
   return width / ground;
 }
 
@@ -145,7 +144,7 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
     bool clear = std::all_of(distractors_.begin(), distractors_.end(), [&](const Distractor& d) {
       return std::hypot(d.position.x - c.x, d.position.y - c.y) > reach + d.radius_m;
     });
-    double rot = rng.uniform(0, 2 * kPi);
+    double rot = rng.uniform(0, 2 * std::numbers::pi);
     int level = int(rng.uniform(15, 75));
     cv::Scalar color(level * 0.9, level, level * 1.1);
     std::vector<cv::Point2d> poly;
@@ -166,15 +165,15 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
       case 2: {  // triangle
         double r = cap * rng.uniform(0.35, 0.8);
         for (int k = 0; k < 3; ++k) {
-          poly.emplace_back(c.x + r * std::cos(rot + k * 2 * kPi / 3),
-                            c.y + r * std::sin(rot + k * 2 * kPi / 3));
+          poly.emplace_back(c.x + r * std::cos(rot + k * 2 * std::numbers::pi / 3),
+                            c.y + r * std::sin(rot + k * 2 * std::numbers::pi / 3));
         }
         radius = r;
         break;
       }
       case 3: {  // disc: a plate, a ball, a lid
         double r = cap * rng.uniform(0.25, 0.75);
-        poly = ellipse_points(c, r, r * rng.uniform(0.85, 1.0), rot, 0, 2 * kPi, 40);
+        poly = ellipse_points(c, r, r * rng.uniform(0.85, 1.0), rot, 0, 2 * std::numbers::pi, 40);
         radius = r;
         break;
       }
@@ -193,7 +192,7 @@ FloorScene::FloorScene(const SceneSettings& settings) : s_(settings) {
     for (auto& p : poly) p = to_px(p);
     std::vector<std::vector<cv::Point>> polys(1);
     for (auto& p : poly) polys[0].push_back(to_fixed(p));
-    cv::fillPoly(texture_, polys, color, cv::LINE_AA, kShift);
+    cv::fillPoly(texture_, polys, color, cv::LINE_AA, kSubpixelShift);
     distractors_.push_back({c, radius});
   }
 }
@@ -204,9 +203,10 @@ void FloorScene::cap_shape(const CapPose& cap, int shape, F&& f) const {
   // 0.7 crown radii beyond the crown, 1.6 radii wide.
   const double r = s_.cap_diameter_m / 2;
   if (shape == 0) {
-    for_each_ellipse_point(cap.position, r, r, 0, 0, 2 * kPi, 48, f);
+    for_each_ellipse_point(cap.position, r, r, 0, 0, 2 * std::numbers::pi, 48, f);
   } else {
-    for_each_ellipse_point(cap.position, r * 1.7, r * 0.8, cap.heading, -kPi / 2, kPi / 2, 24, f);
+    for_each_ellipse_point(cap.position, r * 1.7, r * 0.8, cap.heading, -std::numbers::pi / 2,
+                           std::numbers::pi / 2, 24, f);
   }
 }
 
@@ -251,7 +251,7 @@ void FloorScene::render(cv::Point2d centre_m, cv::Size size, const CapPose* cap,
       });
       const cv::Point* points = work.polygon.data();
       const int count = int(work.polygon.size());
-      cv::fillPoly(view, &points, &count, 1, cv::Scalar(40, 34, 30), cv::LINE_AA, kShift);
+      cv::fillPoly(view, &points, &count, 1, cv::Scalar(40, 34, 30), cv::LINE_AA, kSubpixelShift);
     }
     // A lighter button on top of the crown, too small to change the silhouette.
     auto c = to_view(cap->position, centre_m, size);
