@@ -26,6 +26,17 @@ kestrel_precompile(kestrel_vision <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 install(TARGETS kestrel_vision EXPORT KestrelTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 
+# kestrel_link: the links to other systems (the MAVLink v2 codec). No OpenCV.
+add_library(kestrel_link SHARED src/mavlink.cpp)
+add_library(Kestrel::link ALIAS kestrel_link)
+set_target_properties(kestrel_link PROPERTIES EXPORT_NAME link VERSION ${PROJECT_VERSION}
+  SOVERSION ${PROJECT_VERSION_MAJOR})
+target_include_directories(kestrel_link PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_compile_features(kestrel_link PUBLIC cxx_std_20)
+install(TARGETS kestrel_link EXPORT KestrelTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+
 # Plugins that link kestrel_vision find it two folders up once installed (lib/kestrel/plugins).
 function(kestrel_vision_plugin name)
   kestrel_add_plugin(${name} ${ARGN})
