@@ -180,6 +180,8 @@ if(KESTREL_SANITIZE)
   set(KESTREL_GRAPH_ARGS_crack_inspection --frames 20)
   set(KESTREL_GRAPH_ARGS_make_target_dataset --frames 100)
 endif()
+# The MAVLink bridge is paced at 30 fps: uncapped here, and 100 of its 300 frames.
+set(KESTREL_GRAPH_ARGS_mavlink_bridge --set executor.max_fps=0 --frames 100)
 # The circle graph is paced at 10 fps: uncapped here, and 60 of its 200 frames.
 set(KESTREL_GRAPH_ARGS_circle_targets --set executor.max_fps=0 --frames 60)
 file(GLOB KESTREL_SHIPPED_GRAPHS ${PROJECT_SOURCE_DIR}/graphs/*.json)

@@ -26,8 +26,9 @@ kestrel_precompile(kestrel_vision <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 install(TARGETS kestrel_vision EXPORT KestrelTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 
-# kestrel_link: the links to other systems (the MAVLink v2 codec). No OpenCV.
-add_library(kestrel_link SHARED src/mavlink.cpp)
+# kestrel_link: the links to other systems (UDP and serial endpoints, the MAVLink v2 codec).
+# No OpenCV.
+add_library(kestrel_link SHARED src/endpoint.cpp src/mavlink.cpp)
 add_library(Kestrel::link ALIAS kestrel_link)
 set_target_properties(kestrel_link PROPERTIES EXPORT_NAME link VERSION ${PROJECT_VERSION}
   SOVERSION ${PROJECT_VERSION_MAJOR})

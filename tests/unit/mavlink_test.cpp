@@ -6,10 +6,15 @@
 #include <unistd.h>
 
 #include <array>
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <kestrel/error.hpp>
+#include <kestrel/link/endpoint.hpp>
 #include <kestrel/link/mavlink.hpp>
+#include <kestrel/testing.hpp>
+#include <kestrel/types.hpp>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <sstream>
@@ -343,4 +348,90 @@ TEST_F(MavlinkInterop, OurParserReadsNodeMavlinksFrames) {
   EXPECT_EQ(sp.vy, -1.0f);
   EXPECT_EQ(sp.vz, 0.5f);
   EXPECT_EQ(sp.yaw_rate, -0.3f);
+}
+
+// The mavlink_out sink against a UDP port of the test's own, read with the codec's parser.
+class MavlinkOutNode : public testing::Test {
+ protected:
+  // Frames that reach the test's port until `done` says so, or 20 s pass (a hang fails).
+  std::vector<mav::Frame> receive_until(
+      const std::function<bool(const std::vector<mav::Frame>&)>& done) {
+    std::vector<mav::Frame> frames;
+    std::uint8_t buf[2048];
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+    while (!done(frames) && std::chrono::steady_clock::now() < deadline) {
+      std::size_t n = port_.receive(buf, std::chrono::milliseconds(100));
+      parser_.feed({buf, n}, [&](const mav::Frame& f) { frames.push_back(f); });
+    }
+    return frames;
+  }
+  std::string endpoint() const { return "udp:127.0.0.1:" + std::to_string(port_.local_port()); }
+  kestrel::link::Endpoint port_{"udpin:0"};
+  mav::Parser parser_;
+};
+
+TEST_F(MavlinkOutNode, SendsEverySetpointAsABodyVelocityTarget) {
+  kestrel::testing::Harness h("mavlink_out", {{"endpoint", endpoint()},
+                                              {"sysid", 5},
+                                              {"target_system", 9},
+                                              {"target_component", 2},
+                                              {"heartbeat_hz", 0}});
+  for (int i = 0; i < 20; ++i) {
+    h.input("velocity", kestrel::VelocitySetpoint{0.1 * i, -0.05 * i, 0.5, 0.01 * i});
+    h.process();
+  }
+  auto frames = receive_until([](const auto& f) { return f.size() >= 20; });
+  h.stop();
+  ASSERT_EQ(frames.size(), 20u);
+  for (int i = 0; i < 20; ++i) {
+    const auto& f = frames[static_cast<std::size_t>(i)];
+    EXPECT_EQ(f.seq, i);
+    EXPECT_EQ(f.sysid, 5);
+    EXPECT_EQ(f.compid, mav::kCompOnboardComputer);
+    auto sp = std::get<mav::SetPositionTargetLocalNed>(f.message);
+    EXPECT_FLOAT_EQ(sp.vx, 0.1f * float(i));
+    EXPECT_FLOAT_EQ(sp.vy, -0.05f * float(i));
+    EXPECT_FLOAT_EQ(sp.vz, 0.5f);
+    EXPECT_FLOAT_EQ(sp.yaw_rate, 0.01f * float(i));
+    EXPECT_EQ(sp.type_mask, 0x05C7);
+    EXPECT_EQ(sp.coordinate_frame, 8);
+    EXPECT_EQ(sp.target_system, 9);
+    EXPECT_EQ(sp.target_component, 2);
+  }
+  EXPECT_EQ(h.metrics()["sent"], 20);
+  EXPECT_EQ(h.metrics()["unsent"], 0);
+}
+
+TEST_F(MavlinkOutNode, HeartbeatsFlowWithoutCommands) {
+  kestrel::testing::Harness h("mavlink_out", {{"endpoint", endpoint()}, {"heartbeat_hz", 50}});
+  h.input("velocity", kestrel::VelocitySetpoint{});
+  h.process();  // starts the node; no command after this one
+  auto frames = receive_until([](const auto& f) { return f.size() >= 5; });
+  h.stop();
+  ASSERT_GE(frames.size(), 5u);
+  int beats = 0;
+  for (std::size_t i = 0; i < frames.size(); ++i) {
+    EXPECT_EQ(frames[i].seq, i);  // one sequence for both kinds of message
+    if (auto* hb = std::get_if<mav::Heartbeat>(&frames[i].message)) {
+      ++beats;
+      EXPECT_EQ(hb->type, 18);
+      EXPECT_EQ(hb->autopilot, 8);
+      EXPECT_EQ(hb->mavlink_version, 3);
+    }
+  }
+  EXPECT_GE(beats, 4);
+}
+
+TEST(MavlinkOutErrors, ABadEndpointFailsAtStartSayingWhat) {
+  for (const char* bad : {"tcp:127.0.0.1:5760", "udp:127.0.0.1", "udp:127.0.0.1:99999",
+                          "serial:/nonexistent/tty:57600", "serial:/dev/null:1234"}) {
+    kestrel::testing::Harness h("mavlink_out", {{"endpoint", bad}});
+    h.input("velocity", kestrel::VelocitySetpoint{});
+    try {
+      h.process();
+      ADD_FAILURE() << bad << " was accepted";
+    } catch (const kestrel::Error& e) {
+      EXPECT_NE(std::string(e.what()).find(bad), std::string::npos) << e.what();
+    }
+  }
 }
