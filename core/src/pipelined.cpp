@@ -155,7 +155,7 @@ struct Worker {
   std::vector<Packet> staged, latest;
 };
 
-struct Queues {
+struct PipelinedQueues {
   std::vector<std::unique_ptr<EdgeQueue>>& q;
   bool pop(std::size_t e, Packet& p) {
     EdgeQueue& queue = *q[e];
@@ -270,7 +270,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
     g.threads[idx].enter();
-    Queues qs{edges};
+    PipelinedQueues qs{edges};
     SourceClock clock(source_fps(g, n), options, t_start);
     SteadyFromCycles steady;
     punctual(idx);
@@ -302,7 +302,7 @@ RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& optio
     RtNode& n = g.nodes[idx];
     Worker& w = *workers[idx];
     g.threads[idx].enter();
-    Queues qs{edges};
+    PipelinedQueues qs{edges};
     SteadyFromCycles steady;
     auto emit = [&](std::size_t e, Packet&& p) { push(w, n, e, std::move(p)); };
     auto ready = [&] {

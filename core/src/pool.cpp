@@ -76,7 +76,7 @@ struct Task {
   enum class Phase { kIdle, kBlocked, kQueued, kRunning, kDone };
   Phase phase = Phase::kIdle;
   std::uint64_t phase_since = 0;  // cycles
-  bool blocked = false;           // has a set or a tick, and an output queue is full
+  bool blocked = false;           // has input (maybe part of a set) or a tick; an output is full
 };
 
 struct PoolWorker {
@@ -160,8 +160,7 @@ Pool::Verdict Pool::verdict(const Task& t) const {
   if (t.done || t.exhausted) return Verdict::kNo;
   const RtNode& n = *t.n;
   // A live change waits for the calls under way to end: it is applied between calls.
-  if (t.running > 0 &&
-      (n.source || !n.reentrant || n.live_pending.load(std::memory_order_acquire)))
+  if (t.running > 0 && (n.source || !n.reentrant || n.live_pending.load(std::memory_order_acquire)))
     return Verdict::kNo;
   if (t.free_ctx.empty()) return Verdict::kNo;  // every context is in a call or waits to deliver
   bool work = false;
@@ -219,14 +218,23 @@ void Pool::settle(Task& t) {
 }
 
 void Pool::charge(Task& t, std::uint64_t now) {
-  std::uint64_t ns = CycleClock::to_ns(now - t.phase_since);
+  // Two workers' cycle counters may disagree by a few cycles (or more on a VM): a change read
+  // on one worker just after one read on another must not wrap to 2^64.
+  std::uint64_t ns = now > t.phase_since ? CycleClock::to_ns(now - t.phase_since) : 0;
   LiveStats& s = t.n->stats;
   switch (t.phase) {
-    case Task::Phase::kIdle: s.wait_ns += ns; break;
-    case Task::Phase::kBlocked: s.blocked_ns += ns; break;
-    case Task::Phase::kQueued: s.queued_ns += ns; break;
+    case Task::Phase::kIdle:
+      s.wait_ns += ns;
+      break;
+    case Task::Phase::kBlocked:
+      s.blocked_ns += ns;
+      break;
+    case Task::Phase::kQueued:
+      s.queued_ns += ns;
+      break;
     case Task::Phase::kRunning:
-    case Task::Phase::kDone: break;
+    case Task::Phase::kDone:
+      break;
   }
 }
 

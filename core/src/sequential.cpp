@@ -1,5 +1,5 @@
 // The sequential executor: one thread, topological order, every source tick runs to the end
-// of the graph before the next (as far as full queues let it: see Queues). Unpaced sources
+// of the graph before the next (as far as full queues let it: see SequentialQueues). Unpaced sources
 // take turns. Deterministic; the reference for tests and single-core boards.
 #include <spdlog/spdlog.h>
 
@@ -21,7 +21,7 @@ struct EdgeState {
   LocalQueue q;
   LiveInput* in;
   bool closed = false;
-  bool listed = false;        // in Queues::full
+  bool listed = false;        // in SequentialQueues::full
   std::size_t published = 0;  // the depth the monitor last saw
 };
 
@@ -37,7 +37,7 @@ struct EdgeState {
 // capacity plus what one call emitted beyond the room left. Full queues are listed as
 // pushes find them, and `attention` says whether the list (or an abort) needs a look, so
 // that the hot path pays one relaxed load per call.
-struct Queues {
+struct SequentialQueues {
   static constexpr unsigned kFull = 1, kAbort = 2;
   std::vector<EdgeState> e;
   std::vector<std::size_t> full;  // edges a push found full; pruned by any_full()
@@ -90,7 +90,7 @@ struct Queues {
 };
 
 RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& options) {
-  Queues queues;
+  SequentialQueues queues;
   for (const auto& e : g.edges) {
     queues.e.push_back({LocalQueue(e.capacity, e.policy), &g.nodes[e.to].stats.inputs[e.to_port]});
   }
@@ -221,8 +221,8 @@ RunResult run_sequential(RtGraph& g, RunControl& control, const RunOptions& opti
 
   // An abort is seen at the next call's end (see run_downstream); the hook is set before the
   // flag is read, so that an abort that came first is not missed.
-  control.set_abort_hook([&] { queues.attention.fetch_or(Queues::kAbort); });
-  if (control.aborting()) queues.attention.fetch_or(Queues::kAbort);
+  control.set_abort_hook([&] { queues.attention.fetch_or(SequentialQueues::kAbort); });
+  if (control.aborting()) queues.attention.fetch_or(SequentialQueues::kAbort);
   spdlog::info("running {} nodes with the sequential executor", g.nodes.size());
   // The end of the previous tick's last call starts the next tick: its time is the tick's
   // (capture time, limits, pacing) unless the tick has to sleep first.

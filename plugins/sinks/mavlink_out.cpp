@@ -25,16 +25,15 @@ class MavlinkOut final : public kestrel::Node {
         "SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED with velocity and yaw rate\n"
         "used and position, acceleration and yaw ignored (type_mask 0x05C7), and a HEARTBEAT\n"
         "of an onboard controller (MAV_TYPE 18, MAV_AUTOPILOT_INVALID) at heartbeat_hz from\n"
-        "its own thread, whether commands flow or not. `endpoint`: udp:HOST:PORT,\n"
-        "udpin:PORT (answers whoever sent to it last) or serial:PATH[:BAUD].\n"
-        "Metrics: sent (setpoints), heartbeats, unsent (a udpin endpoint nobody has spoken\n"
-        "to yet).\n"
+        "its own thread, whether commands flow or not. `endpoint`: udp:HOST:PORT or\n"
+        "serial:PATH[:BAUD] (PX4's SITL takes an offboard companion's commands on UDP port\n"
+        "14580). Metrics: sent (setpoints), heartbeats.\n"
         "  {\"id\": \"fc\", \"type\": \"mavlink_out\", \"inputs\": {\"velocity\": "
         "\"cmd.velocity\"},\n"
-        "   \"params\": {\"endpoint\": \"udp:127.0.0.1:14540\"}}");
+        "   \"params\": {\"endpoint\": \"udp:127.0.0.1:14580\"}}");
     s.input<kestrel::VelocitySetpoint>("velocity")
         .doc("body frame: forward, right, down; yaw rate");
-    s.param("endpoint", "udp:127.0.0.1:14540", "udp:HOST:PORT, udpin:PORT or serial:PATH[:BAUD]");
+    s.param("endpoint", "udp:127.0.0.1:14580", "udp:HOST:PORT or serial:PATH[:BAUD]");
     s.param<int>("sysid", 1, "this system's id (the vehicle's, by convention)").range(1, 255);
     s.param<int>("compid", mav::kCompOnboardComputer, "this component's id (191: onboard computer)")
         .range(1, 255);
@@ -51,6 +50,12 @@ class MavlinkOut final : public kestrel::Node {
     heartbeat_hz_ = p.get<double>("heartbeat_hz");
   }
   void start() override {
+    // A udpin endpoint answers whoever spoke to it last: a sink that never reads would never
+    // learn whom to send to.
+    if (endpoint_spec_.starts_with("udpin:"))
+      throw kestrel::Error(kestrel::ErrorCode::kParam,
+                           "endpoint '" + endpoint_spec_ +
+                               "': mavlink_out sends; use udp:HOST:PORT or serial:PATH[:BAUD]");
     try {
       endpoint_.emplace(endpoint_spec_);
     } catch (const std::invalid_argument& e) {
@@ -70,15 +75,11 @@ class MavlinkOut final : public kestrel::Node {
     auto m = mav::SetPositionTargetLocalNed::body_velocity(
         float(v->vx), float(v->vy), float(v->vz), float(v->yaw_rate), target_system_,
         target_component_, static_cast<std::uint32_t>(ms.count()));
-    std::uint64_t sent, unsent;
     {
       std::lock_guard lock(mu_);
-      send(m) ? ++sent_ : ++unsent_;
-      sent = sent_;
-      unsent = unsent_;
+      send(m);
     }
-    ctx.metric("sent", sent);
-    ctx.metric("unsent", unsent);
+    ctx.metric("sent", ++sent_);
     ctx.metric("heartbeats", heartbeats_.load(std::memory_order_relaxed));
   }
   void stop() override {
@@ -111,7 +112,8 @@ class MavlinkOut final : public kestrel::Node {
       } catch (const std::exception& e) {
         context().log().warn(std::string("heartbeat not sent: ") + e.what());
       }
-      next += std::chrono::duration_cast<Clock::duration>(period);
+      // The next beat one period on, or now if the last send was late: no burst to catch up.
+      next = std::max(next + std::chrono::duration_cast<Clock::duration>(period), Clock::now());
       wake_.wait_until(lock, next, [this] { return stopping_; });
     }
   }
@@ -127,7 +129,7 @@ class MavlinkOut final : public kestrel::Node {
   std::condition_variable wake_;
   bool stopping_ = false;
   std::thread heartbeat_;
-  std::uint64_t sent_ = 0, unsent_ = 0;
+  std::uint64_t sent_ = 0;
   std::atomic<std::uint64_t> heartbeats_{0};
 };
 

@@ -225,9 +225,11 @@ TEST_P(Accounting, LatencyGrowsAlongTheChain) {
 
 TEST_P(Accounting, WaitBlockedAndQueuedTimesSayWhereTheTimeWent) {
   // A fast source held back by a 2 ms stage behind a one-packet queue, and a sink after it:
-  // the source waits for room (blocked), the sink for input (wait). Lower bounds only: a
-  // loaded machine adds to every one of them.
-  auto r = run(R"({"nodes": [
+  // the source waits for room (blocked), the sink for input (wait). A loaded machine adds to
+  // those two, so they are checked from below; what is checked from above holds by
+  // construction. Two pool workers, whatever the cores: with one, the source's time would be
+  // queued for the worker rather than blocked.
+  auto r = run(R"({"executor": {"threads": 2}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 50, "width": 4, "height": 4}},
     {"id": "slow", "type": "test_slow", "params": {"micros": 2000},
      "inputs": {"image": {"from": "src.image", "queue": 1}}},

@@ -399,7 +399,6 @@ TEST_F(MavlinkOutNode, SendsEverySetpointAsABodyVelocityTarget) {
     EXPECT_EQ(sp.target_component, 2);
   }
   EXPECT_EQ(h.metrics()["sent"], 20);
-  EXPECT_EQ(h.metrics()["unsent"], 0);
 }
 
 TEST_F(MavlinkOutNode, HeartbeatsFlowWithoutCommands) {
@@ -423,8 +422,11 @@ TEST_F(MavlinkOutNode, HeartbeatsFlowWithoutCommands) {
 }
 
 TEST(MavlinkOutErrors, ABadEndpointFailsAtStartSayingWhat) {
-  for (const char* bad : {"tcp:127.0.0.1:5760", "udp:127.0.0.1", "udp:127.0.0.1:99999",
-                          "serial:/nonexistent/tty:57600", "serial:/dev/null:1234"}) {
+  // A unknown kind, no port, a port out of range, a listening endpoint (a sink does not read),
+  // no such device, a bad baud rate, a file that is not a terminal.
+  for (const char* bad :
+       {"tcp:127.0.0.1:5760", "udp:127.0.0.1", "udp:127.0.0.1:99999", "udpin:14550",
+        "serial:/nonexistent/tty:57600", "serial:/dev/null:1234", "serial:/dev/null"}) {
     kestrel::testing::Harness h("mavlink_out", {{"endpoint", bad}});
     h.input("velocity", kestrel::VelocitySetpoint{});
     try {

@@ -18,7 +18,8 @@ namespace kestrel::link {
 namespace {
 
 std::runtime_error os_error(const std::string& what) {
-  return std::runtime_error(what + ": " + std::strerror(errno));
+  const int e = errno;  // before the string building below, which may allocate
+  return std::runtime_error(what + ": " + std::strerror(e));
 }
 
 int parse_int(const std::string& text, const std::string& spec, const char* what, int lo, int hi) {
@@ -115,7 +116,8 @@ Endpoint::Endpoint(const std::string& spec) : spec_(spec) {
     }
     if (path.empty()) throw std::invalid_argument("endpoint '" + spec + "': no device path");
     const speed_t speed = baud_constant(baud, spec);
-    fd_ = ::open(path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC);
+    // Non-blocking while it is set up: an open that waits for carrier would hang the start.
+    fd_ = ::open(path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC | O_NONBLOCK);
     if (fd_ < 0) throw os_error("endpoint '" + spec + "': cannot open " + path);
     termios t{};
     if (::tcgetattr(fd_, &t) != 0) {
@@ -123,16 +125,21 @@ Endpoint::Endpoint(const std::string& spec) : spec_(spec) {
       ::close(fd_);
       throw e;
     }
+    // Raw 8N1 with no flow control: a tty left with RTS/CTS on and CTS unwired would block
+    // every write.
     ::cfmakeraw(&t);
     ::cfsetispeed(&t, speed);
     ::cfsetospeed(&t, speed);
+    t.c_cflag &= ~tcflag_t(CRTSCTS | CSTOPB);
     t.c_cflag |= CLOCAL | CREAD;
-    if (::tcsetattr(fd_, TCSANOW, &t) != 0) {
+    if (::tcsetattr(fd_, TCSANOW, &t) != 0 ||
+        ::fcntl(fd_, F_SETFL, ::fcntl(fd_, F_GETFL) & ~O_NONBLOCK) != 0) {
       auto e = os_error("endpoint '" + spec + "': cannot set " + path + " to raw " +
                         std::to_string(baud) + " baud");
       ::close(fd_);
       throw e;
     }
+    ::tcflush(fd_, TCIOFLUSH);  // what the line held before
     return;
   }
   throw std::invalid_argument("endpoint '" + spec + "': expected " + kForms);

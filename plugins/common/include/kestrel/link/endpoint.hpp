@@ -40,7 +40,7 @@ class Endpoint {
   std::string spec_;
   int fd_ = -1;
   bool udp_ = false, listen_ = false, have_peer_ = false;
-  unsigned char peer_[128] = {};  // a sockaddr_storage's worth
+  alignas(16) unsigned char peer_[128] = {};  // a sockaddr_storage's worth
   unsigned peer_len_ = 0;
 };
 
