@@ -437,3 +437,100 @@ TEST(MavlinkOutErrors, ABadEndpointFailsAtStartSayingWhat) {
     }
   }
 }
+
+// The mavlink_in source on a free port, fed by the test's own sender.
+class MavlinkInNode : public testing::Test {
+ protected:
+  // Ticks `h` until it emits (or ends, or 20 s pass): the attitudes emitted.
+  static std::vector<std::shared_ptr<const kestrel::Attitude>> tick_until_emitted(
+      kestrel::testing::Harness& h, std::size_t want) {
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+    while (h.outputs<kestrel::Attitude>("attitude").size() < want && !h.ended() &&
+           std::chrono::steady_clock::now() < deadline)
+      h.process();
+    return h.outputs<kestrel::Attitude>("attitude");
+  }
+  // Starts `h` (one tick that finds nothing) and connects a sender to the port it took.
+  static kestrel::link::Endpoint connect(kestrel::testing::Harness& h) {
+    h.process();
+    return kestrel::link::Endpoint("udp:127.0.0.1:" +
+                                   std::to_string(h.metrics()["local_port"].get<int>()));
+  }
+  static std::vector<std::uint8_t> attitude(mav::Encoder& enc, float roll) {
+    std::vector<std::uint8_t> out;
+    enc.encode(mav::Attitude{10, roll, -roll, 2 * roll, 0, 0, 0}, out);
+    return out;
+  }
+};
+
+TEST_F(MavlinkInNode, EmitsTheNewestAttitudeAndCountsWhatItDropped) {
+  kestrel::testing::Harness h("mavlink_in", {{"endpoint", "udpin:0"}, {"wait_s", 0.05}});
+  auto fc = connect(h);
+  EXPECT_TRUE(h.outputs<kestrel::Attitude>("attitude").empty());
+  mav::Encoder enc(1, mav::kCompAutopilot);
+  std::vector<std::uint8_t> datagram;
+  enc.encode(mav::Heartbeat{0, 2, 12, 0, 4, 3}, datagram);
+  datagram.insert(datagram.end(), {0x55, 0xFD, 0x00, 0x13});
+  auto corrupt = attitude(enc, 0.7f);
+  corrupt[12] ^= 0x10;
+  for (const auto& part : {corrupt, attitude(enc, 0.1f), attitude(enc, 0.2f)})
+    datagram.insert(datagram.end(), part.begin(), part.end());
+  fc.send(datagram);
+  auto got = tick_until_emitted(h, 1);
+  ASSERT_EQ(got.size(), 1u);  // of the two, the newer
+  EXPECT_NEAR(got[0]->roll, 0.2, 1e-7);
+  EXPECT_NEAR(got[0]->pitch, -0.2, 1e-7);
+  EXPECT_NEAR(got[0]->yaw, 0.4, 1e-7);
+  auto m = h.metrics();
+  EXPECT_EQ(m["attitudes"], 2);
+  EXPECT_EQ(m["heartbeats"], 1);
+  EXPECT_EQ(m["frames"], 3);
+  EXPECT_GE(m["bad_crc"].get<int>(), 1);
+  EXPECT_GT(m["skipped_bytes"].get<int>(), 0);
+  // Later attitudes come one a tick, each stamped when it arrived.
+  fc.send(attitude(enc, 0.3f));
+  got = tick_until_emitted(h, 2);
+  ASSERT_EQ(got.size(), 2u);
+  EXPECT_NEAR(got[1]->roll, 0.3, 1e-7);
+  auto packets = h.packets("attitude");
+  EXPECT_GT(packets[1].header.capture_ns, packets[0].header.capture_ns);
+  h.stop();
+}
+
+TEST_F(MavlinkInNode, EndsAfterCountOrWhenTheLinkGoesQuiet) {
+  {
+    kestrel::testing::Harness h("mavlink_in",
+                                {{"endpoint", "udpin:0"}, {"wait_s", 0.05}, {"count", 2}});
+    auto fc = connect(h);
+    mav::Encoder enc(1, 1);
+    for (float roll : {0.1f, 0.2f, 0.3f}) {
+      fc.send(attitude(enc, roll));
+      tick_until_emitted(h, h.outputs<kestrel::Attitude>("attitude").size() + 1);
+    }
+    EXPECT_EQ(h.outputs<kestrel::Attitude>("attitude").size(), 2u);
+    EXPECT_TRUE(h.ended());
+    h.stop();
+  }
+  kestrel::testing::Harness h("mavlink_in",
+                              {{"endpoint", "udpin:0"}, {"wait_s", 0.02}, {"idle_end_s", 0.1}});
+  tick_until_emitted(h, 1);  // nothing ever comes
+  EXPECT_TRUE(h.ended());
+  EXPECT_TRUE(h.outputs<kestrel::Attitude>("attitude").empty());
+  h.stop();
+}
+
+TEST_F(MavlinkInNode, FromSysidIgnoresOtherSystems) {
+  kestrel::testing::Harness h("mavlink_in",
+                              {{"endpoint", "udpin:0"}, {"wait_s", 0.05}, {"from_sysid", 7}});
+  auto fc = connect(h);
+  mav::Encoder other(3, 1), ours(7, 1);
+  auto bytes = attitude(other, 0.9f);
+  auto mine = attitude(ours, 0.4f);
+  bytes.insert(bytes.end(), mine.begin(), mine.end());
+  fc.send(bytes);
+  auto got = tick_until_emitted(h, 1);
+  ASSERT_EQ(got.size(), 1u);
+  EXPECT_NEAR(got[0]->roll, 0.4, 1e-7);
+  EXPECT_EQ(h.metrics()["attitudes"], 1);
+  h.stop();
+}
