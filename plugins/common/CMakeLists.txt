@@ -35,7 +35,7 @@ set_target_properties(kestrel_link PROPERTIES EXPORT_NAME link VERSION ${PROJECT
 target_include_directories(kestrel_link PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
-target_compile_features(kestrel_link PUBLIC cxx_std_20)
+target_link_libraries(kestrel_link PUBLIC kestrel_core)  # kestrel::Error
 install(TARGETS kestrel_link EXPORT KestrelTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 
 # Plugins that link kestrel_vision find it two folders up once installed (lib/kestrel/plugins).

@@ -5,7 +5,6 @@
 #include <kestrel/plugin.hpp>
 #include <mutex>
 #include <optional>
-#include <stdexcept>
 #include <thread>
 
 namespace {
@@ -56,13 +55,7 @@ class MavlinkOut final : public kestrel::Node {
       throw kestrel::Error(kestrel::ErrorCode::kParam,
                            "endpoint '" + endpoint_spec_ +
                                "': mavlink_out sends; use udp:HOST:PORT or serial:PATH[:BAUD]");
-    try {
-      endpoint_.emplace(endpoint_spec_);
-    } catch (const std::invalid_argument& e) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, e.what());
-    } catch (const std::runtime_error& e) {
-      throw kestrel::Error(kestrel::ErrorCode::kIo, e.what());
-    }
+    endpoint_.emplace(endpoint_spec_);
     encoder_.emplace(sysid_, compid_);
     frame_.reserve(64);
     t0_ = Clock::now();

@@ -5,7 +5,6 @@
 #include <kestrel/link/mavlink.hpp>
 #include <kestrel/plugin.hpp>
 #include <optional>
-#include <stdexcept>
 
 namespace {
 
@@ -43,13 +42,7 @@ class MavlinkIn final : public kestrel::Node {
     count_ = p.get<int>("count");
   }
   void start() override {
-    try {
-      endpoint_.emplace(endpoint_spec_);
-    } catch (const std::invalid_argument& e) {
-      throw kestrel::Error(kestrel::ErrorCode::kParam, e.what());
-    } catch (const std::runtime_error& e) {
-      throw kestrel::Error(kestrel::ErrorCode::kIo, e.what());
-    }
+    endpoint_.emplace(endpoint_spec_);
     last_seen_ns_ = kestrel::now_ns();
   }
   void process(kestrel::Context& ctx) override {

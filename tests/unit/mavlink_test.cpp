@@ -422,11 +422,16 @@ TEST_F(MavlinkOutNode, HeartbeatsFlowWithoutCommands) {
 }
 
 TEST(MavlinkOutErrors, ABadEndpointFailsAtStartSayingWhat) {
-  // A unknown kind, no port, a port out of range, a listening endpoint (a sink does not read),
-  // no such device, a bad baud rate, a file that is not a terminal.
-  for (const char* bad :
-       {"tcp:127.0.0.1:5760", "udp:127.0.0.1", "udp:127.0.0.1:99999", "udpin:14550",
-        "serial:/nonexistent/tty:57600", "serial:/dev/null:1234", "serial:/dev/null"}) {
+  using kestrel::ErrorCode;
+  // An unknown kind, no port, a port out of range, a listening endpoint (a sink does not
+  // read), a bad baud rate: the param is wrong. No such device, a file that is not a
+  // terminal: it cannot be opened.
+  const std::pair<const char*, ErrorCode> cases[] = {
+      {"tcp:127.0.0.1:5760", ErrorCode::kParam},    {"udp:127.0.0.1", ErrorCode::kParam},
+      {"udp:127.0.0.1:99999", ErrorCode::kParam},   {"udpin:14550", ErrorCode::kParam},
+      {"serial:/dev/null:1234", ErrorCode::kParam}, {"serial:/nonexistent/tty", ErrorCode::kIo},
+      {"serial:/dev/null", ErrorCode::kIo}};
+  for (const auto& [bad, code] : cases) {
     kestrel::testing::Harness h("mavlink_out", {{"endpoint", bad}});
     h.input("velocity", kestrel::VelocitySetpoint{});
     try {
@@ -434,6 +439,7 @@ TEST(MavlinkOutErrors, ABadEndpointFailsAtStartSayingWhat) {
       ADD_FAILURE() << bad << " was accepted";
     } catch (const kestrel::Error& e) {
       EXPECT_NE(std::string(e.what()).find(bad), std::string::npos) << e.what();
+      EXPECT_EQ(e.code(), code) << bad << ": " << e.what();
     }
   }
 }

@@ -11,15 +11,19 @@
 
 #include <cerrno>
 #include <cstring>
-#include <stdexcept>
+#include <kestrel/error.hpp>
 
 namespace kestrel::link {
 
 namespace {
 
-std::runtime_error os_error(const std::string& what) {
+kestrel::Error os_error(const std::string& what) {
   const int e = errno;  // before the string building below, which may allocate
-  return std::runtime_error(what + ": " + std::strerror(e));
+  return kestrel::Error(kestrel::ErrorCode::kIo, what + ": " + std::strerror(e));
+}
+
+kestrel::Error bad_spec(const std::string& what) {
+  return kestrel::Error(kestrel::ErrorCode::kParam, what);
 }
 
 int parse_int(const std::string& text, const std::string& spec, const char* what, int lo, int hi) {
@@ -29,9 +33,8 @@ int parse_int(const std::string& text, const std::string& spec, const char* what
     if (used == text.size() && v >= lo && v <= hi) return v;
   } catch (const std::exception&) {
   }
-  throw std::invalid_argument("endpoint '" + spec + "': " + what + " '" + text +
-                              "' is not a number from " + std::to_string(lo) + " to " +
-                              std::to_string(hi));
+  throw bad_spec("endpoint '" + spec + "': " + what + " '" + text + "' is not a number from " +
+                 std::to_string(lo) + " to " + std::to_string(hi));
 }
 
 speed_t baud_constant(int baud, const std::string& spec) {
@@ -53,9 +56,9 @@ speed_t baud_constant(int baud, const std::string& spec) {
     case 921600:
       return B921600;
     default:
-      throw std::invalid_argument("endpoint '" + spec + "': baud " + std::to_string(baud) +
-                                  " is not one of 9600, 19200, 38400, 57600, 115200, 230400, "
-                                  "460800, 921600");
+      throw bad_spec("endpoint '" + spec + "': baud " + std::to_string(baud) +
+                     " is not one of 9600, 19200, 38400, 57600, 115200, 230400, "
+                     "460800, 921600");
   }
 }
 
@@ -74,7 +77,7 @@ Endpoint::Endpoint(const std::string& spec) : spec_(spec) {
     if (!listen_) {
       const auto c = rest.rfind(':');
       if (c == std::string::npos || c == 0)
-        throw std::invalid_argument("endpoint '" + spec + "': expected udp:HOST:PORT");
+        throw bad_spec("endpoint '" + spec + "': expected udp:HOST:PORT");
       host = rest.substr(0, c);
       port_text = rest.substr(c + 1);
     }
@@ -98,8 +101,8 @@ Endpoint::Endpoint(const std::string& spec) : spec_(spec) {
     hints.ai_socktype = SOCK_DGRAM;
     if (int rc = ::getaddrinfo(host.c_str(), port_text.c_str(), &hints, &found); rc != 0) {
       ::close(fd_);
-      throw std::runtime_error("endpoint '" + spec + "': cannot resolve '" + host +
-                               "': " + ::gai_strerror(rc));
+      throw kestrel::Error(kestrel::ErrorCode::kIo, "endpoint '" + spec + "': cannot resolve '" +
+                                                        host + "': " + ::gai_strerror(rc));
     }
     std::memcpy(peer_, found->ai_addr, found->ai_addrlen);
     peer_len_ = static_cast<unsigned>(found->ai_addrlen);
@@ -114,7 +117,7 @@ Endpoint::Endpoint(const std::string& spec) : spec_(spec) {
       path = rest.substr(0, c);
       baud = parse_int(rest.substr(c + 1), spec, "baud", 1, 4000000);
     }
-    if (path.empty()) throw std::invalid_argument("endpoint '" + spec + "': no device path");
+    if (path.empty()) throw bad_spec("endpoint '" + spec + "': no device path");
     const speed_t speed = baud_constant(baud, spec);
     // Non-blocking while it is set up: an open that waits for carrier would hang the start.
     fd_ = ::open(path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC | O_NONBLOCK);
@@ -142,7 +145,7 @@ Endpoint::Endpoint(const std::string& spec) : spec_(spec) {
     ::tcflush(fd_, TCIOFLUSH);  // what the line held before
     return;
   }
-  throw std::invalid_argument("endpoint '" + spec + "': expected " + kForms);
+  throw bad_spec("endpoint '" + spec + "': expected " + kForms);
 }
 
 Endpoint::~Endpoint() {

@@ -19,14 +19,14 @@ namespace kestrel::link {
 /// Not safe to use from two threads at once: callers serialize their sends and receives.
 class Endpoint {
  public:
-  /// Opens `spec`; throws std::invalid_argument for a malformed spec (saying what is expected)
-  /// and std::runtime_error when the socket or device cannot be opened (saying why).
+  /// Opens `spec`; throws kestrel::Error: kParam for a malformed spec (saying what is
+  /// expected), kIo when the socket or device cannot be opened (saying why).
   explicit Endpoint(const std::string& spec);
   ~Endpoint();
   Endpoint(const Endpoint&) = delete;
   Endpoint& operator=(const Endpoint&) = delete;
 
-  /// Sends all of `bytes` (one datagram over UDP); throws std::runtime_error on failure.
+  /// Sends all of `bytes` (one datagram over UDP); throws kestrel::Error (kIo) on failure.
   /// A udpin endpoint that has heard from nobody yet drops them and returns false.
   bool send(std::span<const std::uint8_t> bytes);
   /// Waits up to `timeout` for bytes and reads what is there into `buf`: the count, 0 when
