@@ -245,7 +245,15 @@ TEST_P(Accounting, WaitBlockedAndQueuedTimesSayWhereTheTimeWent) {
     }
     return;
   }
-  EXPECT_GE(src->blocked_s, 0.5 * slow->run_s);
+  if (GetParam() == "pool") {
+    // Room downstream comes while the source waits; then it waits for a worker, and on a
+    // loaded machine (workers descheduled) that part grows at the blocked part's expense
+    // (measured under load: 0.041 s blocked of a 0.109 s stage).
+    EXPECT_GE(src->blocked_s + src->queued_s, 0.5 * slow->run_s);
+    EXPECT_GE(src->blocked_s, 0.1 * slow->run_s);
+  } else {
+    EXPECT_GE(src->blocked_s, 0.5 * slow->run_s);
+  }
   EXPECT_GE(out->wait_s, 0.5 * slow->run_s);
   EXPECT_LT(slow->blocked_s, 0.5 * slow->run_s);  // the sink never keeps it waiting long
   if (GetParam() != "pool") {
