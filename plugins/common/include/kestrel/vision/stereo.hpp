@@ -1,0 +1,47 @@
+// Payload types of the stereo flight stack (thesis ch. 3): the geometry of a rectified pair,
+// the objects segmented from a depth map, and a simulator's truth.
+#pragma once
+
+#include <cmath>
+#include <kestrel/types.hpp>
+#include <opencv2/core.hpp>
+#include <vector>
+
+namespace kestrel::vision {
+
+/// The geometry of a rectified stereo pair: what a disparity means in metres. Left camera
+/// frame: x right, y down, z forward (the optical axis).
+struct StereoCamera {
+  double focal_px = 0;    ///< rectified focal length, pixels (both axes)
+  cv::Point2d principal;  ///< rectified principal point of the left image, pixels
+  double baseline_m = 0;  ///< distance between the two optical centres
+  cv::Size size;          ///< rectified image size
+
+  /// Depth in metres of a disparity in pixels: f B / d; 0 for d <= 0 (unknown).
+  double depth(double disparity_px) const {
+    return disparity_px > 0 ? focal_px * baseline_m / disparity_px : 0.0;
+  }
+  /// Horizontal field of view, radians.
+  double hfov() const { return 2 * std::atan(size.width / (2 * focal_px)); }
+};
+
+/// One object segmented from a depth map.
+struct DepthObject {
+  std::vector<cv::Point> contour;  ///< outer border, frame pixels
+  cv::Rect box;                    ///< bounding box of the contour
+  double depth_m = 0;              ///< the object's depth (object_depth: histogram mode)
+  double x_m = 0;                  ///< lateral offset of the box centre at that depth, right +
+  int pixels = 0;                  ///< valid depth pixels inside the contour
+  double true_depth_m = 0;         ///< from a wired truth map (its median inside); 0: none
+};
+
+/// The objects of one frame, nearest first.
+struct DepthObjects {
+  std::vector<DepthObject> items;
+  cv::Size frame_size;
+};
+
+}  // namespace kestrel::vision
+
+KESTREL_TYPE(kestrel::vision::StereoCamera, "vision.stereo_camera");
+KESTREL_TYPE(kestrel::vision::DepthObjects, "vision.depth_objects");
