@@ -21,7 +21,7 @@ install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 kestrel_common_library(kestrel_vision vision
   src/atomic_file.cpp src/ccd.cpp src/crack_scene.cpp src/crack_segment.cpp src/device.cpp
   src/floor_scene.cpp src/glvq_model.cpp src/moments.cpp src/grid.cpp src/target_scene.cpp
-  src/library_noise.cpp src/overlay.cpp
+  src/library_noise.cpp src/overlay.cpp src/stereo_scene.cpp
   LINK kestrel_core opencv_core opencv_imgproc Eigen3::Eigen)
 kestrel_precompile(kestrel_vision <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 
