@@ -192,14 +192,18 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
       }
     }
   };
-  // The first surface of the ray (dn, de, dd) given its object entries.
-  auto resolve = [&](double dn, double de, double dd) {
-    Hit h;
-    // The hall's walls, infinitely high: every ray ends on one if nothing else.
+  // Where the horizontal ray (dn, de) leaves the hall: its walls are infinitely high, so
+  // every ray ends on one if nothing else. Sets which wall (north/south or east/west).
+  auto wall = [&](double dn, double de, bool& north_south) {
     double tn = dn > kEpsilon ? (half - c[0]) / dn : dn < -kEpsilon ? (-half - c[0]) / dn : kInf;
     double te = de > kEpsilon ? (half - c[1]) / de : de < -kEpsilon ? (-half - c[1]) / de : kInf;
-    double tw = std::min(tn, te);
-    double tf = dd > kEpsilon ? -c[2] / dd : kInf;
+    north_south = tn < te;
+    return std::min(tn, te);
+  };
+  // The first surface of the ray (dn, de, dd) given its object entries, the depth tw of its
+  // wall and tf of the floor.
+  auto resolve = [&](double dn, double de, double dd, double tw, bool north_south, double tf) {
+    Hit h;
     for (std::size_t i = 0; i < work.hits.size(); i += 3) {
       double t = work.hits[i];
       if (t >= tf || t >= tw) break;
@@ -221,7 +225,7 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
       h.contrast = 0.5f;
     } else {
       h.t = tw;
-      h.u = (tn < te ? c[1] : c[0]) + tw * (tn < te ? de : dn) + (tn < te ? 101.0 : 203.0);
+      h.u = north_south ? c[1] + tw * de + 101.0 : c[0] + tw * dn + 203.0;
       h.v = -(c[2] + tw * dd);
       h.albedo = 0.4f;
       h.contrast = 0.45f;
@@ -230,17 +234,28 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
   };
 
   const double f = cam.focal_px, cx = cam.principal.x, cy = cam.principal.y;
-  for (int x = 0, rows = cam.size.height; x < cam.size.width; ++x) {
+  const int rows = cam.size.height;
+  for (int x = 0; x < cam.size.width; ++x) {
     const double xn = (x - cx) / f;
-    // Level: the column's horizontal ray is the same on every row.
-    cv::Vec3d column = body_to_world * cv::Vec3d(1, xn, 0);
-    if (level) entries(column[0], column[1]);
+    // Level: the column's horizontal ray, its entries and its wall are the same on every
+    // row; only the floor's depth changes, h / yn.
+    const cv::Vec3d column = body_to_world * cv::Vec3d(1, xn, 0);
+    bool north_south = false;
+    double tw = 0;
+    if (level) {
+      entries(column[0], column[1]);
+      tw = wall(column[0], column[1], north_south);
+    }
     for (int y = 0; y < rows; ++y) {
       const double yn = (y - cy) / f;
-      cv::Vec3d w = level ? cv::Vec3d(column[0], column[1], yn)
-                          : body_to_world * cv::Vec3d(1, xn, yn);
-      if (!level) entries(w[0], w[1]);
-      Hit h = resolve(w[0], w[1], w[2]);
+      const cv::Vec3d w = level ? cv::Vec3d(column[0], column[1], yn)
+                                : body_to_world * cv::Vec3d(1, xn, yn);
+      if (!level) {
+        entries(w[0], w[1]);
+        tw = wall(w[0], w[1], north_south);
+      }
+      const double tf = w[2] > kEpsilon ? -c[2] / w[2] : kInf;
+      const Hit h = resolve(w[0], w[1], w[2], tw, north_south, tf);
       gray.at<std::uint8_t>(y, x) = cv::saturate_cast<std::uint8_t>(shade(h));
       if (depth) depth->at<float>(y, x) = float(h.t);
     }

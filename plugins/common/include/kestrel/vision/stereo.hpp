@@ -41,7 +41,17 @@ struct DepthObjects {
   cv::Size frame_size;
 };
 
+/// yaw_setpoint's view of a pair of objects A and B (thesis eq. 3.1-3.3).
+struct PairYaw {
+  bool valid = false;    ///< two objects were seen
+  double delta_yaw = 0;  ///< rad, + right: the turn after which A and B stand side by side
+  double d_ab = 0;       ///< distance between A and B, m
+  double x_ab = 0;       ///< its component along the image's x axis, m
+  double radius_m = 0;   ///< r of eq. 3.2: the orbit that keeps the pair in view
+};
+
 }  // namespace kestrel::vision
 
 KESTREL_TYPE(kestrel::vision::StereoCamera, "vision.stereo_camera");
 KESTREL_TYPE(kestrel::vision::DepthObjects, "vision.depth_objects");
+KESTREL_TYPE(kestrel::vision::PairYaw, "vision.pair_yaw");

@@ -93,6 +93,7 @@ class StereoScene {
 
 /// What a simulated stereo flight really was at one frame.
 struct StereoTruth {
+  double time_s = 0;        ///< simulated time of the frame
   CameraPose pose;          ///< the left camera's
   double clearance_m = 0;   ///< from the camera's centre to the nearest object surface
   /// pair layout: the turn (rad, + right) after which A and B stand side by side, as seen by

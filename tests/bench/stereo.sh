@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Thesis ch. 3 (the stereo flight stack) from Kestrel's own figures, on the synthetic stereo
+# hall: object depth error with and without depth_fill and the invalid pixels before and
+# after it; the avoidance graph over five seeds (collisions, least clearance, progress); the
+# yaw setpoint facing two poles (time to |delta yaw| < 3 deg, the setpoint's error); the
+# landmark odometry with and without erect under +-15 deg of roll and pitch; and the speed
+# of the avoidance graph at 672x376 on one core (sequential executor, unpaced) with each
+# node's CPU per frame. Builds nothing: uses the build tree. Reports go to
+# BUILD/bench-stereo.
+#
+#   tests/bench/stereo.sh [BUILD]
+set -euo pipefail
+root=$(cd "$(dirname "$0")/../.." && pwd)
+build=$(cd "${1:-$root/build}" && pwd)
+kestrel="$build/bin/kestrel"
+out="$build/bench-stereo"
+rm -rf "$out"
+mkdir -p "$out"
+# run REPORT GRAPH ARGS...: one run, its report kept.
+run() {
+  local report=$1
+  shift
+  "$kestrel" run "$@" --log-level warn --stats-interval 0 --report "$report" >/dev/null
+}
+# js REPORT EXPRESSION: evaluates EXPRESSION with r = the report.
+js() { node -e 'const r = require(process.argv[1]); console.log(eval(process.argv[2]))' "$@"; }
+pct() { js "$1" "(100 * $2).toFixed(2)"; }
+
+echo "machine: $(nproc) cores; a Python loop of 10^7 additions takes" \
+  "$(/usr/bin/python3 -c 'import time; t = time.time(); s = 0
+for i in range(10**7): s += i
+print(round(time.time() - t, 2))') s (0.7 s on a quiet machine of this kind)"
+
+echo
+echo "== Depth (avoidance graph, seed 1, 300 frames): object depth error, true depth 1-10 m"
+printf '%-16s %14s %10s %16s %15s\n' depth_fill "median err %" "p90 err %" "invalid before %" "invalid after %"
+for fill in on off; do
+  args=()
+  [[ $fill == off ]] && args=(--set fill.close_size=1 --set fill.max_fill_px=0)
+  r="$out/depth_$fill.json"
+  run "$r" "$root/graphs/stereo_avoidance.json" --set camera.count=300 "${args[@]}"
+  printf '%-16s %14s %10s %16s %15s\n' "$fill" "$(pct "$r" r.nodes.objects.metrics.depth_rel_error_median)" \
+    "$(pct "$r" r.nodes.objects.metrics.depth_rel_error_p90)" \
+    "$(pct "$r" r.nodes.fill.metrics.invalid_before)" "$(pct "$r" r.nodes.fill.metrics.invalid_after)"
+done
+
+echo
+echo "== Closed loop: stereo_avoidance.json over five seeds (15 s each at 1 m/s)"
+printf '%-6s %10s %16s %11s %9s\n' seed collisions "min clearance m" "progress m" warnings
+for seed in 1 2 3 4 5; do
+  r="$out/avoid_$seed.json"
+  run "$r" "$root/graphs/stereo_avoidance.json" --set camera.seed=$seed
+  m=r.nodes.score.metrics
+  printf '%-6s %10s %16s %11s %9s\n' $seed "$(js "$r" $m.collisions)" \
+    "$(js "$r" "$m.min_clearance_m.toFixed(2)")" "$(js "$r" "$m.progress_m.toFixed(1)")" \
+    "$(js "$r" r.nodes.avoid.metrics.warnings)"
+done
+
+echo
+echo "== Yaw setpoint: stereo_yaw.json (two poles, 80 deg from side by side), five seeds"
+printf '%-6s %18s %20s %19s\n' seed "converged after s" "error mean deg" "error std deg"
+for seed in 1 2 3 4 5; do
+  r="$out/yaw_$seed.json"
+  run "$r" "$root/graphs/stereo_yaw.json" --set camera.seed=$seed
+  m=r.nodes.score.metrics
+  printf '%-6s %18s %20s %19s\n' $seed "$(js "$r" $m.yaw_converged_s)" \
+    "$(js "$r" "$m.yaw_error_deg_mean.toFixed(2)")" "$(js "$r" "$m.yaw_error_deg_std.toFixed(2)")"
+done
+
+if [[ -f "$root/graphs/landmark_odometry.json" ]]; then
+  echo
+  echo "== Landmark odometry: landmark_odometry.json, roll and pitch +-15 deg"
+  printf '%-8s %22s %20s\n' erect "error mean m" "error max m"
+  for erect in on off; do
+    args=()
+    [[ $erect == off ]] && args=(--set erect.bypass=true)
+    r="$out/odometry_$erect.json"
+    run "$r" "$root/graphs/landmark_odometry.json" "${args[@]}"
+    m=r.nodes.score.metrics
+    printf '%-8s %22s %20s\n' $erect "$(js "$r" "$m.odometry_error_m_mean.toFixed(3)")" \
+      "$(js "$r" "$m.odometry_error_m_max.toFixed(3)")"
+  done
+fi
+
+echo
+echo "== Speed: stereo_avoidance.json at 672x376, sequential (one core), unpaced, 300 frames"
+r="$out/speed.json"
+run "$r" "$root/graphs/stereo_avoidance.json" --set camera.count=300
+echo "fps $(js "$r" 'r.process.achieved_fps.toFixed(1)'), CPU $(js "$r" '(100 * r.process.cpu_share).toFixed(0)')% of a core"
+printf '%-10s %-18s %14s\n' node type "cpu ms/frame"
+js "$r" 'Object.entries(r.nodes).map(([id, n]) =>
+  id.padEnd(10) + " " + n.type.padEnd(18) + " " + (1000 * n.cpu_s / Math.max(1, n.calls)).toFixed(2).padStart(14)).join("\n")'

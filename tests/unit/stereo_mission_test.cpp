@@ -1,0 +1,68 @@
+// The stereo missions flown whole (thesis ch. 3.1-3.2), at a quarter of the ZED's pixels
+// (336x188) so that a run takes seconds: the avoidance graph through its obstacle field and
+// the yaw setpoint facing two poles. tests/bench/stereo.sh flies them at 672x376 over five
+// seeds.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <kestrel/pipeline.hpp>
+
+#include "test_util.hpp"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+const fs::path kGraphs = fs::path(KESTREL_SOURCE_DIR) / "graphs";
+
+// The sets that halve the image side: the disparity range and the least object halve too.
+std::vector<std::string> quarter(std::vector<std::string> sets) {
+  for (const char* s : {"camera.width=336", "camera.height=188", "disparity.num_disparities=32",
+                        "objects.min_pixels=60"}) {
+    sets.emplace_back(s);
+  }
+  return sets;
+}
+
+nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
+                         const std::string& node) {
+  auto p = kestrel::Pipeline::load(kGraphs / graph, kestrel::test::registry(), sets);
+  kestrel::RunOptions o;
+  o.stats_interval_s = 0;
+  auto r = p->run(o);
+  EXPECT_TRUE(r.ok) << graph << ": " << r.error;
+  const auto* n = r.find(node);
+  return n ? nlohmann::json(n->metrics) : nlohmann::json();
+}
+
+}  // namespace
+
+// Under the sanitizers (a Debug build, ten times slower) a flight takes minutes: there the
+// graphs run their first frames as Graphs.stereo_*, and every node runs in stereo_test.
+#ifdef KESTREL_SANITIZED
+#define SKIP_WHEN_SANITIZED() GTEST_SKIP() << "minutes long in the sanitizer build"
+#else
+#define SKIP_WHEN_SANITIZED() (void)0
+#endif
+
+TEST(StereoMission, TheAvoidanceGraphFliesThroughTheFieldWithoutACollision) {
+  SKIP_WHEN_SANITIZED();
+  auto m = run_graph("stereo_avoidance.json", quarter({"camera.seed=2"}), "score");
+  EXPECT_EQ(m.at("collisions"), 0) << m.dump();
+  EXPECT_GT(m.at("min_clearance_m").get<double>(), 0.0) << m.dump();
+  // 15 s at up to 1 m/s: it slows and slides past obstacles, but gets through the field's
+  // first part (which starts 4 m ahead).
+  EXPECT_GT(m.at("progress_m").get<double>(), 9.0) << m.dump();
+}
+
+TEST(StereoMission, TheYawSetpointFacesThePairWithinThreeSeconds) {
+  SKIP_WHEN_SANITIZED();
+  auto m = run_graph("stereo_yaw.json", quarter({}), "score");
+  const double converged = m.at("yaw_converged_s").get<double>();
+  EXPECT_GE(converged, 0.0) << m.dump();
+  EXPECT_LE(converged, 3.0) << m.dump();
+  // Over the last two seconds the setpoint scatters around the truth (Fig 3.10) with no
+  // large bias.
+  EXPECT_LT(std::abs(m.at("yaw_error_deg_mean").get<double>()), 3.0) << m.dump();
+  EXPECT_GT(m.at("yaw_frames").get<int>(), 30) << m.dump();
+}
