@@ -7,7 +7,9 @@
 #include <kestrel/graph.hpp>
 #include <kestrel/params.hpp>
 #include <kestrel/pipeline.hpp>
+#include <kestrel/types.hpp>
 #include <map>
+#include <opencv2/core.hpp>
 #include <set>
 
 #include "test_util.hpp"
