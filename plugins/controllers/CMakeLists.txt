@@ -1,2 +1,2 @@
-# Controllers: detections in, commands out.
-kestrel_add_plugin(kestrel_controllers SOURCES velocity_p.cpp)
+# Controllers: detections in, commands out; objects of a depth map in, a pose out.
+kestrel_vision_plugin(kestrel_controllers SOURCES landmark_odometry.cpp velocity_p.cpp)

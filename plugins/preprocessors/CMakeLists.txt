@@ -1,7 +1,7 @@
 # Preprocessors: image in, image, regions, patches or features out.
 kestrel_vision_plugin(kestrel_preprocessors
   SOURCES blur.cpp canny.cpp ccd.cpp contours.cpp crack_segmenter.cpp crop.cpp crop_resize.cpp
-          flatten.cpp grayscale.cpp gray_slice.cpp grid_check.cpp hough_circles.cpp
+          erect.cpp flatten.cpp grayscale.cpp gray_slice.cpp grid_check.cpp hough_circles.cpp
           mask_overlay.cpp moments_filter.cpp morphology.cpp pca.cpp saliency.cpp threshold.cpp
   LINK opencv_imgproc opencv_saliency)
 # pca.cpp sets Eigen's stack limit before it includes Eigen: no precompiled header for it,

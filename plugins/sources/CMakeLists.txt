@@ -1,6 +1,6 @@
 # Sources: nodes that make frames (synthetic cameras, data sets, video) and read a flight
 # controller.
 kestrel_vision_plugin(kestrel_sources
-  SOURCES image_folder.cpp mavlink_in.cpp synthetic_crack.cpp synthetic_floor.cpp
+  SOURCES attitude.cpp image_folder.cpp mavlink_in.cpp synthetic_crack.cpp synthetic_floor.cpp
           synthetic_targets.cpp test_pattern.cpp video.cpp
   LINK opencv_imgproc opencv_imgcodecs opencv_videoio kestrel_link)
