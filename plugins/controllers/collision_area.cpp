@@ -30,7 +30,10 @@ class CollisionArea final : public kestrel::Node {
         "area: vx = 0 and the drone turns towards the side with more room. No warning: the\n"
         "`velocity` input passes (unwired: cruise_mps forward). `overlay` (drawn only when\n"
         "wired, over `image`): green drone boxes at overlay_depths_m, red collision areas,\n"
-        "blue free area. Metrics: warnings (frames), free_offset_m.\n"
+        "blue free area. An object nearer than slow_depth_m wholly to one side, its near\n"
+        "edge within guard_m of the drone's flank (half its width plus margin_m), is about\n"
+        "to pass beside it out of view: no slide goes that way for guard_frames frames.\n"
+        "Metrics: warnings (frames), free_offset_m.\n"
         "  {\"id\": \"avoid\", \"type\": \"collision_area\",\n"
         "   \"inputs\": {\"objects\": \"objects.objects\", \"camera\": \"camera.camera\"},\n"
         "   \"params\": {\"drone_width_m\": 0.6, \"cruise_mps\": 1.0}}");
@@ -43,7 +46,7 @@ class CollisionArea final : public kestrel::Node {
     s.output<kestrel::Image>("overlay").encodings({"bgr8"}).doc("Fig 3.12-3.13");
     s.param<double>("drone_width_m", 0.6, "W_drone of eq. 3.5").range(0.01, 20);
     s.param<double>("drone_height_m", 0.3, "the drone's height").range(0.01, 20);
-    s.param<double>("margin_m", 0.15, "added on each side").range(0, 10);
+    s.param<double>("margin_m", 0.2, "added on each side").range(0, 10);
     s.param<double>("warn_depth_m", 4.0, "objects this near can collide").range(0.1, 1000);
     s.param<double>("slow_depth_m", 2.0, "a warning this near slows the drone").range(0, 1000);
     s.param<double>("stop_depth_m", 0.8, "and this near stops it").range(0, 1000);
@@ -56,6 +59,10 @@ class CollisionArea final : public kestrel::Node {
     s.param<double>("max_offset_m", 3.0, "largest sideways offset tried").range(0, 100);
     s.param<double>("step_m", 0.05, "offsets tried apart").range(0.001, 10);
     s.param<double>("turn_rate_deg", 30.0, "turn rate when no offset is free").range(0, 720);
+    s.param<double>("guard_m", 0.5, "an object this close to the flank closes that side")
+        .range(0, 10);
+    s.param<int>("guard_frames", 30, "frames a side stays closed after such an object")
+        .range(0, 100000);
     s.param<std::vector<double>>("overlay_depths_m", {1.0, 2.0, 3.0, 4.0},
                                  "depths of the green drone boxes")
         .range(0.01, 1000);
@@ -76,6 +83,8 @@ class CollisionArea final : public kestrel::Node {
     step_ = p.get<double>("step_m");
     turn_ = p.get<double>("turn_rate_deg") * std::acos(-1.0) / 180;
     overlay_depths_ = p.get<std::vector<double>>("overlay_depths_m");
+    guard_m_ = p.get<double>("guard_m");
+    guard_frames_ = p.get<int>("guard_frames");
   }
 
   void process(kestrel::Context& ctx) override {
@@ -88,6 +97,18 @@ class CollisionArea final : public kestrel::Node {
     near_.clear();
     for (const DepthObject& o : objects->items) {
       if (o.depth_m > 0 && o.depth_m <= warn_) near_.push_back(&o);
+    }
+    // An object this near beside the drone's flank is about to pass out of view (or out of
+    // the matched part of it: the left view's first num_disparities columns have no depth):
+    // that side stays closed for guard_frames frames, so that no slide takes the drone into
+    // what it can no longer see.
+    const double flank = width_ / 2 + margin_ + guard_m_;
+    for (const DepthObject* o : near_) {
+      if (o->depth_m > slow_) continue;
+      const double left = (o->box.x - camera->principal.x) * o->depth_m / camera->focal_px;
+      const double right = (o->box.br().x - camera->principal.x) * o->depth_m / camera->focal_px;
+      if (right <= 0 && -right < flank) left_guard_ = guard_frames_;
+      if (left >= 0 && left < flank) right_guard_ = guard_frames_;
     }
     areas_.clear();
     for (const DepthObject* o : near_) {
@@ -114,6 +135,10 @@ class CollisionArea final : public kestrel::Node {
         command.yaw_rate = room_side(*camera) * turn_;
       }
     }
+    if (left_guard_ > 0) command.vy = std::max(command.vy, 0.0);
+    if (right_guard_ > 0) command.vy = std::min(command.vy, 0.0);
+    left_guard_ = std::max(0, left_guard_ - 1);
+    right_guard_ = std::max(0, right_guard_ - 1);
     ctx.metric("warnings", warnings_);
     ctx.metric("free_offset_m", offset);
     if (ctx.connected("overlay")) draw(ctx, *camera, offset, free);
@@ -148,6 +173,7 @@ class CollisionArea final : public kestrel::Node {
     for (double horizon = warn_; horizon >= std::min(slow_, warn_) - 1e-9; horizon -= warn_ / 4) {
       for (double k = step_; k <= max_offset_ + 1e-9; k += step_) {
         for (double side : {side_, -side_}) {
+          if ((side < 0 ? left_guard_ : right_guard_) > 0) continue;
           if (clear(c, side * k, horizon)) {
             offset = side * k;
             return true;
@@ -191,11 +217,13 @@ class CollisionArea final : public kestrel::Node {
     ctx.emit("overlay", std::move(out));
   }
 
-  double width_ = 0.6, height_ = 0.3, margin_ = 0.15, warn_ = 4, slow_ = 2, stop_ = 0.8;
+  double width_ = 0.6, height_ = 0.3, margin_ = 0.2, warn_ = 4, slow_ = 2, stop_ = 0.8;
   double cruise_ = 1, gain_ = 1.5, max_lateral_ = 1, max_offset_ = 3, step_ = 0.05, turn_ = 0.5;
   std::vector<double> overlay_depths_;
   std::int64_t warnings_ = 0;
   double side_ = 1;  // the side of the last free offset
+  double guard_m_ = 0.5;
+  int guard_frames_ = 30, left_guard_ = 0, right_guard_ = 0;  // frames a side stays closed
   // Per call, kept for their capacity.
   std::vector<const DepthObject*> near_;
   std::vector<cv::Rect> areas_;

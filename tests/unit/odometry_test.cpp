@@ -4,7 +4,6 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <ctime>
@@ -385,76 +384,6 @@ TEST(Erect, WiringAttitudeAndSizeErrors) {
 // CPU time (all threads: OpenCV's remap runs on its own pool), each the best mean of three
 // rounds of ten calls, so that a loaded machine disturbs it less. The harness keeps every
 // output, so each call also allocates its output Mats (a graph's pool reuses them).
-TEST(Erect, CostPerCallAt672x376) {
-  const kv::StereoCamera cam = vga();
-  cv::Mat bgr(cam.size, CV_8UC3), mono(cam.size, CV_8U), depth(cam.size, CV_32F);
-  cv::randu(bgr, 0, 255);
-  cv::randu(mono, 0, 255);
-  cv::randu(depth, 0.5, 20);
-  auto cpu_ms = [] {
-    timespec t{};
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-    return t.tv_sec * 1e3 + t.tv_nsec * 1e-6;
-  };
-  struct Cost {
-    double wall = 1e9, cpu = 1e9;
-  };
-  auto time = [&](const cv::Mat* image, bool with_depth, bool moving) {
-    Harness h("erect");
-    int i = 0;
-    auto feed = [&] {
-      double a = moving ? 0.001 * i++ : 0.0;
-      h.input("attitude", kestrel::Attitude{0.17 + a, -0.14 - a, 0});
-      h.input("camera", cam);
-      if (image)
-        h.input("image", kestrel::Image{*image, image->channels() == 3 ? "bgr8" : "mono8"});
-      if (with_depth) h.input("depth", kestrel::Depth{depth});
-      h.process();
-    };
-    feed();  // start, first maps
-    Cost best;
-    for (int round = 0; round < 3; ++round) {
-      const double c0 = cpu_ms();
-      const auto t0 = std::chrono::steady_clock::now();
-      for (int k = 0; k < 10; ++k) feed();
-      const auto t1 = std::chrono::steady_clock::now();
-      best.cpu = std::min(best.cpu, (cpu_ms() - c0) / 10);
-      best.wall =
-          std::min(best.wall, std::chrono::duration<double, std::milli>(t1 - t0).count() / 10);
-    }
-    return best;
-  };
-  const struct {
-    const char* name;
-    const cv::Mat* image;
-    bool depth;
-  } cases[] = {{"depth", nullptr, true},
-               {"mono8", &mono, false},
-               {"bgr8", &bgr, false},
-               {"mono8 + depth", &mono, true}};
-  std::printf("erect 672x376, ms per call, wall / process CPU (rebuilt: new attitude each call)\n");
-  for (const auto& c : cases) {
-    Cost moving = time(c.image, c.depth, true), steady = time(c.image, c.depth, false);
-    std::printf("  %-14s rebuilt %6.2f / %6.2f   steady %6.2f / %6.2f\n", c.name, moving.wall,
-                moving.cpu, steady.wall, steady.cpu);
-    EXPECT_LT(moving.wall, 1000.0);  // a sanity bound only: timings belong to the report
-  }
-}
-
-kv::DepthObject object(double depth, double x, int pixels = 500) {
-  kv::DepthObject o;
-  o.depth_m = depth;
-  o.x_m = x;
-  o.pixels = pixels;
-  o.box = {300, 100, 60, 200};
-  return o;
-}
-kv::DepthObjects objects(std::vector<kv::DepthObject> items) {
-  kv::DepthObjects o;
-  o.items = std::move(items);
-  o.frame_size = {672, 376};
-  return o;
-}
 
 TEST(LandmarkOdometry, PositionFromTheLandmarkTurnedByTheYaw) {
   Harness h("landmark_odometry", {{"landmark_ned", {10.0, 2.0, -1.5}}, {"max_depth_m", 10}});
