@@ -7,6 +7,7 @@
 #include <kestrel/graph.hpp>
 #include <kestrel/params.hpp>
 #include <kestrel/pipeline.hpp>
+#include <kestrel/types.hpp>
 #include <map>
 #include <set>
 
