@@ -39,7 +39,7 @@ set(KESTREL_PLUGIN_SUBDIR ${CMAKE_INSTALL_LIBDIR}/kestrel/plugins)
 set(KESTREL_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/${KESTREL_PLUGIN_SUBDIR})
 
 find_package(Threads REQUIRED)
-find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio dnn saliency)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio calib3d dnn saliency)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(spdlog REQUIRED)

@@ -16,13 +16,13 @@ install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 
 # kestrel_vision: what several vision plugin folders share (payload types, the grid layout,
 # centroid-contour distance, the PCA + GLVQ model, the synthetic floor, overlays, atomic file
-# writes, library stderr routed to the log). Plugins link it; out-of-tree plugins can use the
-# same types.
+# writes, library stderr routed to the log, stereo calibration files and rectification).
+# Plugins link it; out-of-tree plugins can use the same types.
 kestrel_common_library(kestrel_vision vision
   src/atomic_file.cpp src/ccd.cpp src/crack_scene.cpp src/crack_segment.cpp src/device.cpp
   src/floor_scene.cpp src/glvq_model.cpp src/moments.cpp src/grid.cpp src/target_scene.cpp
-  src/library_noise.cpp src/overlay.cpp
-  LINK kestrel_core opencv_core opencv_imgproc Eigen3::Eigen)
+  src/library_noise.cpp src/overlay.cpp src/stereo_calibration.cpp
+  LINK kestrel_core opencv_core opencv_imgproc opencv_calib3d Eigen3::Eigen)
 kestrel_precompile(kestrel_vision <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 
 # kestrel_link: the links to other systems (UDP and serial endpoints, the MAVLink v2 codec).
