@@ -1,14 +1,15 @@
 // Live params: a change is checked as the graph file's value would be, applied between two
 // calls of the node (never during one) from its next call on, and recorded; a refused one
 // changes nothing. Run under ThreadSanitizer with the executor tests.
-#include <httplib.h>
-
 #include <atomic>
 #include <kestrel/metrics_server.hpp>
 #include <thread>
 
 #include "test_util.hpp"
 #include "../plugins/testnodes/test_value.hpp"
+// After the core's headers (and Eigen): included first, it breaks Eigen's product kernels
+// in a build without precompiled headers.
+#include <httplib.h>
 
 using kestrel::test::load;
 using testing::HasSubstr;

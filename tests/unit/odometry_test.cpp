@@ -379,11 +379,21 @@ TEST(Erect, WiringAttitudeAndSizeErrors) {
   EXPECT_EQ(level.metrics()["frames"], 3);
 }
 
-// Cost per call at the ZED's VGA size, printed for the README: a new attitude every call
-// (maps rebuilt, as in flight) and a steady one (remap alone). Wall time and the process's
-// CPU time (all threads: OpenCV's remap runs on its own pool), each the best mean of three
-// rounds of ten calls, so that a loaded machine disturbs it less. The harness keeps every
-// output, so each call also allocates its output Mats (a graph's pool reuses them).
+kv::DepthObject object(double depth, double x, int pixels = 500) {
+  kv::DepthObject o;
+  o.depth_m = depth;
+  o.x_m = x;
+  o.pixels = pixels;
+  o.box = {300, 100, 60, 200};
+  return o;
+}
+kv::DepthObjects objects(std::vector<kv::DepthObject> items) {
+  kv::DepthObjects o;
+  o.items = std::move(items);
+  o.frame_size = {672, 376};
+  return o;
+}
+
 
 TEST(LandmarkOdometry, PositionFromTheLandmarkTurnedByTheYaw) {
   Harness h("landmark_odometry", {{"landmark_ned", {10.0, 2.0, -1.5}}, {"max_depth_m", 10}});

@@ -235,8 +235,13 @@ TEST(PluginContracts, LiveParamsAreWhatAFieldEngineerTunes) {
       if (p.is_live) live.insert(t->name + "." + p.name);
     }
   }
-  EXPECT_EQ(live, (std::set<std::string>{"gray_slice.low", "gray_slice.high", "velocity_p.gain",
-                                         "velocity_p.kp", "grid_check.early_exit"}));
+  // The gains and speed limits of the controllers, the slice of the cap mission.
+  EXPECT_EQ(live, (std::set<std::string>{
+                      "gray_slice.low", "gray_slice.high", "velocity_p.gain", "velocity_p.kp",
+                      "grid_check.early_exit", "collision_area.cruise_mps",
+                      "collision_area.lateral_gain", "collision_area.max_lateral_mps",
+                      "yaw_setpoint.gain", "yaw_setpoint.max_speed_mps",
+                      "yaw_setpoint.max_yaw_rate_deg"}));
 }
 
 }  // namespace
