@@ -63,6 +63,8 @@ bench: build
 	bash tests/bench/cores.sh $(BUILD)
 	bash tests/bench/table2_1.sh $(BUILD)
 	bash tests/bench/table2_8.sh $(BUILD)
+	bash tests/bench/stereo.sh $(BUILD)
+	$(BUILD)/bin/mavlink_bench
 	$(BUILD)/bin/cap_vs_loop
 
 # Regenerates schemas/graph.schema.json from the node contracts (a test checks it).

@@ -1,11 +1,14 @@
 #include <algorithm>
 #include <cmath>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/stereo.hpp>
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
 namespace {
+
+using kestrel::vision::kDeg;
 
 using kestrel::vision::DepthObject;
 
@@ -81,7 +84,7 @@ class CollisionArea final : public kestrel::Node {
     max_lateral_ = p.get<double>("max_lateral_mps");
     max_offset_ = p.get<double>("max_offset_m");
     step_ = p.get<double>("step_m");
-    turn_ = p.get<double>("turn_rate_deg") * std::acos(-1.0) / 180;
+    turn_ = p.get<double>("turn_rate_deg") * kDeg;
     overlay_depths_ = p.get<std::vector<double>>("overlay_depths_m");
     guard_m_ = p.get<double>("guard_m");
     guard_frames_ = p.get<int>("guard_frames");
@@ -90,6 +93,7 @@ class CollisionArea final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto objects = ctx.input<kestrel::vision::DepthObjects>("objects");
     auto camera = ctx.input<kestrel::vision::StereoCamera>("camera");
+    kestrel::vision::require_geometry(*camera, ctx.header().seq, false);
     kestrel::VelocitySetpoint command;
     command.vx = cruise_;
     if (auto v = ctx.input<kestrel::VelocitySetpoint>("velocity")) command = *v;
@@ -125,7 +129,7 @@ class CollisionArea final : public kestrel::Node {
         if (meets(*camera, *o, 0)) nearest = std::min(nearest, o->depth_m);
       }
       const double slow = std::clamp((nearest - stop_) / std::max(slow_ - stop_, 1e-9), 0.0, 1.0);
-      command.vx = std::min(command.vx, cruise_) * (slow_ > stop_ ? slow : 1.0);
+      command.vx = std::min(command.vx, cruise_) * slow;
       if (free) {
         command.vy = std::clamp(gain_ * offset, -max_lateral_, max_lateral_);
         side_ = offset < 0 ? -1 : 1;

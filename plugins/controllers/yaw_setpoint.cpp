@@ -1,12 +1,13 @@
 #include <algorithm>
 #include <cmath>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/stereo.hpp>
 #include <numbers>
 
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
+using kestrel::vision::kDeg;
 
 // Thesis §3.1, Fig 3.7-3.8, eq. (3.1)-(3.3): two objects that overlap in the image are told
 // apart by depth, and the drone turns (and slides, to keep them in view) until it sees them

@@ -30,13 +30,7 @@ class DepthFromDisparity final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto disparity = ctx.input<kestrel::Image>("disparity");
     auto camera = ctx.input<kestrel::vision::StereoCamera>("camera");
-    if (camera->focal_px <= 0 || camera->baseline_m <= 0) {
-      throw kestrel::Error(kestrel::ErrorCode::kNode,
-                           "frame " + std::to_string(ctx.header().seq) +
-                               ": the camera has no focal length or baseline (focal_px " +
-                               std::to_string(camera->focal_px) + ", baseline_m " +
-                               std::to_string(camera->baseline_m) + ")");
-    }
+    kestrel::vision::require_geometry(*camera, ctx.header().seq, true);
     auto out = ctx.reuse<kestrel::Depth>("depth");
     // OpenCV's division by zero gives 0: unknown stays unknown.
     cv::divide(camera->focal_px * camera->baseline_m, disparity->mat, out->metres, CV_32F);

@@ -1,4 +1,5 @@
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/stereo.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace {
@@ -37,17 +38,19 @@ class DepthFill final : public kestrel::Node {
     auto in = ctx.input<kestrel::Depth>("depth");
     auto out = ctx.reuse<kestrel::Depth>("depth");
     const cv::Mat& z = in->metres;
+    kestrel::vision::require_metres(z, "depth", ctx.header().seq);
     const double total = double(z.total());
-    before_sum_ += 1.0 - cv::countNonZero(z) / total;
+    before_sum_ += 1.0 - known(z) / total;
     if (kernel_.rows > 1) {
       cv::divide(1.0, z, inverse_, CV_32F);  // 0 stays 0
+      cv::patchNaNs(inverse_, 0);           // NaN is unknown too
       cv::morphologyEx(inverse_, inverse_, cv::MORPH_CLOSE, kernel_);
       cv::divide(1.0, inverse_, out->metres, CV_32F);
     } else {
       z.copyTo(out->metres);
     }
     if (max_fill_ > 0) fill_rows(out->metres);
-    after_sum_ += 1.0 - cv::countNonZero(out->metres) / total;
+    after_sum_ += 1.0 - known(out->metres) / total;
     ++frames_;
     ctx.metric("invalid_before", before_sum_ / double(frames_));
     ctx.metric("invalid_after", after_sum_ / double(frames_));
@@ -55,6 +58,11 @@ class DepthFill final : public kestrel::Node {
   }
 
  private:
+  // Pixels of known depth: positive (0 and NaN are unknown).
+  double known(const cv::Mat& z) {
+    cv::compare(z, 0, known_, cv::CMP_GT);
+    return double(cv::countNonZero(known_));
+  }
   void fill_rows(cv::Mat& z) const {
     for (int y = 0; y < z.rows; ++y) {
       float* row = z.ptr<float>(y);
@@ -75,7 +83,7 @@ class DepthFill final : public kestrel::Node {
 
   cv::Mat kernel_;
   int max_fill_ = 48;
-  cv::Mat inverse_;  // a node's calls never overlap: members will do
+  cv::Mat inverse_, known_;  // a node's calls never overlap: members will do
   double before_sum_ = 0, after_sum_ = 0;
   std::int64_t frames_ = 0;
 };

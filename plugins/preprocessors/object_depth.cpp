@@ -75,9 +75,9 @@ class ObjectDepth final : public kestrel::Node {
     auto camera = ctx.input<kestrel::vision::StereoCamera>("camera");
     auto truth = ctx.input<kestrel::Depth>("truth");
     const cv::Mat& z = depth->metres;
-    if (z.type() != CV_32F) {
-      throw kestrel::Error(kestrel::ErrorCode::kNode, "depth must be CV_32F metres");
-    }
+    kestrel::vision::require_metres(z, "depth", ctx.header().seq);
+    kestrel::vision::require_geometry(*camera, ctx.header().seq, false);
+    if (truth) kestrel::vision::require_metres(truth->metres, "truth", ctx.header().seq);
     if (truth && truth->metres.size() != z.size()) {
       throw kestrel::Error(kestrel::ErrorCode::kNode,
                            "frame " + std::to_string(ctx.header().seq) +
@@ -126,7 +126,7 @@ class ObjectDepth final : public kestrel::Node {
       const double drop = (y - cy) / f;
       for (int x = 0; x < z.cols; ++x) {
         const float v = d[x];
-        bool keep = v >= min_ && v <= max_;
+        bool keep = v > 0 && v >= min_ && v <= max_;
         if (keep && height_ > 0) keep = height_ - drop * v > margin_;
         l[x] = keep ? std::log(v) : 0.0f;
         m[x] = keep ? 0 : 255;
@@ -152,7 +152,7 @@ class ObjectDepth final : public kestrel::Node {
       const float* d = z.ptr<float>(box.y + y) + box.x;
       const std::uint8_t* in = inside_.ptr<std::uint8_t>(y);
       for (int x = 0; x < box.width; ++x) {
-        if (in[x] && d[x] >= min_ && d[x] <= max_) values_.push_back(std::log(d[x]));
+        if (in[x] && d[x] > 0 && d[x] >= min_ && d[x] <= max_) values_.push_back(std::log(d[x]));
       }
     }
     if (values_.empty()) return;
@@ -197,7 +197,9 @@ class ObjectDepth final : public kestrel::Node {
       const float* d = depth_->ptr<float>(box.y + y) + box.x;
       const std::uint8_t* in = inside_.ptr<std::uint8_t>(y);
       for (int x = 0; x < box.width; ++x) {
-        if (in[x] && d[x] >= min_ && d[x] <= max_ && t[x] > 0) truths_.push_back(std::log(t[x]));
+        if (in[x] && d[x] > 0 && d[x] >= min_ && d[x] <= max_ && t[x] > 0) {
+          truths_.push_back(std::log(t[x]));
+        }
       }
     }
     return truths_.empty() ? 0.0 : mode(truths_);
@@ -207,7 +209,7 @@ class ObjectDepth final : public kestrel::Node {
   void publish_errors(kestrel::Context& ctx, const std::vector<DepthObject>& items) {
     for (const DepthObject& o : items) {
       const double t = o.true_depth_m;
-      if (t < truth_range_.first || t > truth_range_.second) continue;
+      if (!(t > 0) || t < truth_range_.first || t > truth_range_.second) continue;
       const double e = std::abs(o.depth_m - t) / t;
       ++errors_[std::min(errors_.size() - 1, std::size_t(e / kErrorBin))];
       ++scored_;

@@ -3,13 +3,15 @@
 #include <cmath>
 #include <cstdio>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
+#include <kestrel/vision/scores.hpp>
 #include <kestrel/vision/stereo_scene.hpp>
 #include <limits>
 #include <numbers>
 
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
+using kestrel::vision::kDeg;
 
 // How a simulated stereo flight went, against the simulator's truth: collisions and
 // clearance, the yaw setpoint's error (thesis Fig 3.9-3.10), the odometry's error.
@@ -76,21 +78,14 @@ class FlightScore final : public kestrel::Node {
       odometry_sum_ += e;
       odometry_max_ = std::max(odometry_max_, e);
     }
-    publish(ctx);
+    kestrel::vision::publish_scores(ctx, metrics());
   }
   void stop() override {
-    if (!frames_) return;
-    nlohmann::json summary;
-    for (const Metric& m : metrics()) summary[m.name] = m.value;
-    context().log().info(summary.dump());
+    if (frames_) kestrel::vision::log_scores(context(), metrics());
   }
 
  private:
-  struct Metric {
-    const char* name;
-    nlohmann::json value;
-  };
-  std::array<Metric, 10> metrics() const {
+  std::array<kestrel::vision::ScoreMetric, 10> metrics() const {
     const double mean = yaw_n_ ? yaw_sum_ / double(yaw_n_) : 0;
     const double var = yaw_n_ > 1 ? (yaw_sq_ - yaw_n_ * mean * mean) / double(yaw_n_ - 1) : 0;
     return {{{"collisions", collisions_},
@@ -104,10 +99,6 @@ class FlightScore final : public kestrel::Node {
              {"yaw_error_deg_std", std::sqrt(std::max(var, 0.0))},
              {"yaw_frames", yaw_n_}}};
   }
-  void publish(kestrel::Context& ctx) {
-    for (Metric& m : metrics()) ctx.metric(m.name, std::move(m.value));
-  }
-
   double radius_ = 0.3, settle_ = 0, converge_ = 3 * kDeg;
   std::int64_t frames_ = 0, collisions_ = 0, yaw_n_ = 0, odometry_n_ = 0;
   bool inside_ = false;

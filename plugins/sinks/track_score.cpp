@@ -2,6 +2,7 @@
 #include <array>
 #include <cmath>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/scores.hpp>
 #include <vector>
 
 namespace {
@@ -60,23 +61,16 @@ class TrackScore final : public kestrel::Node {
         target_error_sum_ += e;
       }
     }
-    publish(ctx);
+    kestrel::vision::publish_scores(ctx, metrics());
   }
   void stop() override {
-    if (!frames_) return;
-    nlohmann::json summary;
-    for (const Metric& m : metrics()) summary[m.name] = m.value;
-    context().log().info(summary.dump());
+    if (frames_) kestrel::vision::log_scores(context(), metrics());
   }
 
  private:
-  struct Metric {
-    const char* name;
-    nlohmann::json value;
-  };
   // The metrics so far, in name order. Numbers only, so building them allocates nothing and
   // publishing them every frame costs no allocation either.
-  std::array<Metric, 7> metrics() const {
+  std::array<kestrel::vision::ScoreMetric, 7> metrics() const {
     // p95 from a histogram of 0.25 px bins (the upper edge of the bin holding it), so a long
     // run costs no more per frame than a short one.
     double mean = errors_ ? error_sum_ / double(errors_) : 0, p95 = 0;
@@ -96,10 +90,6 @@ class TrackScore final : public kestrel::Node {
              {"recall", in_view_ ? double(correct_) / double(in_view_) : 0.0},
              {"target_error_mean_px", correct_ ? target_error_sum_ / double(correct_) : 0.0}}};
   }
-  void publish(kestrel::Context& ctx) {
-    for (Metric& m : metrics()) ctx.metric(m.name, std::move(m.value));
-  }
-
   static constexpr double kBin = 0.25;
   int settle_ = 30;
   double match_ = 12;

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <numbers>
 #include <string>
 #include <vector>
@@ -13,7 +14,7 @@ namespace {
 
 namespace fs = std::filesystem;
 // Names of their own: in a unity build this file shares a translation unit with others.
-constexpr double kDeg = std::numbers::pi / 180.0;
+using kestrel::vision::kDeg;
 
 // Wraps an angle into (-pi, pi].
 double wrap_angle(double a) {

@@ -1,6 +1,7 @@
 #include <algorithm>
 #include <cmath>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/random.hpp>
 #include <kestrel/vision/stereo.hpp>
 #include <opencv2/calib3d.hpp>
@@ -21,7 +22,7 @@ constexpr int kSuper = 4;
 constexpr int kTexturePx = 64;
 // Tries to place the board before giving up on a frame.
 constexpr int kPoseTries = 1000;
-constexpr double kDeg = CV_PI / 180;
+using kestrel::vision::kDeg;
 
 // What a stereo calibration needs to be tested on: a chessboard at random poses in front of
 // a stereo rig whose geometry is known exactly, the pair of views of each pose.

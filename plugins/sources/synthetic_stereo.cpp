@@ -1,6 +1,7 @@
 #include <cmath>
 #include <cstdio>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/geometry.hpp>
 #include <kestrel/vision/random.hpp>
 #include <kestrel/vision/stereo_scene.hpp>
 #include <memory>
@@ -11,7 +12,7 @@ namespace {
 
 using kestrel::vision::CameraPose;
 using kestrel::vision::StereoCamera;
-constexpr double kDeg = std::numbers::pi / 180.0;
+using kestrel::vision::kDeg;
 
 // The default input of the stereo missions (thesis ch. 3): a ZED-like rectified pair in a
 // hall of poles and boxes, with the true depth and pose, so depth, avoidance, yaw setpoints
@@ -200,7 +201,7 @@ class SyntheticStereo final : public kestrel::Node {
     }
     if (scene_.layout == "landmark" && !objects.empty()) {
       const auto& box = objects.front();
-      t.landmark = {box.centre.x - box.half_m.x, box.centre.y, 0.0};
+      t.landmark = {box.centre.x - box.half_m.x, box.centre.y, -box.height_m / 2};
     }
     return t;
   }

@@ -19,3 +19,8 @@ target_link_libraries(cap_vs_loop PRIVATE kestrel_core kestrel_vision opencv_img
 target_compile_definitions(cap_vs_loop PRIVATE KESTREL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
   KESTREL_BENCH_PLUGIN_DIR="${KESTREL_BENCH_PLUGIN_DIR}")
 add_dependencies(cap_vs_loop kestrel_bench_nodes kestrel_sources kestrel_preprocessors kestrel_classifiers)
+
+# The MAVLink codec and its UDP link: messages per second (issue #14).
+add_executable(mavlink_bench mavlink_bench.cpp)
+target_link_libraries(mavlink_bench PRIVATE kestrel_link benchmark::benchmark
+  benchmark::benchmark_main)

@@ -67,20 +67,18 @@ for seed in 1 2 3 4 5; do
     "$(js "$r" "$m.yaw_error_deg_mean.toFixed(2)")" "$(js "$r" "$m.yaw_error_deg_std.toFixed(2)")"
 done
 
-if [[ -f "$root/graphs/landmark_odometry.json" ]]; then
-  echo
-  echo "== Landmark odometry: landmark_odometry.json, roll and pitch +-15 deg"
-  printf '%-8s %22s %20s\n' erect "error mean m" "error max m"
-  for erect in on off; do
-    args=()
-    [[ $erect == off ]] && args=(--set erect.bypass=true)
-    r="$out/odometry_$erect.json"
-    run "$r" "$root/graphs/landmark_odometry.json" "${args[@]}"
-    m=r.nodes.score.metrics
-    printf '%-8s %22s %20s\n' $erect "$(js "$r" "$m.odometry_error_m_mean.toFixed(3)")" \
-      "$(js "$r" "$m.odometry_error_m_max.toFixed(3)")"
-  done
-fi
+echo
+echo "== Landmark odometry: landmark_odometry.json, roll and pitch +-15 deg, 10 s"
+echo "   (one run: the same depth maps through erect, and through nothing)"
+r="$out/odometry.json"
+run "$r" "$root/graphs/landmark_odometry.json"
+printf '%-8s %14s %13s %15s\n' erect "error mean m" "error max m" "landmark seen %"
+for chain in "on score odometry" "off score_raw odometry_raw"; do
+  read -r name score odometry <<<"$chain"
+  printf '%-8s %14s %13s %15s\n' $name "$(js "$r" "r.nodes.$score.metrics.odometry_error_m_mean.toFixed(3)")" \
+    "$(js "$r" "r.nodes.$score.metrics.odometry_error_m_max.toFixed(3)")" \
+    "$(pct "$r" "r.nodes.$odometry.metrics.landmark_seen_fraction")"
+done
 
 echo
 echo "== Speed: stereo_avoidance.json at 672x376, sequential (one core), unpaced, 300 frames"

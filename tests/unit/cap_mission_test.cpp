@@ -13,21 +13,11 @@
 
 namespace fs = std::filesystem;
 namespace kv = kestrel::vision;
+using kestrel::test::run_graph;
 
 namespace {
 
 const fs::path kGraphs = fs::path(KESTREL_SOURCE_DIR) / "graphs";
-
-nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
-                         const std::string& node) {
-  auto p = kestrel::Pipeline::load(kGraphs / graph, kestrel::test::registry(), sets);
-  kestrel::RunOptions o;
-  o.stats_interval_s = 0;
-  auto r = p->run(o);
-  EXPECT_TRUE(r.ok) << graph << ": " << r.error;
-  const auto* n = r.find(node);
-  return n ? nlohmann::json(n->metrics) : nlohmann::json();
-}
 
 std::string bytes(const fs::path& f) {
   std::ifstream in(f, std::ios::binary);

@@ -4,16 +4,11 @@
 // seeds.
 #include <gtest/gtest.h>
 
-#include <filesystem>
-#include <kestrel/pipeline.hpp>
-
 #include "test_util.hpp"
 
-namespace fs = std::filesystem;
+using kestrel::test::run_graph;
 
 namespace {
-
-const fs::path kGraphs = fs::path(KESTREL_SOURCE_DIR) / "graphs";
 
 // The sets that halve the image side: the disparity range and the least object halve too.
 std::vector<std::string> quarter(std::vector<std::string> sets) {
@@ -22,17 +17,6 @@ std::vector<std::string> quarter(std::vector<std::string> sets) {
     sets.emplace_back(s);
   }
   return sets;
-}
-
-nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
-                         const std::string& node) {
-  auto p = kestrel::Pipeline::load(kGraphs / graph, kestrel::test::registry(), sets);
-  kestrel::RunOptions o;
-  o.stats_interval_s = 0;
-  auto r = p->run(o);
-  EXPECT_TRUE(r.ok) << graph << ": " << r.error;
-  const auto* n = r.find(node);
-  return n ? nlohmann::json(n->metrics) : nlohmann::json();
 }
 
 }  // namespace

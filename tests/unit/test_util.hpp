@@ -49,6 +49,12 @@ Command run_command(const std::string& command_line);
 /// An empty folder under the system's temporary folder, for one test's files.
 std::filesystem::path scratch_dir(const std::string& name);
 
+/// Runs the shipped graph `graph` (a file name in the source tree's graphs/) with `sets`
+/// (`--set` overrides), the test failing if the run does; the metrics of node `node` (null
+/// when there is no such node).
+nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
+                         const std::string& node);
+
 /// The message a node of `type` refuses `params` with (its checks, rules and configure), or
 /// "" when it takes them.
 std::string param_error(const std::string& type, const nlohmann::json& params);

@@ -10,31 +10,31 @@
 namespace kestrel::vision {
 namespace {
 
-constexpr int kTexture = 1024;    // texels a side; the texture tiles
-constexpr double kTexel = 0.01;   // metres a texel
-constexpr double kEpsilon = 1e-6;
-constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr int kTextureTexels = 1024;    // texels a side; the texture tiles
+constexpr double kTexelMetres = 0.01;   // metres a texel
+constexpr double kRayEpsilon = 1e-6;
+constexpr double kFar = std::numeric_limits<double>::infinity();
 
-// Smooth random noise of n x n cells stretched over kTexture texels, tileable: the cells are
+// Smooth random noise of n x n cells stretched over kTextureTexels texels, tileable: the cells are
 // resized as the middle of a 3 x 3 tiling, so both edges see the same neighbours.
-cv::Mat octave(int n, SplitMix64& rng) {
+cv::Mat noise_octave(int n, SplitMix64& rng) {
   cv::Mat cells(n, n, CV_32F);
   for (int y = 0; y < n; ++y) {
     for (int x = 0; x < n; ++x) cells.at<float>(y, x) = float(rng.uniform());
   }
   cv::Mat tiled, big;
   cv::repeat(cells, 3, 3, tiled);
-  cv::resize(tiled, big, cv::Size(3 * kTexture, 3 * kTexture), 0, 0, cv::INTER_CUBIC);
-  return big(cv::Rect(kTexture, kTexture, kTexture, kTexture)).clone();
+  cv::resize(tiled, big, cv::Size(3 * kTextureTexels, 3 * kTextureTexels), 0, 0, cv::INTER_CUBIC);
+  return big(cv::Rect(kTextureTexels, kTextureTexels, kTextureTexels, kTextureTexels)).clone();
 }
 
 // The texture at (u, v) metres, bilinear, wrapped.
-float sample(const cv::Mat& tex, double u, double v) {
-  double x = u / kTexel, y = v / kTexel;
+float sample_texture(const cv::Mat& tex, double u, double v) {
+  double x = u / kTexelMetres, y = v / kTexelMetres;
   double fx = std::floor(x), fy = std::floor(y);
   float ax = float(x - fx), ay = float(y - fy);
-  int x0 = int(std::int64_t(fx) & (kTexture - 1)), y0 = int(std::int64_t(fy) & (kTexture - 1));
-  int x1 = (x0 + 1) & (kTexture - 1), y1 = (y0 + 1) & (kTexture - 1);
+  int x0 = int(std::int64_t(fx) & (kTextureTexels - 1)), y0 = int(std::int64_t(fy) & (kTextureTexels - 1));
+  int x1 = (x0 + 1) & (kTextureTexels - 1), y1 = (y0 + 1) & (kTextureTexels - 1);
   const float* r0 = tex.ptr<float>(y0);
   const float* r1 = tex.ptr<float>(y1);
   float top = r0[x0] + ax * (r0[x1] - r0[x0]);
@@ -43,7 +43,7 @@ float sample(const cv::Mat& tex, double u, double v) {
 }
 
 // Radius of a circle around an object's footprint.
-double bounding_radius(const SceneObject& o) {
+double footprint_radius(const SceneObject& o) {
   return o.shape == SceneObject::Shape::kPole ? o.radius_m : std::hypot(o.half_m.x, o.half_m.y);
 }
 
@@ -60,7 +60,7 @@ cv::Matx33d world_to_body(double roll, double pitch, double yaw) {
 
 // The first surface a ray meets: its depth and where on the surface's texture it lands.
 struct StereoScene::Hit {
-  double t = kInf;   // depth along the optical axis (the ray's forward component is 1)
+  double t = kFar;   // depth along the optical axis (the ray's forward component is 1)
   double u = 0, v = 0;
   float albedo = 0.5f;
   float contrast = 0.6f;
@@ -68,15 +68,15 @@ struct StereoScene::Hit {
 
 StereoScene::StereoScene(const StereoSceneSettings& s) : s_(s) {
   SplitMix64 rng(stream_seed(s.seed, 0, 0x57e5e0));
-  texture_ = cv::Mat::zeros(kTexture, kTexture, CV_32F);
+  texture_ = cv::Mat::zeros(kTextureTexels, kTextureTexels, CV_32F);
   const std::pair<int, float> octaves[] = {{16, 0.45f}, {64, 0.3f}, {256, 0.25f}};
-  for (auto [cells, weight] : octaves) texture_ += weight * octave(cells, rng);
+  for (auto [cells, weight] : octaves) texture_ += weight * noise_octave(cells, rng);
   cv::normalize(texture_, texture_, 0, 1, cv::NORM_MINMAX);
 
   SplitMix64 place(stream_seed(s.seed, 1, 0x57e5e0));
   auto fits = [&](const SceneObject& o) {
     for (const SceneObject& other : objects_) {
-      double gap = cv::norm(o.centre - other.centre) - bounding_radius(o) - bounding_radius(other);
+      double gap = cv::norm(o.centre - other.centre) - footprint_radius(o) - footprint_radius(other);
       if (gap < s.min_gap_m) return false;
     }
     return true;
@@ -124,7 +124,7 @@ StereoScene::StereoScene(const StereoSceneSettings& s) : s_(s) {
 }
 
 float StereoScene::shade(const Hit& h) const {
-  float t = sample(texture_, h.u, h.v);
+  float t = sample_texture(texture_, h.u, h.v);
   return 255.0f * h.albedo * ((1.0f - h.contrast) + h.contrast * t);
 }
 
@@ -146,26 +146,26 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
     work.hits.clear();
     for (std::size_t i = 0; i < objects_.size(); ++i) {
       const SceneObject& o = objects_[i];
-      double pn = c[0] - o.centre.x, pe = c[1] - o.centre.y, t = kInf, u = 0;
+      double pn = c[0] - o.centre.x, pe = c[1] - o.centre.y, t = kFar, u = 0;
       if (o.shape == SceneObject::Shape::kPole) {
         double a = dn * dn + de * de, b = 2 * (pn * dn + pe * de);
         double k = pn * pn + pe * pe - o.radius_m * o.radius_m;
         double disc = b * b - 4 * a * k;
-        if (k <= 0 || disc < 0 || a < kEpsilon) continue;
+        if (k <= 0 || disc < 0 || a < kRayEpsilon) continue;
         t = (-b - std::sqrt(disc)) / (2 * a);
-        if (t <= kEpsilon) continue;
+        if (t <= kRayEpsilon) continue;
         u = o.radius_m * (std::atan2(pe + t * de, pn + t * dn) + std::numbers::pi);
       } else {
         double cy = std::cos(o.yaw), sy = std::sin(o.yaw);
         double ln = pn * cy + pe * sy, le = -pn * sy + pe * cy;
         double wn = dn * cy + de * sy, we = -dn * sy + de * cy;
-        double t0 = -kInf, t1 = kInf;
+        double t0 = -kFar, t1 = kFar;
         int face = 0;
         bool miss = false;
         for (int axis = 0; axis < 2 && !miss; ++axis) {
           double p = axis == 0 ? ln : le, w = axis == 0 ? wn : we;
           double h = axis == 0 ? o.half_m.x : o.half_m.y;
-          if (std::abs(w) < kEpsilon) {
+          if (std::abs(w) < kRayEpsilon) {
             miss = std::abs(p) > h;
             continue;
           }
@@ -177,7 +177,7 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
           }
           t1 = std::min(t1, tb);
         }
-        if (miss || t0 > t1 || t0 <= kEpsilon) continue;
+        if (miss || t0 > t1 || t0 <= kRayEpsilon) continue;
         t = t0;
         // Along the face met: the other axis's coordinate, each face of its own texture.
         u = face == 0 ? le + t * we + 3.0 : ln + t * wn + 7.0;
@@ -195,8 +195,8 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
   // Where the horizontal ray (dn, de) leaves the hall: its walls are infinitely high, so
   // every ray ends on one if nothing else. Sets which wall (north/south or east/west).
   auto wall = [&](double dn, double de, bool& north_south) {
-    double tn = dn > kEpsilon ? (half - c[0]) / dn : dn < -kEpsilon ? (-half - c[0]) / dn : kInf;
-    double te = de > kEpsilon ? (half - c[1]) / de : de < -kEpsilon ? (-half - c[1]) / de : kInf;
+    double tn = dn > kRayEpsilon ? (half - c[0]) / dn : dn < -kRayEpsilon ? (-half - c[0]) / dn : kFar;
+    double te = de > kRayEpsilon ? (half - c[1]) / de : de < -kRayEpsilon ? (-half - c[1]) / de : kFar;
     north_south = tn < te;
     return std::min(tn, te);
   };
@@ -254,7 +254,7 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
         entries(w[0], w[1]);
         tw = wall(w[0], w[1], north_south);
       }
-      const double tf = w[2] > kEpsilon ? -c[2] / w[2] : kInf;
+      const double tf = w[2] > kRayEpsilon ? -c[2] / w[2] : kFar;
       const Hit h = resolve(w[0], w[1], w[2], tw, north_south, tf);
       gray.at<std::uint8_t>(y, x) = cv::saturate_cast<std::uint8_t>(shade(h));
       if (depth) depth->at<float>(y, x) = float(h.t);
@@ -268,7 +268,7 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
 }
 
 double StereoScene::clearance(cv::Point2d p) const {
-  double best = kInf;
+  double best = kFar;
   for (const SceneObject& o : objects_) {
     cv::Point2d d = p - o.centre;
     double dist;

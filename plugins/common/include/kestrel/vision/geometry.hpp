@@ -2,9 +2,13 @@
 #pragma once
 
 #include <cmath>
+#include <numbers>
 #include <opencv2/core.hpp>
 
 namespace kestrel::vision {
+
+/// Radians per degree: `angle_deg * kDeg` is in radians.
+inline constexpr double kDeg = std::numbers::pi / 180.0;
 
 /// Sub-pixel drawing: OpenCV's drawing functions take fixed-point coordinates with this many
 /// fractional bits (their `shift` argument).

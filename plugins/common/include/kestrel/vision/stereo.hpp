@@ -3,6 +3,9 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
+#include <kestrel/error.hpp>
+#include <string>
 #include <kestrel/types.hpp>
 #include <opencv2/core.hpp>
 #include <vector>
@@ -24,6 +27,28 @@ struct StereoCamera {
   /// Horizontal field of view, radians.
   double hfov() const { return 2 * std::atan(size.width / (2 * focal_px)); }
 };
+
+/// Throws kestrel::Error (kNode) naming frame `seq` when `c` cannot turn pixels into metres:
+/// no focal length or size, or (with `baseline`) no baseline. A `stereo` source without a
+/// calibration emits such a camera.
+inline void require_geometry(const StereoCamera& c, std::uint64_t seq, bool baseline) {
+  if (c.focal_px > 0 && !c.size.empty() && (!baseline || c.baseline_m > 0)) return;
+  throw kestrel::Error(kestrel::ErrorCode::kNode,
+                       "frame " + std::to_string(seq) + ": the camera has no geometry (focal_px " +
+                           std::to_string(c.focal_px) + ", baseline_m " +
+                           std::to_string(c.baseline_m) + ", size " +
+                           std::to_string(c.size.width) + "x" + std::to_string(c.size.height) +
+                           "): is the stereo source calibrated?");
+}
+
+/// Throws kestrel::Error (kNode) naming `what` and frame `seq` unless `m` is a depth map in
+/// metres, one float channel.
+inline void require_metres(const cv::Mat& m, const char* what, std::uint64_t seq) {
+  if (m.type() == CV_32FC1) return;
+  throw kestrel::Error(kestrel::ErrorCode::kNode, "frame " + std::to_string(seq) + ": " + what +
+                                                      " is not a depth map in metres (one "
+                                                      "float channel, CV_32F)");
+}
 
 /// One object segmented from a depth map.
 struct DepthObject {
