@@ -190,12 +190,15 @@ endif()
 # The MAVLink bridge is paced at 30 fps: uncapped here, and 100 of its 300 frames.
 set(KESTREL_GRAPH_ARGS_mavlink_bridge --set executor.max_fps=0 --frames 100)
 # The stereo graphs render and match 672x376 pairs: 30 frames here (5 under sanitizers); the
-# closed loops are flown whole by StereoMission.* at a quarter of the pixels.
+# closed loops are flown whole by StereoMission.* at a quarter of the pixels, the landmark
+# graph by tests/bench/stereo.sh.
 set(KESTREL_GRAPH_ARGS_stereo_avoidance --frames 30)
 set(KESTREL_GRAPH_ARGS_stereo_yaw --frames 30)
+set(KESTREL_GRAPH_ARGS_landmark_odometry --frames 30)
 if(KESTREL_SANITIZE)
   set(KESTREL_GRAPH_ARGS_stereo_avoidance --frames 5)
   set(KESTREL_GRAPH_ARGS_stereo_yaw --frames 5)
+  set(KESTREL_GRAPH_ARGS_landmark_odometry --frames 5)
 endif()
 # The circle graph is paced at 10 fps: uncapped here, and 60 of its 200 frames.
 set(KESTREL_GRAPH_ARGS_circle_targets --set executor.max_fps=0 --frames 60)

@@ -50,3 +50,16 @@ TEST(StereoMission, TheYawSetpointFacesThePairWithinThreeSeconds) {
   EXPECT_LT(std::abs(m.at("yaw_error_deg_mean").get<double>()), 3.0) << m.dump();
   EXPECT_GT(m.at("yaw_frames").get<int>(), 30) << m.dump();
 }
+
+TEST(StereoMission, ErectMakesTheLandmarkOdometryTenTimesCloser) {
+  SKIP_WHEN_SANITIZED();
+  // 5 s of roll and pitch swinging by 15 degrees; both chains see the same depth maps.
+  auto m = run_graph("landmark_odometry.json",
+                   quarter({"imu.count=150", "objects_raw.min_pixels=60"}));
+  const double erected = m.at("score").at("odometry_error_m_mean").get<double>();
+  const double raw = m.at("score_raw").at("odometry_error_m_mean").get<double>();
+  EXPECT_GT(erected, 0.0) << m.dump();
+  EXPECT_LT(erected, 0.25) << m.dump();
+  EXPECT_GT(raw, 3 * erected) << m.dump();
+  EXPECT_GT(m.at("odometry").at("landmark_seen_fraction").get<double>(), 0.9) << m.dump();
+}

@@ -71,16 +71,22 @@ std::string param_error(const std::string& type, const nlohmann::json& params) {
   return "";
 }
 
-nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
-                         const std::string& node) {
+nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets) {
   auto p = Pipeline::load(std::filesystem::path(KESTREL_SOURCE_DIR) / "graphs" / graph,
                           registry(), sets);
   RunOptions o;
   o.stats_interval_s = 0;
   auto r = p->run(o);
   EXPECT_TRUE(r.ok) << graph << ": " << r.error;
-  const auto* n = r.find(node);
-  return n ? nlohmann::json(n->metrics) : nlohmann::json();
+  nlohmann::json all = nlohmann::json::object();
+  for (const NodeStats& n : r.nodes) all[n.id] = n.metrics;
+  return all;
+}
+
+nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
+                         const std::string& node) {
+  nlohmann::json all = run_graph(graph, sets);
+  return all.contains(node) ? all[node] : nlohmann::json();
 }
 
 }  // namespace kestrel::test

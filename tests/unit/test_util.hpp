@@ -54,6 +54,8 @@ std::filesystem::path scratch_dir(const std::string& name);
 /// when there is no such node).
 nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets,
                          const std::string& node);
+/// The same run; the metrics of every node, by node id.
+nlohmann::json run_graph(const std::string& graph, const std::vector<std::string>& sets);
 
 /// The message a node of `type` refuses `params` with (its checks, rules and configure), or
 /// "" when it takes them.
