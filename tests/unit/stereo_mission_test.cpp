@@ -51,7 +51,7 @@ TEST(StereoMission, TheYawSetpointFacesThePairWithinThreeSeconds) {
   EXPECT_GT(m.at("yaw_frames").get<int>(), 30) << m.dump();
 }
 
-TEST(StereoMission, ErectMakesTheLandmarkOdometryTenTimesCloser) {
+TEST(StereoMission, ErectMakesTheLandmarkOdometrySeveralTimesCloser) {
   SKIP_WHEN_SANITIZED();
   // 5 s of roll and pitch swinging by 15 degrees; both chains see the same depth maps.
   auto m = run_graph("landmark_odometry.json",
