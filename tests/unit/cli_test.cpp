@@ -31,6 +31,19 @@ kestrel::test::Command kestrel_cmd(const std::string& args) {
   return run_command(kRunner + " " + args);
 }
 
+// `kestrel plugins` over every type (a listing, or a typo matched against every name). Under
+// the sanitizers LeakSanitizer's stop-the-world tracer crashes at its exit ("Tracer caught
+// signal 11", as in google/sanitizers#1353) once all the plugins are loaded and described
+// (with any one plugin fewer it passes), so there these run without the leak check; every
+// other runner test loads the same plugins with it.
+kestrel::test::Command list_all(const std::string& args) {
+#ifdef KESTREL_SANITIZED
+  return run_command("ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 " + kRunner + " " + args);
+#else
+  return kestrel_cmd(args);
+#endif
+}
+
 TEST(Cli, ValidateAcceptsGoodGraphs) {
   auto c = kestrel_cmd("validate " + kGraphs + "chain.json " + kGraphs + "loop.json " + kGraphs +
                        "endless.json " + kGraphs + "throwing.json");
@@ -435,7 +448,7 @@ TEST(Cli, DotDrawsTheWiredGraph) {
 }
 
 TEST(Cli, PluginsListsContracts) {
-  auto c = kestrel_cmd("plugins --json");
+  auto c = list_all("plugins --json");
   ASSERT_EQ(c.status, 0) << c.out;
   auto all = nlohmann::json::parse(c.out);
   auto it = std::find_if(all.begin(), all.end(), [](auto& t) { return t["name"] == "test_scale"; });
@@ -467,7 +480,7 @@ TEST(Cli, PluginsListsContracts) {
 // The plain listing is one line per node type (a plugin's long doc does not flood it); named
 // types are shown in full; an unknown name is a usage error with a suggestion.
 TEST(Cli, PluginsListsOneLinePerTypeAndNamedTypesInFull) {
-  auto list = kestrel_cmd("plugins");
+  auto list = list_all("plugins");
   ASSERT_EQ(list.status, 0) << list.out;
   auto line_of = [&](const std::string& type) {
     std::istringstream in(list.out);
@@ -479,7 +492,7 @@ TEST(Cli, PluginsListsOneLinePerTypeAndNamedTypesInFull) {
   EXPECT_THAT(line_of("test_pattern"), testing::MatchesRegex("test_pattern +kestrel_sources .+"));
   EXPECT_THAT(line_of("ccd"), testing::MatchesRegex("ccd +kestrel_preprocessors .+"));
   EXPECT_THAT(list.out, testing::Not(HasSubstr("param ")));
-  auto all = nlohmann::json::parse(kestrel_cmd("plugins --json").out);
+  auto all = nlohmann::json::parse(list_all("plugins --json").out);
   EXPECT_THAT(list.out, HasSubstr(std::to_string(all.size()) + " node types; "));
   std::size_t lines = std::count(list.out.begin(), list.out.end(), '\n');
   EXPECT_EQ(lines, all.size() + 2);  // the types, a blank line, the hint
@@ -490,7 +503,7 @@ TEST(Cli, PluginsListsOneLinePerTypeAndNamedTypesInFull) {
   EXPECT_THAT(one.out, HasSubstr("  out image"));
   EXPECT_THAT(one.out, testing::Not(HasSubstr("ccd  (plugin")));
 
-  auto typo = kestrel_cmd("plugins test_patern");
+  auto typo = list_all("plugins test_patern");
   EXPECT_EQ(typo.status, 2);
   EXPECT_THAT(typo.out, HasSubstr("no node type 'test_patern' (did you mean 'test_pattern'?)"));
 }
