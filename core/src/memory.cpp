@@ -45,6 +45,7 @@ void* __libc_memalign(std::size_t, std::size_t);
 namespace kestrel::detail::mem {
 
 __attribute__((tls_model("initial-exec"))) thread_local std::uint32_t t_tag = 0;
+__attribute__((tls_model("initial-exec"))) thread_local bool t_shared = false;
 
 namespace {
 
@@ -62,6 +63,7 @@ struct alignas(64) Counters {
   std::atomic<std::uint64_t> alloc_bytes{0}, alloc_count{0};
   std::atomic<std::uint64_t> state{0};
   std::atomic<std::int64_t> peak{0};
+  std::atomic<std::uint64_t> helper_cpu_ns{0};
 };
 
 Counters g_counters[kMaxTags];
@@ -80,12 +82,21 @@ inline std::int64_t live_of_state(std::uint64_t s) {
 // A node's tag is its slot's current generation: no check needed. It is debited by one thread
 // at a time (the executor never overlaps a node's calls, and threads a library starts have
 // tag 0), so its totals and peak take a plain load and store, not a locked read-modify-write;
-// live_bytes, credited from any thread, is the one atomic add.
+// live_bytes, credited from any thread, is the one atomic add. The exception is a node's
+// parallel_for_ region, whose caller and workers debit it at once: they set t_shared.
 inline void debit(std::uint32_t tag, std::uint64_t size) {
   const std::uint32_t slot = slot_of(tag);
   if (slot == 0) return;
   Counters& c = g_counters[slot];
   std::int64_t live = live_of_state(c.state.fetch_add(size, std::memory_order_relaxed) + size);
+  if (t_shared) [[unlikely]] {  // other threads debit this tag now
+    c.alloc_bytes.fetch_add(size, std::memory_order_relaxed);
+    c.alloc_count.fetch_add(1, std::memory_order_relaxed);
+    std::int64_t peak = c.peak.load(std::memory_order_relaxed);
+    while (live > peak && !c.peak.compare_exchange_weak(peak, live, std::memory_order_relaxed)) {
+    }
+    return;
+  }
   c.alloc_bytes.store(c.alloc_bytes.load(std::memory_order_relaxed) + size,
                       std::memory_order_relaxed);
   c.alloc_count.store(c.alloc_count.load(std::memory_order_relaxed) + 1, std::memory_order_relaxed);
@@ -286,6 +297,7 @@ void release_tag(std::uint32_t tag) {
   c.alloc_bytes.store(0, std::memory_order_relaxed);
   c.alloc_count.store(0, std::memory_order_relaxed);
   c.peak.store(0, std::memory_order_relaxed);
+  c.helper_cpu_ns.store(0, std::memory_order_relaxed);
   g_released[g_released_count++] = static_cast<std::uint16_t>(slot);
 }
 
@@ -299,7 +311,13 @@ TagTotals read(std::uint32_t tag) {
   return {c.alloc_bytes.load(std::memory_order_relaxed),
           c.alloc_count.load(std::memory_order_relaxed),
           live_of_state(c.state.load(std::memory_order_relaxed)),
-          c.peak.load(std::memory_order_relaxed)};
+          c.peak.load(std::memory_order_relaxed),
+          c.helper_cpu_ns.load(std::memory_order_relaxed)};
+}
+
+void add_helper_cpu(std::uint32_t tag, std::uint64_t ns) {
+  if (slot_of(tag) == 0) return;
+  g_counters[slot_of(tag)].helper_cpu_ns.fetch_add(ns, std::memory_order_relaxed);
 }
 
 bool active() { return g_active.load(std::memory_order_relaxed); }

@@ -20,11 +20,18 @@ inline constexpr std::uint32_t kMaxTags = 16384;
 struct TagTotals {
   std::uint64_t alloc_bytes = 0, alloc_count = 0;
   std::int64_t live_bytes = 0, peak_live_bytes = 0;
+  /// CPU time spent for the node on threads other than the one that called it: OpenCV's
+  /// parallel_for_ workers (cv_parallel.cpp), while they run the node's loop bodies.
+  std::uint64_t helper_cpu_ns = 0;
 };
 
 /// The tag of the node running on this thread (0: none). Initial-exec TLS: reading it never
 /// calls into the dynamic loader, which could allocate inside an allocation.
 extern __attribute__((tls_model("initial-exec"))) thread_local std::uint32_t t_tag;
+/// True while this thread debits a tag that other threads may debit at the same time (a
+/// parallel_for_ region of a node's call, on its caller and on its workers alike): the totals
+/// are then updated by atomic read-modify-writes, not by the single writer's load and store.
+extern __attribute__((tls_model("initial-exec"))) thread_local bool t_shared;
 
 /// A fresh tag for node `node` (for the message only), its counters at zero. Throws
 /// Error(kUsage) when every slot is held by a node of a pipeline not yet destroyed.
@@ -44,6 +51,8 @@ inline std::uint32_t set_current(std::uint32_t tag) {
   return prev;
 }
 TagTotals read(std::uint32_t tag);
+/// Adds CPU time spent for `tag` by a helper thread (any thread; 0: nothing to do).
+void add_helper_cpu(std::uint32_t tag, std::uint64_t ns);
 /// Whether Kestrel's malloc is the process's (not where a sanitizer owns the heap).
 bool active();
 

@@ -135,10 +135,10 @@ Monitor::Snapshot Monitor::take() {
   s.t_ns = now_ns();
   s.process_cpu_ns = process_cpu_ns();
   read_cores(s.core_busy, s.core_total);
+  const std::uint64_t cycles = CycleClock::now();
   for (auto& t : g_.threads) {
     s.thread_cpu.push_back(t.cpu_ns());
-    auto& run = s.thread_run_ns.emplace_back();
-    for (std::size_t i : t.nodes) run.push_back(t.node_run_ns ? t.node_run_ns[i] : 0);
+    t.run_ns(cycles, s.thread_run_ns.emplace_back());
   }
   for (auto& n : g_.nodes) {
     s.run_ns.push_back(n.stats.run_ns());
@@ -146,7 +146,13 @@ Monitor::Snapshot Monitor::take() {
     s.alloc_count.push_back(mem::read(n.mem_tag).alloc_count);
     s.latency.push_back(n.stats.latency_ns);
   }
-  g_.lifecycle.cpu_ns(g_.nodes, s.lifecycle_cpu);
+  // The tags' helper totals before the lifecycle's part of them: a start() or stop() region
+  // that ends in between is then short here (made up at the next sample), not counted twice.
+  for (const auto& n : g_.nodes) s.helper_cpu.push_back(std::int64_t(mem::read(n.mem_tag).helper_cpu_ns));
+  std::vector<std::int64_t> lifecycle_helper;
+  g_.lifecycle.cpu_ns(g_.nodes, s.lifecycle_cpu, lifecycle_helper);
+  for (std::size_t i = 0; i < g_.nodes.size(); ++i)
+    s.helper_cpu[i] = std::max<std::int64_t>(s.helper_cpu[i] - lifecycle_helper[i], 0);
   return s;
 }
 
@@ -197,27 +203,30 @@ void Monitor::sample(bool log) {
   s.nodes.resize(g_.nodes.size());
   // A thread's CPU time goes to its nodes in proportion to their wall time on that thread in
   // the interval: under the pool, a node that two workers ran gets a part of each.
+  std::vector<double> cpu(g_.nodes.size(), 0.0), run;
   for (std::size_t k = 0; k < g_.threads.size(); ++k) {
-    double dcpu = double(now.thread_cpu[k] - was.thread_cpu[k]);
-    const auto& nodes = g_.threads[k].nodes;
     const auto& run_now = now.thread_run_ns[k];
     const auto& run_was = was.thread_run_ns[k];
-    double run = 0;
-    for (std::size_t j = 0; j < nodes.size(); ++j) run += double(run_now[j] - run_was[j]);
-    for (std::size_t j = 0; j < nodes.size(); ++j) {
-      std::size_t i = nodes[j];
-      double part = nodes.size() == 1 ? dcpu
-                    : run > 0         ? dcpu * double(run_now[j] - run_was[j]) / run
-                                      : 0.0;
-      node_cpu_ns[i] += part;
-      s.nodes[i].cpu_share += part / dt_ns;
-    }
+    run.clear();
+    // A sample counts a call under way up to its read; the call's end can make the next
+    // difference short by the clock reads' skew, never below 0.
+    for (std::size_t j = 0; j < run_now.size(); ++j)
+      run.push_back(std::max(double(std::int64_t(run_now[j] - run_was[j])), 0.0));
+    split_thread_cpu(double(now.thread_cpu[k] - was.thread_cpu[k]), g_.threads[k].nodes, run, cpu);
+  }
+  for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
+    node_cpu_ns[i] += cpu[i];
+    s.nodes[i].cpu_share += cpu[i] / dt_ns;
   }
   for (std::size_t i = 0; i < g_.nodes.size(); ++i) {
     auto& n = g_.nodes[i];
     auto& ns = s.nodes[i];
     // start() and stop() run on the caller's thread, measured apart (not in node_cpu_ns).
     ns.cpu_share += double(now.lifecycle_cpu[i] - was.lifecycle_cpu[i]) / dt_ns;
+    // What OpenCV's workers ran for its process calls is the node's too.
+    const double helper = double(std::max<std::int64_t>(now.helper_cpu[i] - was.helper_cpu[i], 0));
+    node_cpu_ns[i] += helper;
+    ns.cpu_share += helper / dt_ns;
     ns.calls = now.calls[i] - was.calls[i];
     ns.live_bytes = mem::read(n.mem_tag).live_bytes;
     ns.metrics = ContextAccess::metrics(*n.ctx);

@@ -50,6 +50,8 @@ class Monitor {
     std::vector<std::vector<std::uint64_t>> thread_run_ns;  // per thread, per node it may run
     std::vector<std::uint64_t> run_ns, calls, alloc_count;
     std::vector<std::int64_t> lifecycle_cpu;  // per node, start() + stop() so far
+    // Per node, CPU that OpenCV's workers spent in its process calls so far (cv_parallel.cpp).
+    std::vector<std::int64_t> helper_cpu;
     std::vector<Histogram> latency;
   };
   enum Phase { kStart, kRun, kStop };

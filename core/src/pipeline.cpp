@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <map>
 
+#include "cv_parallel.hpp"
 #include "cycle_clock.hpp"
 #include "executor.hpp"
 #include "kestrel/clock.hpp"
@@ -108,7 +109,7 @@ struct Pipeline::Impl {
   std::atomic<bool> threads_ready{false};  // g.threads may be read (prometheus)
 };
 
-Pipeline::Pipeline() : impl_(std::make_unique<Impl>()) {}
+Pipeline::Pipeline() : impl_(std::make_unique<Impl>()) { detail::install_cv_parallel(); }
 
 Pipeline::~Pipeline() {
   // Nodes go before the registry reference, packets before nodes.
@@ -234,18 +235,20 @@ void Pipeline::tap(const std::string& endpoint, TapFn fn) {
 std::string Pipeline::prometheus() const {
   const Impl& im = *impl_;
   auto& g = const_cast<detail::RtGraph&>(im.graph);  // only atomics and locked slots are read
-  std::vector<double> cpu(g.nodes.size(), 0.0);
+  std::vector<double> cpu(g.nodes.size(), 0.0), run;
   if (im.threads_ready.load(std::memory_order_acquire)) {
+    std::vector<std::uint64_t> run_ns;
+    const std::uint64_t cycles = detail::CycleClock::now();
     for (auto& t : g.threads) {
-      double run = 0;
-      for (std::size_t i : t.nodes) run += double(g.nodes[i].stats.run_ns());
-      double c = double(t.cpu_ns());
-      for (std::size_t i : t.nodes) {
-        cpu[i] = t.nodes.size() == 1 ? c
-                 : run > 0           ? c * double(g.nodes[i].stats.run_ns()) / run
-                                     : 0.0;
-      }
+      t.run_ns(cycles, run_ns);
+      run.assign(run_ns.begin(), run_ns.end());
+      detail::split_thread_cpu(double(t.cpu_ns()), t.nodes, run, cpu);
     }
+    std::vector<std::int64_t> helper, lifecycle, lifecycle_helper;  // in this order: see Monitor::take
+    for (const auto& n : g.nodes) helper.push_back(std::int64_t(detail::mem::read(n.mem_tag).helper_cpu_ns));
+    g.lifecycle.cpu_ns(g.nodes, lifecycle, lifecycle_helper);
+    for (std::size_t i = 0; i < g.nodes.size(); ++i)
+      cpu[i] += double(std::max<std::int64_t>(helper[i] - lifecycle_helper[i], 0));
   }
   std::string out;
   auto family = [&](const char* name, const char* type, const char* help) {

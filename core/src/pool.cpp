@@ -485,9 +485,13 @@ void Pool::work(PoolWorker& w) {
 
     if (apply) [[unlikely]]
       apply_live(g, n, *ctx);
+    // Overlapping calls of a reentrant node debit its memory counters from two workers.
+    mem::t_shared = n.reentrant;
     std::uint64_t t0 = CycleClock::now();
+    w.slot->begin_call(t->index, t0);
     bool ok = call_process(n, *ctx, control);
     std::uint64_t t1 = CycleClock::now();
+    mem::t_shared = false;
 
     lock.lock();
     account_call(g, n, t->index, *ctx, *w.slot, w.steady, t0, t1);

@@ -266,31 +266,72 @@ void call_taps(RtNode& n, std::size_t port, const Packet& packet, RunControl& co
   }
 }
 
-void LifecycleThread::begin(std::size_t index) {
+void ThreadSlot::run_ns(std::uint64_t now_cycles, std::vector<std::uint64_t>& out) const {
+  out.clear();
+  if (!node_run_ns) {
+    out.resize(nodes.size(), 0);
+    return;
+  }
+  for (std::size_t i : nodes) {
+    // The total first, then the call under way (see account_call): a call whose time is in
+    // the total reads as over.
+    std::uint64_t run = node_run_ns[i].v.load(std::memory_order_acquire);
+    if (call_node.load(std::memory_order_acquire) == i) {
+      const std::uint64_t t0 = call_t0.load(std::memory_order_relaxed);
+      if (now_cycles > t0) run += CycleClock::to_ns(now_cycles - t0);
+    }
+    out.push_back(run);
+  }
+}
+
+void split_thread_cpu(double cpu, const std::vector<std::size_t>& nodes,
+                      const std::vector<double>& run, std::vector<double>& out) {
+  double total = 0;
+  for (double r : run) total += r;
+  for (std::size_t j = 0; j < nodes.size(); ++j) {
+    out[nodes[j]] += nodes.size() == 1 ? cpu : total > 0 ? cpu * run[j] / total : 0.0;
+  }
+}
+
+void LifecycleThread::begin(std::size_t index, std::uint32_t mem_tag) {
   std::lock_guard lock(mu_);
   pthread_getcpuclockid(pthread_self(), &clock_);
   cpu0_ = read_cpu(clock_);
+  tag_ = mem_tag;
+  helper0_ = mem::read(mem_tag).helper_cpu_ns;
   node_ = static_cast<long>(index);
 }
 
 void LifecycleThread::end(LivePhase& phase, std::int64_t wall_ns, std::uint64_t alloc_bytes,
                           std::uint64_t alloc_count) {
   std::lock_guard lock(mu_);
+  const std::uint64_t helper = mem::read(tag_).helper_cpu_ns - helper0_;
   phase.cpu_ns += static_cast<std::uint64_t>(std::max<std::int64_t>(read_cpu(clock_) - cpu0_, 0));
+  phase.cpu_ns += helper;
+  phase.helper_cpu_ns += helper;
   phase.wall_ns += static_cast<std::uint64_t>(wall_ns);
   phase.alloc_bytes += alloc_bytes;
   phase.alloc_count += alloc_count;
   node_ = -1;
 }
 
-void LifecycleThread::cpu_ns(const std::deque<RtNode>& nodes, std::vector<std::int64_t>& out) {
+void LifecycleThread::cpu_ns(const std::deque<RtNode>& nodes, std::vector<std::int64_t>& out,
+                             std::vector<std::int64_t>& helper) {
   std::lock_guard lock(mu_);
   out.clear();
-  for (const auto& n : nodes)
-    out.push_back(std::int64_t(n.start_phase.cpu_ns) + std::int64_t(n.stop_phase.cpu_ns));
+  helper.clear();
+  for (const auto& n : nodes) {
+    out.push_back(std::int64_t(std::uint64_t(n.start_phase.cpu_ns) + n.stop_phase.cpu_ns));
+    helper.push_back(
+        std::int64_t(std::uint64_t(n.start_phase.helper_cpu_ns) + n.stop_phase.helper_cpu_ns));
+  }
   if (node_ >= 0) {
+    const auto i = static_cast<std::size_t>(node_);
     std::int64_t now = read_cpu(clock_);
-    if (now > cpu0_) out[static_cast<std::size_t>(node_)] += now - cpu0_;
+    if (now > cpu0_) out[i] += now - cpu0_;
+    const auto h = std::int64_t(mem::read(tag_).helper_cpu_ns - helper0_);
+    out[i] += h;
+    helper[i] += h;
   }
 }
 
@@ -302,7 +343,7 @@ class PhaseCall {
   PhaseCall(RtGraph& g, std::size_t index, LivePhase& phase)
       : g_(g), tag_(g.nodes[index].mem_tag), phase_(phase), before_(mem::read(tag_)) {
     phase_.begin_ns = t0_ = now_ns();
-    g_.lifecycle.begin(index);
+    g_.lifecycle.begin(index, tag_);
   }
   ~PhaseCall() {
     mem::TagTotals after = mem::read(tag_);

@@ -13,6 +13,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "context_access.hpp"
@@ -44,11 +45,20 @@ struct Counter {
     v.store(v.load(std::memory_order_relaxed) + d, std::memory_order_relaxed);
     return *this;
   }
+  /// += whose store releases: a reader that acquires the new total sees the writes before it.
+  void add_release(std::uint64_t d) {
+    v.store(v.load(std::memory_order_relaxed) + d, std::memory_order_release);
+  }
   Counter& operator=(std::uint64_t x) {
     v.store(x, std::memory_order_relaxed);
     return *this;
   }
   operator std::uint64_t() const { return v.load(std::memory_order_relaxed); }
+  // No narrowing read: `c ? counter : 0` would otherwise be an int, and a total past 2^31
+  // wrap (it once did, in the monitor's CPU split). Read as uint64_t, then convert.
+  template <class T>
+    requires(std::is_integral_v<T> && !std::is_same_v<T, std::uint64_t>)
+  operator T() const = delete;
 };
 
 struct LiveInput {
@@ -124,6 +134,19 @@ struct ThreadSlot {
   /// its own even where several threads run it.
   std::unique_ptr<Counter[]> node_run_ns;
   void size_for(std::size_t n_nodes) { node_run_ns = std::make_unique<Counter[]>(n_nodes); }
+  /// The call under way on this thread (kNoCall: none) and its start in cycles, so that a
+  /// sample taken during a long call gives its node the call's wall time so far rather than
+  /// leaving the thread's CPU meanwhile to the nodes whose calls ended in the interval.
+  static constexpr std::uint32_t kNoCall = ~std::uint32_t(0);
+  std::atomic<std::uint64_t> call_t0{0};
+  std::atomic<std::uint32_t> call_node{kNoCall};
+  void begin_call(std::size_t index, std::uint64_t t0) {
+    call_t0.store(t0, std::memory_order_relaxed);
+    call_node.store(static_cast<std::uint32_t>(index), std::memory_order_release);
+  }
+  /// Wall time of each of `nodes` on this thread so far (node_run_ns[nodes[j]] as out[j]),
+  /// the call under way counted up to `now_cycles`; any thread.
+  void run_ns(std::uint64_t now_cycles, std::vector<std::uint64_t>& out) const;
   /// Called on the thread itself.
   void enter();
   void leave();
@@ -131,11 +154,18 @@ struct ThreadSlot {
   std::int64_t cpu_ns();
 };
 
+/// Adds to `out[nodes[j]]` its part of `cpu` ns that a thread spent running `nodes`, in
+/// proportion to `run[j]`, node j's wall time on that thread over the same span (all of it to
+/// a thread's only node).
+void split_thread_cpu(double cpu, const std::vector<std::size_t>& nodes,
+                      const std::vector<double>& run, std::vector<double>& out);
+
 /// What one start() or stop() call of a node cost: wall and CPU time of the thread that made
 /// it (its CPU clock is read once each side: these run once a run) and what the node
 /// allocated meanwhile. Written once the call returns.
 struct LivePhase {
   Counter wall_ns, cpu_ns, alloc_bytes, alloc_count;
+  Counter helper_cpu_ns;  // the part of cpu_ns that OpenCV's workers spent (cv_parallel.cpp)
   std::int64_t begin_ns = 0;  // steady clock, for the trace; 0: not called
 };
 
@@ -192,17 +222,21 @@ struct RtNode {
 class LifecycleThread {
  public:
   /// On the calling thread, around a call of node `index` measured into `phase`.
-  void begin(std::size_t index);
+  void begin(std::size_t index, std::uint32_t mem_tag);
   void end(LivePhase& phase, std::int64_t wall_ns, std::uint64_t alloc_bytes,
            std::uint64_t alloc_count);
-  /// Each node's start() + stop() CPU time so far, a call under way included; any thread.
-  void cpu_ns(const std::deque<RtNode>& nodes, std::vector<std::int64_t>& out);
+  /// Each node's start() + stop() CPU time so far, a call under way included, and the part of
+  /// it that OpenCV's workers spent (`helper`, which the node's tag also counts); any thread.
+  void cpu_ns(const std::deque<RtNode>& nodes, std::vector<std::int64_t>& out,
+              std::vector<std::int64_t>& helper);
 
  private:
   std::mutex mu_;
   clockid_t clock_{};
   long node_ = -1;
+  std::uint32_t tag_ = 0;
   std::int64_t cpu0_ = 0;
+  std::uint64_t helper0_ = 0;
 };
 
 /// Fills RtNode::single where the node has exactly one matched input and no latest ones.
@@ -349,7 +383,10 @@ template <class Push>
   ++n.stats.calls;
   std::uint64_t dt = CycleClock::to_ns(t1 - t0);
   n.stats.wall_ns.record(dt);
-  thread.node_run_ns[index] += dt;
+  // The call is over before its time is in: a sample that reads the new total sees it over
+  // and does not count it twice.
+  thread.call_node.store(ThreadSlot::kNoCall, std::memory_order_relaxed);
+  thread.node_run_ns[index].add_release(dt);
   if (!g.accounting) return;
   std::int64_t end = steady.at(t1);
   n.stats.latency_ns.record(latency_ns(end, ctx.header().capture_ns));
@@ -384,6 +421,7 @@ template <class Push>
                                                      Push&& push, bool& failed) {
   if (n.live_pending.load(std::memory_order_acquire)) [[unlikely]]
     apply_live(g, n, *n.ctx);
+  thread.begin_call(index, t0);
   bool ok = call_process(n, *n.ctx, control);
   std::uint64_t t1 = CycleClock::now();
   account_call(g, n, index, *n.ctx, thread, steady, t0, t1);

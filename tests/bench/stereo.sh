@@ -80,10 +80,36 @@ for chain in "on score odometry" "off score_raw odometry_raw"; do
     "$(pct "$r" "r.nodes.$odometry.metrics.landmark_seen_fraction")"
 done
 
+# One core: the process is pinned to the first core it may use, so OpenCV's parallel_for_
+# (which Kestrel runs on its own workers and accounts to the node) has no second one.
+one_core=()
+if command -v taskset >/dev/null; then
+  one_core=(taskset -c "$(taskset -pc $$ | sed 's/.*: //; s/[,-].*//')")
+fi
+
 echo
-echo "== Speed: stereo_avoidance.json at 672x376, sequential (one core), unpaced, 300 frames"
+echo "== Matcher: the avoidance graph (seed 1, 300 frames, one core) with each disparity matcher"
+printf '%-22s %14s %10s %16s %18s %6s\n' matcher "median err %" "p90 err %" "invalid before %" "disparity ms/frame" fps
+for m in "bm 15" "sgbm sgbm_3way 5" "sgbm sgbm 5"; do
+  read -r algorithm mode block <<<"$m"
+  [[ -z $block ]] && { block=$mode; mode=sgbm_3way; }
+  r="$out/matcher_${algorithm}_$mode.json"
+  "${one_core[@]}" "$kestrel" run "$root/graphs/stereo_avoidance.json" --log-level warn --stats-interval 0 \
+    --report "$r" --set camera.count=300 --set disparity.algorithm=$algorithm \
+    --set disparity.mode=$mode --set disparity.block_size=$block >/dev/null
+  name=$algorithm
+  [[ $algorithm == sgbm ]] && name="$algorithm $mode"
+  printf '%-22s %14s %10s %16s %18s %6s\n' "$name $block" "$(pct "$r" r.nodes.objects.metrics.depth_rel_error_median)" \
+    "$(pct "$r" r.nodes.objects.metrics.depth_rel_error_p90)" "$(pct "$r" r.nodes.fill.metrics.invalid_before)" \
+    "$(js "$r" '(1000 * r.nodes.disparity.cpu_s / r.nodes.disparity.calls).toFixed(1)')" \
+    "$(js "$r" 'r.process.achieved_fps.toFixed(1)')"
+done
+
+echo
+echo "== Speed: stereo_avoidance.json at 672x376, sequential, one core, unpaced, 300 frames"
 r="$out/speed.json"
-run "$r" "$root/graphs/stereo_avoidance.json" --set camera.count=300
+"${one_core[@]}" "$kestrel" run "$root/graphs/stereo_avoidance.json" --log-level warn --stats-interval 0 \
+  --report "$r" --set camera.count=300 >/dev/null
 echo "fps $(js "$r" 'r.process.achieved_fps.toFixed(1)'), CPU $(js "$r" '(100 * r.process.cpu_share).toFixed(0)')% of a core"
 printf '%-10s %-18s %14s\n' node type "cpu ms/frame"
 js "$r" 'Object.entries(r.nodes).map(([id, n]) =>

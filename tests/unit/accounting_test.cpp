@@ -18,6 +18,7 @@
 #include <kestrel/metrics_server.hpp>
 #include <limits>
 #include <map>
+#include <opencv2/core.hpp>
 #include <regex>
 #include <thread>
 
@@ -161,6 +162,25 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
       EXPECT_NEAR(s.nodes[1].cpu_share, expected, 0.25 * expected) << "at " << s.t_s;
     }
   }
+}
+
+// A thread's CPU is split between its nodes by their wall time on it, past 2^31 ns (2.1 s) of
+// one node's too: it once wrapped there, and the long node took all of the short one's CPU.
+TEST_P(Accounting, CpuSplitHoldsPastTwoSecondsOfOneNodesWallTime) {
+  if (GetParam() == "pipelined") GTEST_SKIP() << "one node a thread: no split";
+  auto r = run(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 20, "width": 4, "height": 4}},
+    {"id": "long", "type": "test_slow", "inputs": {"image": "src.image"},
+     "params": {"micros": 120000, "mode": "busy"}},
+    {"id": "short", "type": "test_slow", "inputs": {"image": "long.image"},
+     "params": {"micros": 10000, "mode": "busy"}}]})");
+  if (!kFiguresExact) GTEST_SKIP() << "CPU figures under a sanitizer are not the optimised build's";
+  const auto* lng = r.find("long");
+  const auto* shrt = r.find("short");
+  ASSERT_EQ(shrt->calls, 20u);
+  EXPECT_GE(lng->run_s, 2.4);
+  EXPECT_NEAR(lng->cpu_s, 2.4, 0.24);
+  EXPECT_NEAR(shrt->cpu_s, 0.2, 0.04);
 }
 
 TEST_P(Accounting, ATwoInputNodeWaitingForItsSlowInputSleeps) {
@@ -309,6 +329,30 @@ TEST_P(Accounting, TraceEventsAreWellFormedAndNest) {
     EXPECT_LE(by_thread.size(), 1u + std::max(1u, std::thread::hardware_concurrency()));
   } else {
     EXPECT_EQ(by_thread.size(), GetParam() == "pipelined" ? 4u : 2u);
+  }
+}
+
+// What OpenCV's parallel_for_ runs on its workers for a node is the node's CPU time and
+// memory, in start() as in process(): Kestrel is OpenCV's parallel backend.
+TEST_P(Accounting, OpenCvParallelWorkIsTheCallingNodes) {
+  const int threads = cv::getNumThreads();
+  cv::setNumThreads(3);  // two workers beside the caller, whatever this machine's cores
+  // 100 frames; each burns 4 ms of CPU time in 8 stripes that allocate 1000 bytes each.
+  auto r = run(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 100, "width": 4, "height": 4}},
+    {"id": "n", "type": "test_slow", "inputs": {"image": "src.image"},
+     "params": {"micros": 4000, "mode": "parallel", "stripes": 8, "stripe_bytes": 1000,
+                "start_micros": 200000}}]})");
+  cv::setNumThreads(threads);
+  const auto* n = r.find("n");
+  ASSERT_EQ(n->calls, 100u);
+  // Before Kestrel ran OpenCV's regions, the caller's share of the stripes was all a node got.
+  EXPECT_NEAR(n->cpu_s, 0.4, 0.04);
+  EXPECT_NEAR(n->start.cpu_s, 0.2, 0.02);
+  if (r.memory_attributed) {
+    EXPECT_GE(n->alloc_count, 800u);
+    EXPECT_GE(n->alloc_bytes, 800000u);
+    EXPECT_LT(r.find("src")->alloc_bytes, 100000u);
   }
 }
 

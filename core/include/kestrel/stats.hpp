@@ -72,7 +72,8 @@ struct InputStats {
 /// What one node's start() or stop() cost, on the thread that called it (Pipeline::run's).
 struct LifecycleStats {
   double wall_s = 0;
-  double cpu_s = 0;                                ///< that thread's CPU time in the call
+  /// That thread's CPU time in the call, and what OpenCV's parallel_for_ workers spent for it.
+  double cpu_s = 0;
   std::uint64_t alloc_bytes = 0, alloc_count = 0;  ///< allocated by the node in the call
 };
 
@@ -94,7 +95,9 @@ struct NodeStats {
   /// queue. Pipelined and pool; sequential: 0.
   double blocked_s = 0;
   double queued_s = 0;         ///< pool: time ready and waiting for a worker; others: 0
-  double cpu_s = 0;            ///< sampled thread CPU time of process calls attributed to the node
+  /// Sampled thread CPU time of process calls attributed to the node, with what OpenCV's
+  /// parallel_for_ workers spent in its calls (Kestrel runs OpenCV's regions on its own).
+  double cpu_s = 0;
   double cpu_share = 0;        ///< cpu_s over the wall time of the run phase (1.0 = one core)
   LifecycleStats start, stop;  ///< start() and stop(), outside cpu_s and run_s
   /// Allocated by the node from its construction to the end of its stop(), whoever freed it.

@@ -202,16 +202,17 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
   };
   // The first surface of the ray (dn, de, dd) given its object entries, the depth tw of its
   // wall and tf of the floor.
-  auto resolve = [&](double dn, double de, double dd, double tw, bool north_south, double tf) {
+  auto resolve = [&](const double* hits, std::size_t n_hits, double dn, double de, double dd,
+                     double tw, bool north_south, double tf) {
     Hit h;
-    for (std::size_t i = 0; i < work.hits.size(); i += 3) {
-      double t = work.hits[i];
+    for (std::size_t i = 0; i < n_hits; i += 3) {
+      double t = hits[i];
       if (t >= tf || t >= tw) break;
       double down = c[2] + t * dd;
-      const SceneObject& o = objects_[std::size_t(work.hits[i + 2])];
+      const SceneObject& o = objects_[std::size_t(hits[i + 2])];
       if (down <= 0 && down >= -o.height_m) {
         h.t = t;
-        h.u = work.hits[i + 1] + 11.0 * o.texture_offset;
+        h.u = hits[i + 1] + 11.0 * o.texture_offset;
         h.v = -down;
         h.albedo = o.albedo;
         return h;
@@ -234,30 +235,55 @@ void StereoScene::render(const CameraPose& pose, const StereoCamera& cam, double
   };
 
   const double f = cam.focal_px, cx = cam.principal.x, cy = cam.principal.y;
-  const int rows = cam.size.height;
-  for (int x = 0; x < cam.size.width; ++x) {
-    const double xn = (x - cx) / f;
-    // Level: the column's horizontal ray, its entries and its wall are the same on every
-    // row; only the floor's depth changes, h / yn.
-    const cv::Vec3d column = body_to_world * cv::Vec3d(1, xn, 0);
-    bool north_south = false;
-    double tw = 0;
-    if (level) {
+  const int rows = cam.size.height, cols = cam.size.width;
+  // Level: a column's horizontal ray, its entries and its wall are the same on every row;
+  // only the floor's depth changes, h / yn. They are found once a column.
+  if (level) {
+    work.column_dir.resize(std::size_t(cols));
+    work.column_wall.resize(std::size_t(cols));
+    work.column_north_south.resize(std::size_t(cols));
+    work.column_start.assign(std::size_t(cols) + 1, 0);
+    work.column_hits.clear();
+    for (int x = 0; x < cols; ++x) {
+      const cv::Vec3d column = body_to_world * cv::Vec3d(1, (x - cx) / f, 0);
+      const auto k = std::size_t(x);
+      work.column_dir[k] = {column[0], column[1]};
       entries(column[0], column[1]);
-      tw = wall(column[0], column[1], north_south);
+      work.column_hits.insert(work.column_hits.end(), work.hits.begin(), work.hits.end());
+      work.column_start[k + 1] = work.column_hits.size();
+      bool north_south = false;
+      work.column_wall[k] = wall(column[0], column[1], north_south);
+      work.column_north_south[k] = north_south;
     }
-    for (int y = 0; y < rows; ++y) {
-      const double yn = (y - cy) / f;
-      const cv::Vec3d w = level ? cv::Vec3d(column[0], column[1], yn)
-                                : body_to_world * cv::Vec3d(1, xn, yn);
-      if (!level) {
+  }
+  for (int y = 0; y < rows; ++y) {
+    const double yn = (y - cy) / f;
+    std::uint8_t* out = gray.ptr<std::uint8_t>(y);
+    float* metres = depth ? depth->ptr<float>(y) : nullptr;
+    for (int x = 0; x < cols; ++x) {
+      const auto k = std::size_t(x);
+      cv::Vec3d w;
+      const double* hits;
+      std::size_t n_hits;
+      bool north_south = false;
+      double tw;
+      if (level) {
+        w = {work.column_dir[k][0], work.column_dir[k][1], yn};
+        hits = work.column_hits.data() + work.column_start[k];
+        n_hits = work.column_start[k + 1] - work.column_start[k];
+        tw = work.column_wall[k];
+        north_south = work.column_north_south[k];
+      } else {
+        w = body_to_world * cv::Vec3d(1, (x - cx) / f, yn);
         entries(w[0], w[1]);
+        hits = work.hits.data();
+        n_hits = work.hits.size();
         tw = wall(w[0], w[1], north_south);
       }
       const double tf = w[2] > kRayEpsilon ? -c[2] / w[2] : kFar;
-      const Hit h = resolve(w[0], w[1], w[2], tw, north_south, tf);
-      gray.at<std::uint8_t>(y, x) = cv::saturate_cast<std::uint8_t>(shade(h));
-      if (depth) depth->at<float>(y, x) = float(h.t);
+      const Hit h = resolve(hits, n_hits, w[0], w[1], w[2], tw, north_south, tf);
+      out[x] = cv::saturate_cast<std::uint8_t>(shade(h));
+      if (metres) metres[x] = float(h.t);
     }
   }
   if (noise_sigma > 0) {

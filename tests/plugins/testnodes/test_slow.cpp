@@ -2,7 +2,9 @@
 
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <kestrel/plugin.hpp>
+#include <opencv2/core.hpp>
 #include <thread>
 
 namespace {
@@ -13,13 +15,19 @@ class TestSlow final : public kestrel::Node {
     s.doc(
         "Test slow node: sleeps or busy-waits `micros` per frame, then forwards it; and\n"
         "`start_micros` in start(), `stop_micros` in stop(). Busy means that much CPU time\n"
-        "(so that a loaded machine does not change the CPU time the node uses).\n"
+        "(so that a loaded machine does not change the CPU time the node uses); parallel\n"
+        "burns it in `stripes` stripes of one cv::parallel_for_, each allocating and\n"
+        "freeing `stripe_bytes`.\n"
         "  {\"id\": \"slow\", \"type\": \"test_slow\", \"inputs\": {\"image\": \"src.image\"},\n"
         "   \"params\": {\"micros\": 1000}}");
     s.input<kestrel::Image>("image");
     s.output<kestrel::Image>("image");
     s.param<int>("micros", 1000, "time per frame in microseconds").range(0, 10000000);
-    s.param("mode", "sleep", "sleep (no CPU) or busy (burns CPU)").choices({"sleep", "busy"});
+    s.param("mode", "sleep", "sleep (no CPU), busy (burns CPU) or parallel (burns it on OpenCV's threads)")
+        .choices({"sleep", "busy", "parallel"});
+    s.param<int>("stripes", 8, "parallel: stripes of the cv::parallel_for_ a frame").range(1, 1024);
+    s.param<int>("stripe_bytes", 0, "parallel: bytes each stripe allocates and frees")
+        .range(0, 1 << 24);
     s.param<int>("start_micros", 0, "time in start()").range(0, 10000000);
     s.param<int>("stop_micros", 0, "time in stop()").range(0, 10000000);
     s.param<int>("configure_ms", 0,
@@ -31,20 +39,43 @@ class TestSlow final : public kestrel::Node {
     micros_ = std::chrono::microseconds(p.get<int>("micros"));
     start_ = std::chrono::microseconds(p.get<int>("start_micros"));
     stop_ = std::chrono::microseconds(p.get<int>("stop_micros"));
-    busy_ = p.get<std::string>("mode") == "busy";
+    parallel_ = p.get<std::string>("mode") == "parallel";
+    busy_ = p.get<std::string>("mode") == "busy" || parallel_;
+    stripes_ = p.get<int>("stripes");
+    stripe_bytes_ = static_cast<std::size_t>(p.get<int>("stripe_bytes"));
     if (int ms = p.get<int>("configure_ms")) {
       std::fprintf(stderr, "test_slow: configuring\n");
       std::this_thread::sleep_for(std::chrono::milliseconds(ms));
     }
   }
-  void start() override { spend(start_, true); }
+  void start() override { burn(start_); }
   void process(kestrel::Context& ctx) override {
-    spend(micros_, true);
+    burn(micros_);
     ctx.forward("image", "image");
   }
   void stop() override { spend(stop_, true); }
 
  private:
+  void burn(std::chrono::microseconds t) const {
+    if (parallel_) {
+      const auto each = t / stripes_;
+      cv::parallel_for_(
+          cv::Range(0, stripes_),
+          [&](const cv::Range& r) {
+            for (int i = r.start; i < r.end; ++i) {
+              if (stripe_bytes_ > 0) {  // touched, so that the pair is not elided
+                auto* b = static_cast<volatile char*>(std::malloc(stripe_bytes_));
+                b[0] = 1;
+                std::free(const_cast<char*>(b));
+              }
+              spend(each, true);
+            }
+          },
+          stripes_);
+    } else {
+      spend(t, true);
+    }
+  }
   static std::int64_t thread_cpu_ns() {
     timespec ts{};
     clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
@@ -66,7 +97,9 @@ class TestSlow final : public kestrel::Node {
   }
 
   std::chrono::microseconds micros_{0}, start_{0}, stop_{0};
-  bool busy_ = false;
+  bool busy_ = false, parallel_ = false;
+  int stripes_ = 8;
+  std::size_t stripe_bytes_ = 0;
 };
 
 }  // namespace

@@ -54,8 +54,15 @@ struct StereoSceneSettings {
 
 /// The buffers of StereoScene::render, kept from frame to frame by the caller.
 struct StereoRenderWork {
-  std::vector<double> hits;  // per column: the sorted entries of a horizontal ray
-  cv::Mat noise;             // CV_16S
+  std::vector<double> hits;  // the sorted entries of one horizontal ray
+  // A level camera: every column's ray direction, entries (column_hits from
+  // column_start[x] to column_start[x + 1]), wall depth and which wall, so that rows are
+  // rendered in memory order.
+  std::vector<cv::Vec2d> column_dir;
+  std::vector<double> column_hits, column_wall;
+  std::vector<std::size_t> column_start;
+  std::vector<std::uint8_t> column_north_south;
+  cv::Mat noise;  // CV_16S
 };
 
 class StereoScene {
