@@ -211,6 +211,27 @@ TEST(Cli, SigintStopsCleanlyAndStillReports) {
   EXPECT_EQ(report["process"]["stopped"], true);
 }
 
+// KESTREL_OPENCV_PARALLEL=opencv keeps OpenCV's own parallel_for_ backend, and says so; by
+// default Kestrel's runs the regions (and the same graph gives the same frames either way).
+TEST(Cli, OpencvParallelBackendCanBeKeptByEnvironment) {
+  Scratch scratch("cli_cv_backend");
+  const auto& dir = scratch.dir;
+  std::ofstream(dir / "g.json") << R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 20, "width": 4, "height": 4}},
+    {"id": "n", "type": "test_slow", "inputs": {"image": "src.image"},
+     "params": {"micros": 800, "mode": "parallel", "stripes": 8}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "n.image"}}]})";
+  const std::string graph = (dir / "g.json").string();
+  auto own = run_command("KESTREL_OPENCV_PARALLEL=opencv " + kRunner + " run " + graph);
+  EXPECT_EQ(own.status, 0) << own.out;
+  EXPECT_THAT(own.out, HasSubstr("OpenCV's own parallel_for_ backend runs"));
+  EXPECT_TRUE(std::regex_search(own.out, std::regex(R"(\nout\s+test_sink\s+20\s)"))) << own.out;
+  auto ours = kestrel_cmd("run " + graph);
+  EXPECT_EQ(ours.status, 0) << ours.out;
+  EXPECT_THAT(ours.out, testing::Not(HasSubstr("OpenCV's own parallel_for_ backend")));
+  EXPECT_TRUE(std::regex_search(ours.out, std::regex(R"(\nout\s+test_sink\s+20\s)"))) << ours.out;
+}
+
 // The signals are the runner's from the first line of main: one that comes while the graph
 // loads (here a node's configure takes 10 s) ends the runner at once, where it used to be
 // discarded (SIGINT ignored by the shell, not yet blocked) and the run then went on forever.
