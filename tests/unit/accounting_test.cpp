@@ -168,7 +168,10 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
 // one node's too: it once wrapped there, and the long node took all of the short one's CPU.
 TEST_P(Accounting, CpuSplitHoldsPastTwoSecondsOfOneNodesWallTime) {
   if (GetParam() == "pipelined") GTEST_SKIP() << "one node a thread: no split";
-  auto r = run(R"({"nodes": [
+  // One pool worker, so that both nodes share it as they share the sequential executor's
+  // thread: over two workers that a loaded machine preempts unevenly, a split by wall time
+  // is only as good as their shares of the cores are even.
+  auto r = run(R"({"executor": {"threads": 1}, "nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 20, "width": 4, "height": 4}},
     {"id": "long", "type": "test_slow", "inputs": {"image": "src.image"},
      "params": {"micros": 120000, "mode": "busy"}},
