@@ -195,7 +195,6 @@ class AccountedParallelFor final : public cv::parallel::ParallelForAPI {
   std::vector<std::thread> workers_;
 };
 
-std::atomic<bool> g_installed{false};
 std::shared_ptr<AccountedParallelFor>* g_backend = nullptr;  // kept to the end: see the top
 
 }  // namespace
@@ -213,10 +212,7 @@ void install_cv_parallel() {
     g_backend = new std::shared_ptr<AccountedParallelFor>(api);
     pthread_atfork(nullptr, nullptr, [] { g_forked.store(true, std::memory_order_relaxed); });
     cv::parallel::setParallelForBackend(api);
-    g_installed.store(true, std::memory_order_release);
   });
 }
-
-bool cv_parallel_installed() { return g_installed.load(std::memory_order_acquire); }
 
 }  // namespace kestrel::detail

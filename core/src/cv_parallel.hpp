@@ -14,7 +14,4 @@ namespace kestrel::detail {
 /// race a region.
 void install_cv_parallel();
 
-/// Whether install_cv_parallel() made Kestrel's backend OpenCV's (for tests and the report).
-bool cv_parallel_installed();
-
 }  // namespace kestrel::detail

@@ -146,13 +146,7 @@ Monitor::Snapshot Monitor::take() {
     s.alloc_count.push_back(mem::read(n.mem_tag).alloc_count);
     s.latency.push_back(n.stats.latency_ns);
   }
-  // The tags' helper totals before the lifecycle's part of them: a start() or stop() region
-  // that ends in between is then short here (made up at the next sample), not counted twice.
-  for (const auto& n : g_.nodes) s.helper_cpu.push_back(std::int64_t(mem::read(n.mem_tag).helper_cpu_ns));
-  std::vector<std::int64_t> lifecycle_helper;
-  g_.lifecycle.cpu_ns(g_.nodes, s.lifecycle_cpu, lifecycle_helper);
-  for (std::size_t i = 0; i < g_.nodes.size(); ++i)
-    s.helper_cpu[i] = std::max<std::int64_t>(s.helper_cpu[i] - lifecycle_helper[i], 0);
+  process_helper_cpu(g_, s.helper_cpu, s.lifecycle_cpu);
   return s;
 }
 

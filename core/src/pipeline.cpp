@@ -244,11 +244,9 @@ std::string Pipeline::prometheus() const {
       run.assign(run_ns.begin(), run_ns.end());
       detail::split_thread_cpu(double(t.cpu_ns()), t.nodes, run, cpu);
     }
-    std::vector<std::int64_t> helper, lifecycle, lifecycle_helper;  // in this order: see Monitor::take
-    for (const auto& n : g.nodes) helper.push_back(std::int64_t(detail::mem::read(n.mem_tag).helper_cpu_ns));
-    g.lifecycle.cpu_ns(g.nodes, lifecycle, lifecycle_helper);
-    for (std::size_t i = 0; i < g.nodes.size(); ++i)
-      cpu[i] += double(std::max<std::int64_t>(helper[i] - lifecycle_helper[i], 0));
+    std::vector<std::int64_t> helper, lifecycle;
+    detail::process_helper_cpu(g, helper, lifecycle);
+    for (std::size_t i = 0; i < g.nodes.size(); ++i) cpu[i] += double(helper[i]);
   }
   std::string out;
   auto family = [&](const char* name, const char* type, const char* help) {

@@ -293,6 +293,16 @@ void split_thread_cpu(double cpu, const std::vector<std::size_t>& nodes,
   }
 }
 
+void process_helper_cpu(RtGraph& g, std::vector<std::int64_t>& helper,
+                        std::vector<std::int64_t>& lifecycle) {
+  helper.clear();
+  for (const auto& n : g.nodes) helper.push_back(std::int64_t(mem::read(n.mem_tag).helper_cpu_ns));
+  std::vector<std::int64_t> lifecycle_helper;
+  g.lifecycle.cpu_ns(g.nodes, lifecycle, lifecycle_helper);
+  for (std::size_t i = 0; i < helper.size(); ++i)
+    helper[i] = std::max<std::int64_t>(helper[i] - lifecycle_helper[i], 0);
+}
+
 void LifecycleThread::begin(std::size_t index, std::uint32_t mem_tag) {
   std::lock_guard lock(mu_);
   pthread_getcpuclockid(pthread_self(), &clock_);

@@ -254,6 +254,13 @@ struct RtGraph {
   std::int64_t t0_ns = 0;  // steady clock at the first start(), for ParamChange::t_s
 };
 
+/// Per node so far: `helper`, the CPU that OpenCV's workers spent in its process calls (its
+/// tag's helper CPU less the part spent in its start() and stop()), and `lifecycle`, its
+/// start() + stop() CPU (LifecycleThread::cpu_ns). The tags are read first: a start() or
+/// stop() region that ends in between is then short here, made up later, never counted twice.
+void process_helper_cpu(RtGraph& g, std::vector<std::int64_t>& helper,
+                        std::vector<std::int64_t>& lifecycle);
+
 /// Stop requests, paced sleeps and the first error, shared by every thread of a run.
 ///
 /// Two ways to stop: request_stop() stops the sources and lets what is queued drain;
