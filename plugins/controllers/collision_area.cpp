@@ -33,10 +33,16 @@ class CollisionArea final : public kestrel::Node {
         "area: vx = 0 and the drone turns towards the side with more room. No warning: the\n"
         "`velocity` input passes (unwired: cruise_mps forward). `overlay` (drawn only when\n"
         "wired, over `image`): green drone boxes at overlay_depths_m, red collision areas,\n"
-        "blue free area. An object nearer than slow_depth_m wholly to one side, its near\n"
-        "edge within guard_m of the drone's flank (half its width plus margin_m), is about\n"
-        "to pass beside it out of view: no slide goes that way for guard_frames frames.\n"
-        "Metrics: warnings (frames), free_offset_m.\n"
+        "blue free area. Objects seen nearer than slow_depth_m are remembered after they\n"
+        "leave the view (or the columns with depth), as the two ends of their face in the\n"
+        "body frame. Each frame moves them by dead reckoning of this node's own last command\n"
+        "(through a first-order lag of response_s, over frame_dt_s or, 0, the capture\n"
+        "times) until they are memory_behind_m behind or memory_s old; a new sighting\n"
+        "replaces what it overlaps. One wholly to a side, its near edge within guard_m of\n"
+        "the drone's flank (half its width plus margin_m), between memory_behind_m behind\n"
+        "and slow_depth_m ahead, closes that side: no slide goes that way.\n"
+        "Metrics: warnings (frames), free_offset_m, remembered (objects kept),\n"
+        "closed_frames (frames a side was closed).\n"
         "  {\"id\": \"avoid\", \"type\": \"collision_area\",\n"
         "   \"inputs\": {\"objects\": \"objects.objects\", \"camera\": \"camera.camera\"},\n"
         "   \"params\": {\"drone_width_m\": 0.6, \"cruise_mps\": 1.0}}");
@@ -64,8 +70,17 @@ class CollisionArea final : public kestrel::Node {
     s.param<double>("turn_rate_deg", 30.0, "turn rate when no offset is free").range(0, 720);
     s.param<double>("guard_m", 0.5, "an object this close to the flank closes that side")
         .range(0, 10);
-    s.param<int>("guard_frames", 30, "frames a side stays closed after such an object")
-        .range(0, 100000);
+    s.param<double>("memory_s", 4.0,
+                    "longest an object is remembered unseen (0: only what is seen now)")
+        .range(0, 3600);
+    s.param<double>("memory_behind_m", 1.0, "an object this far behind is forgotten")
+        .range(0, 100);
+    s.param<double>("frame_dt_s", 0.0,
+                    "time between frames for the dead reckoning; 0: the frames' capture times")
+        .range(0, 10);
+    s.param<double>("response_s", 0.0,
+                    "the vehicle's velocity lag time constant (0: it follows at once)")
+        .range(0, 10);
     s.param<std::vector<double>>("overlay_depths_m", {1.0, 2.0, 3.0, 4.0},
                                  "depths of the green drone boxes")
         .range(0.01, 1000);
@@ -87,7 +102,19 @@ class CollisionArea final : public kestrel::Node {
     turn_ = p.get<double>("turn_rate_deg") * kDeg;
     overlay_depths_ = p.get<std::vector<double>>("overlay_depths_m");
     guard_m_ = p.get<double>("guard_m");
-    guard_frames_ = p.get<int>("guard_frames");
+    memory_s_ = p.get<double>("memory_s");
+    behind_m_ = p.get<double>("memory_behind_m");
+    frame_dt_ = p.get<double>("frame_dt_s");
+    response_ = p.get<double>("response_s");
+  }
+
+  void start() override {
+    memory_.clear();
+    velocity_ = {};
+    last_ = {};
+    last_capture_ns_ = -1;
+    closed_frames_ = 0;
+    warnings_ = 0;
   }
 
   void process(kestrel::Context& ctx) override {
@@ -103,17 +130,19 @@ class CollisionArea final : public kestrel::Node {
       if (o.depth_m > 0 && o.depth_m <= warn_) near_.push_back(&o);
     }
     // An object this near beside the drone's flank is about to pass out of view (or out of
-    // the matched part of it: the left view's first num_disparities columns have no depth):
-    // that side stays closed for guard_frames frames, so that no slide takes the drone into
-    // what it can no longer see.
+    // the matched part of it: the left view's first num_disparities columns have no depth).
+    // Remembered where the commands since have taken it, it closes its side while beside the
+    // drone, so that no slide takes the drone into what it can no longer see.
+    recall(frame_dt(ctx.header().capture_ns));
+    remember(*camera);
     const double flank = width_ / 2 + margin_ + guard_m_;
-    for (const DepthObject* o : near_) {
-      if (o->depth_m > slow_) continue;
-      const double left = (o->box.x - camera->principal.x) * o->depth_m / camera->focal_px;
-      const double right = (o->box.br().x - camera->principal.x) * o->depth_m / camera->focal_px;
-      if (right <= 0 && -right < flank) left_guard_ = guard_frames_;
-      if (left >= 0 && left < flank) right_guard_ = guard_frames_;
+    left_closed_ = right_closed_ = false;
+    for (const Remembered& m : memory_) {
+      if (m.z_min() > slow_ || m.z_max() < -behind_m_) continue;
+      if (m.x_max() <= 0 && -m.x_max() < flank) left_closed_ = true;
+      if (m.x_min() >= 0 && m.x_min() < flank) right_closed_ = true;
     }
+    if (left_closed_ || right_closed_) ++closed_frames_;
     areas_.clear();
     for (const DepthObject* o : near_) {
       cv::Rect area = drone_box(*camera, o->depth_m, 0) & o->box;  // eq. (3.6)
@@ -139,17 +168,98 @@ class CollisionArea final : public kestrel::Node {
         command.yaw_rate = room_side(*camera) * turn_;
       }
     }
-    if (left_guard_ > 0) command.vy = std::max(command.vy, 0.0);
-    if (right_guard_ > 0) command.vy = std::min(command.vy, 0.0);
-    left_guard_ = std::max(0, left_guard_ - 1);
-    right_guard_ = std::max(0, right_guard_ - 1);
+    if (left_closed_) command.vy = std::max(command.vy, 0.0);
+    if (right_closed_) command.vy = std::min(command.vy, 0.0);
     ctx.metric("warnings", warnings_);
     ctx.metric("free_offset_m", offset);
+    ctx.metric("remembered", static_cast<std::int64_t>(memory_.size()));
+    ctx.metric("closed_frames", closed_frames_);
     if (ctx.connected("overlay")) draw(ctx, *camera, offset, free);
+    last_ = command;
     ctx.emit("velocity", command);
   }
 
  private:
+  // An object seen within slow_depth_m: the two ends of its face, (x right, z forward) in
+  // metres in the body frame of the current frame.
+  struct Remembered {
+    cv::Point2d a, b;
+    double age_s = 0;
+    double x_min() const { return std::min(a.x, b.x); }
+    double x_max() const { return std::max(a.x, b.x); }
+    double z_min() const { return std::min(a.y, b.y); }
+    double z_max() const { return std::max(a.y, b.y); }
+  };
+  static constexpr std::size_t kMaxRemembered = 64;
+  static constexpr double kMaxStepS = 0.05;  // a longer frame time is moved in such steps
+
+  // The time since the previous frame: frame_dt_s, or the capture times' difference (the
+  // first frame or a clock that went back: none). A long gap moves the memory as far as the
+  // command held would have taken the vehicle, and ages it: past memory_s it is forgotten.
+  double frame_dt(std::int64_t capture_ns) {
+    double dt = frame_dt_;
+    if (dt <= 0) {
+      dt = last_capture_ns_ < 0 ? 0.0 : std::max(0.0, (capture_ns - last_capture_ns_) * 1e-9);
+    }
+    last_capture_ns_ = capture_ns;
+    return dt;
+  }
+  // Moves the remembered objects by the vehicle's motion over dt, in steps of at most
+  // kMaxStepS: its velocity follows the last command through the lag, the body translates
+  // by it, then turns by yaw_rate (positive: right, so what was ahead moves left). Forgets
+  // what is wholly memory_behind_m behind, or older than memory_s (0: everything, so that
+  // only what is seen now counts).
+  void recall(double dt) {
+    if (memory_s_ <= 0) memory_.clear();
+    for (int steps = int(std::ceil(dt / kMaxStepS)), i = 0; i < steps; ++i) {
+      const double h = dt / steps;
+      const double lag = response_ > 0 ? 1.0 - std::exp(-h / response_) : 1.0;
+      velocity_.vx += (last_.vx - velocity_.vx) * lag;
+      velocity_.vy += (last_.vy - velocity_.vy) * lag;
+      velocity_.yaw_rate += (last_.yaw_rate - velocity_.yaw_rate) * lag;
+      const double psi = velocity_.yaw_rate * h, c = std::cos(psi), s = std::sin(psi);
+      const cv::Point2d moved(velocity_.vy * h, velocity_.vx * h);
+      auto move = [&](cv::Point2d p) {
+        p -= moved;
+        return cv::Point2d(c * p.x - s * p.y, s * p.x + c * p.y);
+      };
+      for (Remembered& m : memory_) {
+        m.a = move(m.a);
+        m.b = move(m.b);
+        m.age_s += h;
+      }
+    }
+    std::erase_if(memory_, [&](const Remembered& m) {
+      return m.z_max() < -behind_m_ || m.age_s > memory_s_;
+    });
+  }
+  // This frame's sightings within slow_depth_m replace what is remembered of the same
+  // objects (an entry that overlaps one sideways, within step_m, and in depth, within half a
+  // metre); sightings of one frame never replace each other.
+  void remember(const kestrel::vision::StereoCamera& c) {
+    const std::size_t old = memory_.size();
+    for (const DepthObject* o : near_) {
+      if (o->depth_m > slow_) continue;
+      const double d = o->depth_m;
+      memory_.push_back({{(o->box.x - c.principal.x) * d / c.focal_px, d},
+                         {(o->box.br().x - c.principal.x) * d / c.focal_px, d}});
+    }
+    const auto sightings = memory_.begin() + long(old);
+    auto seen = [&](const Remembered& m) {
+      return std::any_of(sightings, memory_.end(), [&](const Remembered& n) {
+        return m.x_min() <= n.x_max() + step_ && n.x_min() <= m.x_max() + step_ &&
+               m.z_min() < n.z_max() + 0.5 && n.z_min() < m.z_max() + 0.5;
+      });
+    };
+    const auto kept = std::remove_if(memory_.begin(), sightings, seen);
+    memory_.erase(kept, sightings);
+    if (memory_.size() > kMaxRemembered) {  // the oldest go first
+      std::stable_sort(memory_.begin(), memory_.end(),
+                       [](const Remembered& x, const Remembered& y) { return x.age_s < y.age_s; });
+      memory_.resize(kMaxRemembered);
+    }
+  }
+
   // A_drone^d: the drone's box at depth d, shifted `offset` metres sideways (eq. 3.4-3.5:
   // W_px = W_m x resolution_x / (2 tan(FOV_x / 2) d), and 2 tan(FOV_x / 2) = width / f).
   cv::Rect drone_box(const kestrel::vision::StereoCamera& c, double d, double offset) const {
@@ -177,7 +287,7 @@ class CollisionArea final : public kestrel::Node {
     for (double horizon = warn_; horizon >= std::min(slow_, warn_) - 1e-9; horizon -= warn_ / 4) {
       for (double k = step_; k <= max_offset_ + 1e-9; k += step_) {
         for (double side : {side_, -side_}) {
-          if ((side < 0 ? left_guard_ : right_guard_) > 0) continue;
+          if (side < 0 ? left_closed_ : right_closed_) continue;
           if (clear(c, side * k, horizon)) {
             offset = side * k;
             return true;
@@ -226,8 +336,13 @@ class CollisionArea final : public kestrel::Node {
   std::vector<double> overlay_depths_;
   std::int64_t warnings_ = 0;
   double side_ = 1;  // the side of the last free offset
-  double guard_m_ = 0.5;
-  int guard_frames_ = 30, left_guard_ = 0, right_guard_ = 0;  // frames a side stays closed
+  double guard_m_ = 0.5, memory_s_ = 4, behind_m_ = 1, frame_dt_ = 0, response_ = 0;
+  // The obstacle memory and the dead reckoning that moves it.
+  std::vector<Remembered> memory_;
+  kestrel::VelocitySetpoint velocity_, last_;  // the vehicle's estimated velocity, the last command
+  std::int64_t last_capture_ns_ = -1;
+  bool left_closed_ = false, right_closed_ = false;
+  std::int64_t closed_frames_ = 0;
   // Per call, kept for their capacity.
   std::vector<const DepthObject*> near_;
   std::vector<cv::Rect> areas_;

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Thesis ch. 3 (the stereo flight stack) from Kestrel's own figures, on the synthetic stereo
 # hall: object depth error with and without depth_fill and the invalid pixels before and
-# after it; the avoidance graph over five seeds (collisions, least clearance, progress); the
+# after it; the avoidance graph over ten seeds (collisions, least clearance, progress; with
+# and without the obstacle memory); the
 # yaw setpoint facing two poles (time to |delta yaw| < 3 deg, the setpoint's error); the
 # landmark odometry with and without erect under +-15 deg of roll and pitch; and the speed
 # of the avoidance graph at 672x376 on one core (sequential executor, unpaced) with each
@@ -45,15 +46,20 @@ for fill in on off; do
 done
 
 echo
-echo "== Closed loop: stereo_avoidance.json over five seeds (15 s each at 1 m/s)"
-printf '%-6s %10s %16s %11s %9s\n' seed collisions "min clearance m" "progress m" warnings
-for seed in 1 2 3 4 5; do
+echo "== Closed loop: stereo_avoidance.json over ten seeds (15 s each at 1 m/s), and each"
+echo "   without the obstacle memory (avoid.memory_s=0: a side is closed only while it is seen)"
+printf '%-6s %10s %16s %11s %9s %13s | %18s %16s\n' seed collisions "min clearance m" "progress m" \
+  warnings "side closed" "no memory: coll." "min clearance m"
+for seed in 1 2 3 4 5 6 7 8 9 10; do
   r="$out/avoid_$seed.json"
   run "$r" "$root/graphs/stereo_avoidance.json" --set camera.seed=$seed
+  f="$out/avoid_${seed}_forgetful.json"
+  run "$f" "$root/graphs/stereo_avoidance.json" --set camera.seed=$seed --set avoid.memory_s=0
   m=r.nodes.score.metrics
-  printf '%-6s %10s %16s %11s %9s\n' $seed "$(js "$r" $m.collisions)" \
+  printf '%-6s %10s %16s %11s %9s %13s | %18s %16s\n' $seed "$(js "$r" $m.collisions)" \
     "$(js "$r" "$m.min_clearance_m.toFixed(2)")" "$(js "$r" "$m.progress_m.toFixed(1)")" \
-    "$(js "$r" r.nodes.avoid.metrics.warnings)"
+    "$(js "$r" r.nodes.avoid.metrics.warnings)" "$(js "$r" r.nodes.avoid.metrics.closed_frames)" \
+    "$(js "$f" $m.collisions)" "$(js "$f" "$m.min_clearance_m.toFixed(2)")"
 done
 
 echo
@@ -106,11 +112,22 @@ for m in "bm 15" "sgbm sgbm_3way 5" "sgbm sgbm 5"; do
 done
 
 echo
-echo "== Speed: stereo_avoidance.json at 672x376, sequential, one core, unpaced, 300 frames"
-r="$out/speed.json"
-"${one_core[@]}" "$kestrel" run "$root/graphs/stereo_avoidance.json" --log-level warn --stats-interval 0 \
-  --report "$r" --set camera.count=300 >/dev/null
-echo "fps $(js "$r" 'r.process.achieved_fps.toFixed(1)'), CPU $(js "$r" '(100 * r.process.cpu_share).toFixed(0)')% of a core"
+echo "== Speed: stereo_avoidance.json at 672x376, sequential, one core, unpaced, 300 frames,"
+echo "   three runs; the per-node table is the median run's. vehicle: every node but the"
+echo "   simulator (camera) and the scoring (score), i.e. what runs on a vehicle with a real camera"
+for i in 1 2 3; do
+  "${one_core[@]}" "$kestrel" run "$root/graphs/stereo_avoidance.json" --log-level warn --stats-interval 0 \
+    --report "$out/speed_$i.json" --set camera.count=300 >/dev/null
+done
+median=$(for i in 1 2 3; do echo "$(js "$out/speed_$i.json" r.process.achieved_fps) $i"; done | sort -n | sed -n 2p)
+r="$out/speed_${median#* }.json"
+vehicle='Object.entries(r.nodes).filter(([id]) => id != "camera" && id != "score")
+  .reduce((s, [, n]) => s + 1000 * n.cpu_s / n.calls, 0)'
+for i in 1 2 3; do
+  f="$out/speed_$i.json"
+  echo "run $i: fps $(js "$f" 'r.process.achieved_fps.toFixed(1)'), CPU $(js "$f" '(100 * r.process.cpu_share).toFixed(0)')% of a core," \
+    "vehicle $(js "$f" "($vehicle).toFixed(1)") ms a frame ($(js "$f" "(1000 / ($vehicle)).toFixed(0)") fps)"
+done
 printf '%-10s %-18s %14s\n' node type "cpu ms/frame"
 js "$r" 'Object.entries(r.nodes).map(([id, n]) =>
   id.padEnd(10) + " " + n.type.padEnd(18) + " " + (1000 * n.cpu_s / Math.max(1, n.calls)).toFixed(2).padStart(14)).join("\n")'

@@ -174,6 +174,8 @@ TEST(StereoCalibrationFile, EveryBadFileIsRefusedNamingTheFileAndTheKey) {
        "key 'image_width' is 0, expected > 0"},
       {"height_negative.yml", calibration_text({{"image_height", "-376"}}),
        kestrel::ErrorCode::kParam, "key 'image_height' is -376, expected > 0"},
+      {"width_huge.yml", calibration_text({{"image_width", "100000"}}),
+       kestrel::ErrorCode::kParam, "key 'image_width' is 100000, expected at most 16384"},
       {"width_text.yml", calibration_text({{"image_width", "wide"}}), kestrel::ErrorCode::kParam,
        "key 'image_width' is not an integer"},
       {"k1_text.yml", calibration_text({{"K1", "a camera"}}), kestrel::ErrorCode::kParam,

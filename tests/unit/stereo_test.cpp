@@ -321,6 +321,91 @@ TEST(CollisionArea, WarnsWhereTheDronesBoxMeetsAnObjectAndSteersToTheNearestFree
   EXPECT_EQ(h.metrics()["warnings"].get<int>(), 2);
 }
 
+TEST(CollisionArea, RemembersAnObstacleBesideTheFlankUntilItIsBehind) {
+  Harness h("collision_area", {{"drone_width_m", 0.6}, {"margin_m", 0.15}, {"guard_m", 0.5},
+                               {"frame_dt_s", 0.1}, {"memory_behind_m", 0.95}});
+  h.unwire("overlay");
+  DepthObjects seen, none;
+  seen.frame_size = none.frame_size = {672, 376};
+  // At 1.5 m, columns 156-201 are 0.80-0.60 m left of the axis: beside the drone's flank
+  // (0.3 + 0.15 + 0.5 = 0.95 m), clear of its box. Seen once, then never again.
+  seen.items = {object(1.5, -0.7, {156, 100, 45, 150})};
+  const kestrel::VelocitySetpoint left_slide{1.0, -0.5, 0, 0}, right_slide{1.0, 0.5, 0, 0};
+  std::vector<double> vy;
+  for (int frame = 1; frame <= 27; ++frame) {
+    h.input("objects", frame == 1 ? seen : none);
+    h.input("camera", zed());
+    h.input("velocity", frame == 27 ? right_slide : left_slide);
+    h.process();
+    vy.push_back(h.outputs<kestrel::VelocitySetpoint>("velocity").back()->vy);
+    if (frame == 25) {
+      EXPECT_EQ(h.metrics()["remembered"].get<int>(), 1);
+    }
+  }
+  // At 1 m/s and 0.1 s a frame it is 1.5 - 0.1 (k - 1) m ahead at frame k: 0.9 m behind at
+  // frame 25, 1.0 m at frame 26, where it is forgotten. Until then the left slide is
+  // refused; then it passes.
+  for (int k = 1; k <= 25; ++k) EXPECT_EQ(vy[k - 1], 0.0) << "frame " << k;
+  EXPECT_EQ(vy[25], -0.5);
+  EXPECT_EQ(h.metrics()["remembered"].get<int>(), 0);
+  EXPECT_EQ(h.metrics()["closed_frames"].get<int>(), 25);
+  EXPECT_EQ(vy[26], 0.5);  // the right side was never closed
+  EXPECT_EQ(h.metrics()["warnings"].get<int>(), 0);
+}
+
+TEST(CollisionArea, AnObstacleRememberedOnTheLeftIsOnTheRightAfterAQuarterTurnLeft) {
+  Harness h("collision_area", {{"drone_width_m", 0.6}, {"margin_m", 0.15}, {"guard_m", 0.5},
+                               {"frame_dt_s", 0.1}});
+  h.unwire("overlay");
+  DepthObjects seen, none;
+  seen.frame_size = none.frame_size = {672, 376};
+  seen.items = {object(1.0, -0.7, {67, 100, 67, 100})};  // 0.80-0.60 m left at 1 m
+  auto step = [&](const DepthObjects& objects, kestrel::VelocitySetpoint command) {
+    h.input("objects", objects);
+    h.input("camera", zed());
+    h.input("velocity", command);
+    h.process();
+    return *h.outputs<kestrel::VelocitySetpoint>("velocity").back();
+  };
+  EXPECT_EQ(step(seen, {1.0, -0.5, 0, 0}).vy, 0.0);
+  // 0.5 m forward in five frames (the last one moved by the next frame): beside it.
+  for (int i = 0; i < 4; ++i) step(none, {1.0, 0, 0, 0});
+  EXPECT_EQ(step(none, {0, -0.5, 0, 0}).vy, 0.0);
+  // A quarter turn left (10 frames at -90 deg/s): what was 0.7 m to the left, 0.5 m ahead,
+  // is now 0.5 m to the right and 0.7 m ahead.
+  for (int i = 0; i < 10; ++i) step(none, {0, 0, 0, -90 * kDeg});
+  EXPECT_EQ(step(none, {0, -0.5, 0, 0}).vy, -0.5);
+  EXPECT_EQ(step(none, {0, 0.5, 0, 0}).vy, 0.0);
+}
+
+TEST(CollisionArea, ASlideTowardsARememberedObstacleStopsAtTheFlankThroughTheLag) {
+  // At 1.5 m, columns 604-644 are 1.199-1.377 m right of the axis: outside the flank (0.3 +
+  // 0.15 + 0.536 = 0.986 m) by 0.213 m. The drone slides right at 0.5 m/s, 0.1 s a frame,
+  // and stops sliding on the frame the remembered face crosses into the flank.
+  auto first_refused = [](double response_s) {
+    Harness h("collision_area", {{"drone_width_m", 0.6}, {"margin_m", 0.15}, {"guard_m", 0.536},
+                                 {"frame_dt_s", 0.1}, {"response_s", response_s}});
+    h.unwire("overlay");
+    DepthObjects seen, none;
+    seen.frame_size = none.frame_size = {672, 376};
+    seen.items = {object(1.5, 1.3, {604, 100, 40, 150})};
+    for (int frame = 1; frame <= 20; ++frame) {
+      h.input("objects", frame == 1 ? seen : none);
+      h.input("camera", zed());
+      h.input("velocity", kestrel::VelocitySetpoint{0, 0.5, 0, 0});
+      h.process();
+      if (h.outputs<kestrel::VelocitySetpoint>("velocity").back()->vy == 0) return frame;
+    }
+    return -1;
+  };
+  // Following the command at once: 0.05 m a frame, 0.20 m after 4 moves and 0.25 m after 5,
+  // so at frame 6.
+  EXPECT_EQ(first_refused(0.0), 6);
+  // Through a 0.3 s lag (in steps of 0.05 s, the velocity 0.5 (1 - e^(-t / 0.3))): 0.181 m
+  // after 6 moves, 0.226 m after 7, so at frame 8.
+  EXPECT_EQ(first_refused(0.3), 8);
+}
+
 TEST(FlightScore, CountsCollisionsOnceEachAndTheYawError) {
   Harness h("flight_score", {{"drone_radius_m", 0.3}, {"converge_deg", 3.0}});
   auto truth = [](double t, double clearance, double delta_deg) {

@@ -8,6 +8,7 @@
 #include <opencv2/imgproc.hpp>
 #include <string>
 #include <system_error>
+#include <utility>
 
 #include "kestrel/vision/atomic_file.hpp"
 
@@ -19,6 +20,7 @@ namespace fs = std::filesystem;
 // A calibration file is a few KB; anything far larger is not one, and is refused before
 // OpenCV's parser reads it all into memory.
 constexpr std::uintmax_t kMaxFileBytes = 1 << 20;
+constexpr int kMaxImageSide = 16384;
 // No matrix of the file has more rows or columns than this (D is at most 1x14): a claimed
 // size beyond it is refused before OpenCV allocates it.
 constexpr int kMaxDim = 16;
@@ -72,11 +74,15 @@ void check(const StereoCalibration& c, const std::string& where) {
   }
   need(c.T, "T", 3, 1);
   if (cv::norm(c.T) <= 0) bad_key(where, "T", "is zero: the two cameras are in one place");
-  if (c.image_size.width <= 0) {
-    bad_key(where, "image_width", "is " + std::to_string(c.image_size.width) + ", expected > 0");
-  }
-  if (c.image_size.height <= 0) {
-    bad_key(where, "image_height", "is " + std::to_string(c.image_size.height) + ", expected > 0");
+  // The rectification maps are four floats a pixel of this size: a side past kMaxImageSide
+  // is a broken file, not a camera, and would ask for gigabytes.
+  for (auto [key, side] : {std::pair{"image_width", c.image_size.width},
+                           std::pair{"image_height", c.image_size.height}}) {
+    if (side <= 0) bad_key(where, key, "is " + std::to_string(side) + ", expected > 0");
+    if (side > kMaxImageSide) {
+      bad_key(where, key,
+              "is " + std::to_string(side) + ", expected at most " + std::to_string(kMaxImageSide));
+    }
   }
   if (c.rms && !(std::isfinite(*c.rms) && *c.rms >= 0)) {
     bad_key(where, "rms", "is " + std::to_string(*c.rms) + ", expected a number >= 0");
@@ -138,6 +144,9 @@ StereoCalibration load_stereo_calibration(const fs::path& file) {
   const std::string where = "calibration '" + file.string() + "'";
   std::error_code ec;
   fs::file_status st = fs::status(file, ec);
+  if (ec && ec != std::errc::no_such_file_or_directory) {
+    throw Error(ErrorCode::kIo, where + " cannot be read: " + ec.message());  // EACCES, ELOOP
+  }
   if (!fs::exists(st)) throw Error(ErrorCode::kIo, where + " does not exist");
   if (!fs::is_regular_file(st)) throw Error(ErrorCode::kIo, where + " is not a file");
   std::uintmax_t bytes = fs::file_size(file, ec);
@@ -149,6 +158,7 @@ StereoCalibration load_stereo_calibration(const fs::path& file) {
   std::string text;
   {
     std::ifstream in(file, std::ios::binary);
+    if (!in.is_open()) throw Error(ErrorCode::kIo, where + " cannot be opened for reading");
     text.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
     if (!in && !in.eof()) throw Error(ErrorCode::kIo, where + " cannot be read");
   }
