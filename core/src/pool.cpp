@@ -77,6 +77,8 @@ struct Task {
   Phase phase = Phase::kIdle;
   std::uint64_t phase_since = 0;  // cycles
   bool blocked = false;           // has input (maybe part of a set) or a tick; an output is full
+  // The length of its recent calls, cycles (a running mean, 1/8 the newest); 0: none yet.
+  std::uint64_t call_cycles = 0;
 };
 
 struct PoolWorker {
@@ -479,8 +481,17 @@ void Pool::work(PoolWorker& w) {
     const bool apply = t->running == 1 && n.live_pending.load(std::memory_order_acquire);
     evaluate(*t);  // a reentrant node may take its next set on another worker
     // More is ready: a sleeper takes it. A tick is pending and nobody keeps time (the keeper
-    // was woken for work): a sleeper wakes to keep it.
-    if (!heap_.empty() || !ready_sources_.empty() || (timed_ > 0 && !keeper_)) wake_one();
+    // was woken for work): a sleeper wakes to keep it, unless this worker will be back first,
+    // by the node's recent call length (so a capped run does not wake a second worker a frame
+    // only to keep time; the first call of a node is not known to be short). Back in time,
+    // this worker releases the tick itself, and a sleeper is woken only if it then has other
+    // work.
+    if (!heap_.empty() || !ready_sources_.empty() ||
+        (timed_ > 0 && !keeper_ &&
+         (t->call_cycles == 0 ||
+          earliest_timer() <= now_ns() + std::int64_t(CycleClock::to_ns(t->call_cycles))))) {
+      wake_one();
+    }
     lock.unlock();
 
     if (apply) [[unlikely]]
@@ -494,6 +505,8 @@ void Pool::work(PoolWorker& w) {
     mem::t_shared = false;
 
     lock.lock();
+    const std::uint64_t took = std::max<std::uint64_t>(t1 - t0, 1);
+    t->call_cycles = t->call_cycles == 0 ? took : t->call_cycles - t->call_cycles / 8 + took / 8;
     account_call(g, n, t->index, *ctx, *w.slot, w.steady, t0, t1);
     --t->running;
     --running_;
