@@ -132,6 +132,12 @@ class Pool final : public Executor {
   void finish(Task& t);
   void release_timers(std::int64_t now);
   std::int64_t earliest_timer() const;
+  // Whether a worker about to run a call of `t` is expected back well before the earliest
+  // paced tick: twice the node's running-mean call length, and kDeliverySlackNs for the
+  // delivery after it, from now. A node with no call yet is not.
+  bool back_before_tick(const Task& t) const;
+  static constexpr std::int64_t kDeliverySlackNs = 50'000;
+  static constexpr std::uint64_t kMaxCallEstimateNs = 1'000'000'000;
   void wake_one();
   void wake_all();
   void wake(PoolWorker& w);
@@ -311,6 +317,13 @@ void Pool::release_timers(std::int64_t now) {
   }
 }
 
+bool Pool::back_before_tick(const Task& t) const {
+  if (t.call_cycles == 0) return false;
+  const auto call_ns = std::int64_t(std::min<std::uint64_t>(CycleClock::to_ns(t.call_cycles),
+                                                            kMaxCallEstimateNs));
+  return now_ns() + 2 * call_ns + kDeliverySlackNs < earliest_timer();
+}
+
 std::int64_t Pool::earliest_timer() const {
   std::int64_t due = 0;
   for (std::size_t s : sources_) {
@@ -481,15 +494,13 @@ void Pool::work(PoolWorker& w) {
     const bool apply = t->running == 1 && n.live_pending.load(std::memory_order_acquire);
     evaluate(*t);  // a reentrant node may take its next set on another worker
     // More is ready: a sleeper takes it. A tick is pending and nobody keeps time (the keeper
-    // was woken for work): a sleeper wakes to keep it, unless this worker will be back first,
-    // by the node's recent call length (so a capped run does not wake a second worker a frame
-    // only to keep time; the first call of a node is not known to be short). Back in time,
-    // this worker releases the tick itself, and a sleeper is woken only if it then has other
-    // work.
+    // was woken for work): a sleeper wakes to keep it, unless this worker is expected back
+    // well before the tick (see back_before_tick), so that a capped run does not wake a
+    // second worker a frame only to keep time. Back in time, this worker releases the tick
+    // itself, and a sleeper is woken only if it then has other work. A live change applied
+    // before the call is not in the estimate: a sleeper keeps time.
     if (!heap_.empty() || !ready_sources_.empty() ||
-        (timed_ > 0 && !keeper_ &&
-         (t->call_cycles == 0 ||
-          earliest_timer() <= now_ns() + std::int64_t(CycleClock::to_ns(t->call_cycles))))) {
+        (timed_ > 0 && !keeper_ && !sleepers_.empty() && (apply || !back_before_tick(*t)))) {
       wake_one();
     }
     lock.unlock();
@@ -505,7 +516,7 @@ void Pool::work(PoolWorker& w) {
     mem::t_shared = false;
 
     lock.lock();
-    const std::uint64_t took = std::max<std::uint64_t>(t1 - t0, 1);
+    const std::uint64_t took = t1 > t0 ? t1 - t0 : 1;  // cores' counters may disagree
     t->call_cycles = t->call_cycles == 0 ? took : t->call_cycles - t->call_cycles / 8 + took / 8;
     account_call(g, n, t->index, *ctx, *w.slot, w.steady, t0, t1);
     --t->running;
