@@ -1,6 +1,6 @@
 cmake_minimum_required(VERSION 3.25)
 project(Kestrel VERSION 0.1.0 DESCRIPTION "Dataflow framework for real-time vision on small vehicles"
-        LANGUAGES CXX)
+        LANGUAGES C CXX)
 
 option(KESTREL_BUILD_TESTS "Build the tests, test plugins and benchmarks" ON)
 # A translation unit spends ~40% of a Debug compile parsing json, OpenCV, Eigen and spdlog:

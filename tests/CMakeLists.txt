@@ -135,6 +135,30 @@ target_link_libraries(target_nodes_test PRIVATE kestrel_vision)
 kestrel_unit_test(crack_mission_test mission)
 kestrel_unit_test(plugin_contracts_test unit)
 kestrel_unit_test(mavlink_test unit)
+kestrel_unit_test(dds_test unit)
+target_link_libraries(dds_test PRIVATE kestrel_dds)
+kestrel_unit_test(dds_mission_test unit)
+# The interop peer: eProsima Fast DDS, its C++ types made by fastddsgen from the same IDL as
+# the DDS nodes' (generated code: its warnings are not ours).
+find_package(fastrtps REQUIRED)
+find_program(KESTREL_FASTDDSGEN fastddsgen REQUIRED)
+set(_fastdds_gen ${CMAKE_CURRENT_BINARY_DIR}/fastdds_gen)
+set(_fastdds_idl ${PROJECT_SOURCE_DIR}/plugins/common/idl/ros2_msgs.idl)
+set(_fastdds_out ${_fastdds_gen}/ros2_msgs.cxx ${_fastdds_gen}/ros2_msgsPubSubTypes.cxx)
+add_custom_command(OUTPUT ${_fastdds_out} ${_fastdds_gen}/ros2_msgs.h
+  ${_fastdds_gen}/ros2_msgsPubSubTypes.h
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${_fastdds_gen}
+  COMMAND ${KESTREL_FASTDDSGEN} -replace -d ${_fastdds_gen} ${_fastdds_idl} > /dev/null
+  DEPENDS ${_fastdds_idl}
+  COMMENT "fastddsgen: ROS 2 messages for the Fast DDS interop peer")
+add_executable(fastdds_peer interop/fastdds_peer.cpp ${_fastdds_out})
+set_source_files_properties(${_fastdds_out} PROPERTIES COMPILE_OPTIONS -w)
+set_target_properties(fastdds_peer PROPERTIES UNITY_BUILD OFF)
+target_include_directories(fastdds_peer PRIVATE ${_fastdds_gen})
+target_link_libraries(fastdds_peer PRIVATE fastrtps fastcdr)
+kestrel_unit_test(dds_interop_test unit)
+add_dependencies(dds_interop_test fastdds_peer)
+target_compile_definitions(dds_interop_test PRIVATE FASTDDS_PEER="$<TARGET_FILE:fastdds_peer>")
 kestrel_unit_test(stereo_test unit)
 kestrel_unit_test(stereo_mission_test mission)
 target_link_libraries(stereo_test PRIVATE kestrel_vision opencv_imgproc)
@@ -205,6 +229,11 @@ set(KESTREL_GRAPH_ARGS_circle_targets --set executor.max_fps=0 --frames 60)
 file(GLOB KESTREL_SHIPPED_GRAPHS ${PROJECT_SOURCE_DIR}/graphs/*.json)
 foreach(graph ${KESTREL_SHIPPED_GRAPHS})
   get_filename_component(name ${graph} NAME_WE)
+  # The split cap mission's two halves wait for each other: DdsSplitMission.* runs them as a
+  # pair, each in its own process, on a domain of its own.
+  if(name MATCHES "^cap_(drone|ground)$")
+    continue()
+  endif()
   add_test(NAME Graphs.${name}
     COMMAND kestrel run ${graph} --log-level warn ${KESTREL_GRAPH_ARGS_${name}})
   set_tests_properties(Graphs.${name} PROPERTIES LABELS graphs)

@@ -37,3 +37,31 @@ function(kestrel_vision_plugin name)
   set_target_properties(${name} PROPERTIES INSTALL_RPATH "$ORIGIN/../..")
   kestrel_precompile(${name} <kestrel/plugin.hpp> <opencv2/imgproc.hpp>)
 endfunction()
+
+# kestrel_dds: the DDS nodes' shared part over Cyclone DDS's C API: the ROS 2 messages (C types
+# generated from idl/ros2_msgs.idl by idlc at build time), the participant of each domain, the
+# link QoS and the packet header in std_msgs/Header. The loopback configuration in graphs/dds
+# is compiled in as the default.
+find_package(CycloneDDS REQUIRED)
+find_program(KESTREL_IDLC idlc REQUIRED)  # Debian's cyclonedds-tools
+set(_dds_gen ${CMAKE_CURRENT_BINARY_DIR}/dds_gen)
+set(_dds_idl ${CMAKE_CURRENT_SOURCE_DIR}/idl/ros2_msgs.idl)
+add_custom_command(
+  OUTPUT ${_dds_gen}/ros2_msgs.c ${_dds_gen}/ros2_msgs.h
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${_dds_gen}
+  COMMAND ${KESTREL_IDLC} -Wno-implicit-extensibility -o ${_dds_gen} ${_dds_idl}
+  DEPENDS ${_dds_idl}
+  COMMENT "idlc: ROS 2 messages for the DDS nodes")
+set(_dds_config ${PROJECT_SOURCE_DIR}/graphs/dds/loopback.xml)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${_dds_config})
+file(READ ${_dds_config} KESTREL_DDS_LOOPBACK)
+file(WRITE ${_dds_gen}/dds_loopback_config.hpp.tmp
+  "// Generated from graphs/dds/loopback.xml.\n#pragma once\n"
+  "namespace kestrel::dds {\ninline constexpr const char* kLoopbackConfig = R\"xml(${KESTREL_DDS_LOOPBACK})xml\";\n}\n")
+configure_file(${_dds_gen}/dds_loopback_config.hpp.tmp ${_dds_gen}/dds_loopback_config.hpp COPYONLY)
+kestrel_common_library(kestrel_dds dds src/dds.cpp ${_dds_gen}/ros2_msgs.c
+  LINK kestrel_core opencv_core CycloneDDS::ddsc)
+target_include_directories(kestrel_dds PUBLIC $<BUILD_INTERFACE:${_dds_gen}>)
+set_source_files_properties(${_dds_gen}/ros2_msgs.c PROPERTIES SKIP_PRECOMPILE_HEADERS ON
+  SKIP_UNITY_BUILD_INCLUDE ON)
+install(FILES ${_dds_gen}/ros2_msgs.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/kestrel/dds)

@@ -139,6 +139,9 @@ class KESTREL_API Context {
   const PacketHeader& header() const { return header_; }
   /// Sources only: overrides the tick's capture time (a camera's own timestamp, say).
   void set_capture_ns(std::int64_t ns) { header_.capture_ns = ns; }
+  /// Sources only: overrides the tick's sequence number (a remote source's own, so that
+  /// packets of two sources made from one frame still match downstream).
+  void set_seq(std::uint64_t seq) { header_.seq = seq; }
   /// Sources only: there will be no more packets; the executor drains and closes the graph.
   void end_of_stream() { end_of_stream_ = true; }
   bool end_of_stream_requested() const { return end_of_stream_; }

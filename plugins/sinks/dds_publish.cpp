@@ -1,0 +1,182 @@
+#include <kestrel/clock.hpp>
+#include <kestrel/dds/dds.hpp>
+#include <kestrel/plugin.hpp>
+#include <optional>
+
+namespace {
+
+namespace dds = kestrel::dds;
+
+// The drone/ground split of both studies: the AR.Drone streams its camera to a PC and takes
+// velocity commands back through ROS; the thesis's Jetson talks to a ground station. Over DDS
+// as ROS 2 puts it on the wire, so a Kestrel graph and a ROS 2 system see each other's topics.
+class DdsPublish final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc(
+        "Publishes its input on a DDS topic as ROS 2 does (topic rt/<topic>, type\n"
+        "<pkg>::msg::dds_::<Msg>_, XCDR1) over Cyclone DDS: an Image as sensor_msgs/msg/Image, a\n"
+        "VelocitySetpoint as geometry_msgs/msg/Twist or TwistStamped (REP 103 axes: x forward,\n"
+        "y left, z up, yaw counter-clockwise), Detections as vision_msgs/msg/Detection2DArray.\n"
+        "The packet's capture time goes in header.stamp (wall clock) and its sequence number\n"
+        "in header.frame_id as \"<frame_id>#<seq>\", so a Kestrel subscriber keeps both and\n"
+        "the latency spans processes (Twist has no header: they are lost). Wire the input the\n"
+        "message names. QoS: policy block is reliable, keep-all up to queue (a full queue\n"
+        "blocks up to max_block_s, then the sample is dropped and counted); latest is best\n"
+        "effort, keep-last 1. wait_readers holds the first write until that many subscribers\n"
+        "match (up to wait_readers_s), so a closed loop does not run ahead of its far end.\n"
+        "Metrics: samples, bytes (XCDR1), dropped, readers, deadline_missed.\n"
+        "  {\"id\": \"out\", \"type\": \"dds_publish\", \"inputs\": {\"image\": \"slice.mask\"},\n"
+        "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
+    s.input<kestrel::Image>("image").optional().doc("for sensor_msgs/msg/Image");
+    s.input<kestrel::VelocitySetpoint>("velocity")
+        .optional()
+        .doc("for geometry_msgs/msg/Twist and TwistStamped");
+    s.input<kestrel::Detections>("detections")
+        .optional()
+        .doc("for vision_msgs/msg/Detection2DArray");
+    dds::describe_link(s);
+    s.param<std::string>("frame_id", "", "header.frame_id before '#seq'; empty: the node id");
+    s.param<int>("wait_readers", 0, "subscribers to wait for before the first write")
+        .range(0, 1000);
+    s.param<double>("wait_readers_s", 30.0, "longest wait for them").range(0, 86400);
+    s.param<double>("max_block_s", 10.0, "longest a write waits for room (policy block)")
+        .range(0, 3600);
+  }
+  void configure(const kestrel::Params& p) override {
+    link_ = dds::read_link(p);
+    link_.qos.max_block_s = p.get<double>("max_block_s");
+    frame_ = p.get<std::string>("frame_id");
+    wait_readers_ = p.get<int>("wait_readers");
+    wait_readers_s_ = p.get<double>("wait_readers_s");
+  }
+  void start() override {
+    if (frame_.empty()) frame_ = context().node_id();
+    topic_.emplace(link_);
+    writer_ = topic_->endpoint(link_.qos, dds::End::kWriter);
+    waited_ = wait_readers_ == 0;
+  }
+  void process(kestrel::Context& ctx) override {
+    if (!waited_) wait_for_readers();
+    dds_return_t rc = DDS_RETCODE_OK;
+    std::size_t bytes = 0;
+    switch (link_.message) {
+      case dds::Message::kImage: {
+        auto in = need<kestrel::Image>(ctx);
+        sensor_msgs_msg_dds__Image_ m{};
+        dds::write_header(ctx.header(), frame_, frame_id_, m.header);
+        dds::to_ros(*in, m, scratch_);
+        bytes = dds::wire_size(m);
+        rc = dds_write(writer_, &m);
+        break;
+      }
+      case dds::Message::kTwist: {
+        auto in = need<kestrel::VelocitySetpoint>(ctx);
+        geometry_msgs_msg_dds__Twist_ m{};
+        dds::to_ros(*in, m);
+        bytes = dds::wire_size(m);
+        rc = dds_write(writer_, &m);
+        break;
+      }
+      case dds::Message::kTwistStamped: {
+        auto in = need<kestrel::VelocitySetpoint>(ctx);
+        geometry_msgs_msg_dds__TwistStamped_ m{};
+        dds::write_header(ctx.header(), frame_, frame_id_, m.header);
+        dds::to_ros(*in, m.twist);
+        bytes = dds::wire_size(m);
+        rc = dds_write(writer_, &m);
+        break;
+      }
+      case dds::Message::kDetections: {
+        auto in = need<kestrel::Detections>(ctx);
+        vision_msgs_msg_dds__Detection2DArray_ m{};
+        std_msgs_msg_dds__Header_ h{};
+        dds::write_header(ctx.header(), frame_, frame_id_, h);
+        dds::to_ros(*in, h, detections_, m);
+        bytes = dds::wire_size(m);
+        rc = dds_write(writer_, &m);
+        break;
+      }
+    }
+    if (rc == DDS_RETCODE_OK) {
+      ++samples_;
+      bytes_ += bytes;
+    } else {
+      // A full reliable queue past max_block_s (a stalled subscriber), or the writer gone.
+      if (dropped_++ % 100 == 0) {
+        ctx.log().warn("write to '" + link_.topic + "' failed: " + dds::retcode(rc) +
+                       "; the sample is dropped (" + std::to_string(dropped_) + " so far)");
+      }
+    }
+    publish(ctx);
+  }
+  void stop() override {
+    publish(context());
+    if (writer_ > 0) dds_delete(writer_);
+    writer_ = 0;
+    topic_.reset();
+  }
+
+ private:
+  template <class T>
+  std::shared_ptr<const T> need(kestrel::Context& ctx) {
+    auto in = ctx.input<T>(dds::port_of(link_.message));
+    if (!in) {
+      throw kestrel::Error(
+          kestrel::ErrorCode::kNode,
+          "publishes " + dds::message_names()[static_cast<std::size_t>(link_.message)] +
+              " from input '" + std::string(dds::port_of(link_.message)) +
+              "', which got no packet: wire that input");
+    }
+    return in;
+  }
+  void wait_for_readers() {
+    waited_ = true;
+    const std::int64_t until =
+        kestrel::now_ns() + static_cast<std::int64_t>(wait_readers_s_ * 1e9);
+    dds_set_status_mask(writer_, DDS_PUBLICATION_MATCHED_STATUS);
+    dds_entity_t ws = dds_create_waitset(topic_->participant());
+    dds_waitset_attach(ws, writer_, writer_);
+    for (;;) {
+      dds_publication_matched_status_t st{};
+      dds_get_publication_matched_status(writer_, &st);
+      if (static_cast<int>(st.current_count) >= wait_readers_) break;
+      const std::int64_t left = until - kestrel::now_ns();
+      if (left <= 0) {
+        context().log().warn("'" + link_.topic + "': " + std::to_string(st.current_count) +
+                             " of " + std::to_string(wait_readers_) + " subscribers after " +
+                             std::to_string(wait_readers_s_) + " s; writing anyway");
+        break;
+      }
+      dds_waitset_wait(ws, nullptr, 0, std::min<std::int64_t>(left, DDS_MSECS(100)));
+    }
+    dds_delete(ws);
+  }
+  void publish(kestrel::Context& ctx) {
+    dds_publication_matched_status_t m{};
+    dds_get_publication_matched_status(writer_, &m);
+    dds_offered_deadline_missed_status_t d{};
+    dds_get_offered_deadline_missed_status(writer_, &d);
+    deadline_missed_ += d.total_count_change;
+    ctx.metric("samples", samples_);
+    ctx.metric("bytes", bytes_);
+    ctx.metric("dropped", dropped_);
+    ctx.metric("readers", m.current_count);
+    ctx.metric("deadline_missed", deadline_missed_);
+  }
+
+  dds::Link link_;
+  std::string frame_, frame_id_;
+  int wait_readers_ = 0;
+  double wait_readers_s_ = 0;
+  bool waited_ = true;
+  std::optional<dds::Topic> topic_;
+  dds_entity_t writer_ = 0;
+  cv::Mat scratch_;
+  dds::DetectionsStorage detections_;
+  std::uint64_t samples_ = 0, bytes_ = 0, dropped_ = 0, deadline_missed_ = 0;
+};
+
+}  // namespace
+
+KESTREL_NODE(DdsPublish, "dds_publish");

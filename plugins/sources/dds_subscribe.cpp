@@ -1,0 +1,290 @@
+#include <kestrel/clock.hpp>
+#include <kestrel/dds/dds.hpp>
+#include <kestrel/plugin.hpp>
+#include <optional>
+
+namespace {
+
+namespace dds = kestrel::dds;
+
+// The far end of dds_publish, or of any ROS 2 publisher of these messages.
+class DdsSubscribe final : public kestrel::Node {
+ public:
+  static void describe(kestrel::Spec& s) {
+    s.doc(
+        "Takes samples from a DDS topic as ROS 2 puts them on the wire (topic rt/<topic>,\n"
+        "type <pkg>::msg::dds_::<Msg>_, XCDR1) over Cyclone DDS and emits one per tick on the\n"
+        "port of its message: image (sensor_msgs/msg/Image), velocity (geometry_msgs/msg/\n"
+        "Twist or TwistStamped, REP 103 axes turned into Kestrel's forward, right, down) or\n"
+        "detections (vision_msgs/msg/Detection2DArray; frame size from frame_width and\n"
+        "frame_height). A header whose frame_id ends \"#<seq>\" (a Kestrel publisher) gives\n"
+        "the packet its sequence number and capture time, so latency spans processes; other\n"
+        "samples are numbered here and stamped with header.stamp. Each tick waits up to wait_s\n"
+        "for a sample and emits nothing if none comes. Before the first publisher matches it\n"
+        "waits without end; when the last one goes (ends, or its liveliness lapses) on_lost\n"
+        "`end` ends the stream once what came is taken, `wait` waits for another, and each such\n"
+        "gap is counted. idle_end_s ends the stream that long after the last sample.\n"
+        "A sample that cannot be used (an image whose data is shorter or longer than height x\n"
+        "step, over max_bytes, or of an encoding Kestrel has not) is dropped, counted and\n"
+        "logged; a writer of another type on the topic is counted as inconsistent.\n"
+        "Metrics: samples, bytes, bad, lost (sequence numbers that never came, and samples\n"
+        "the middleware reports lost), publishers, gaps, gap_s (the longest), deadline_missed,\n"
+        "inconsistent, incompatible_qos.\n"
+        "  {\"id\": \"mask\", \"type\": \"dds_subscribe\",\n"
+        "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
+    s.output<kestrel::Image>("image").doc("sensor_msgs/msg/Image");
+    s.output<kestrel::VelocitySetpoint>("velocity").doc("Twist or TwistStamped");
+    s.output<kestrel::Detections>("detections").doc("vision_msgs/msg/Detection2DArray");
+    dds::describe_link(s);
+    s.param<double>("wait_s", 0.5, "longest wait for a sample in one tick").range(0, 60);
+    s.param<std::string>("on_lost", "end", "when the last publisher goes: end or wait")
+        .choices({"end", "wait"});
+    s.param<double>("idle_end_s", 0.0,
+                    "end the stream this long after the last sample; 0: never")
+        .range(0, 86400);
+    s.param<int>("count", 0, "samples to emit before the stream ends; 0: no limit")
+        .range(0, 1 << 30);
+    s.param<double>("max_bytes", 64.0 * 1024 * 1024, "largest image data taken, bytes")
+        .range(1, 1e10);
+    s.param<int>("frame_width", 0, "frame size given to received detections").range(0, 1 << 16);
+    s.param<int>("frame_height", 0, "frame size given to received detections").range(0, 1 << 16);
+  }
+  void configure(const kestrel::Params& p) override {
+    link_ = dds::read_link(p);
+    wait_ns_ = static_cast<std::int64_t>(p.get<double>("wait_s") * 1e9);
+    end_on_lost_ = p.get<std::string>("on_lost") == "end";
+    idle_end_ns_ = static_cast<std::int64_t>(p.get<double>("idle_end_s") * 1e9);
+    count_ = p.get<int>("count");
+    max_bytes_ = static_cast<std::size_t>(p.get<double>("max_bytes"));
+    frame_size_ = {p.get<int>("frame_width"), p.get<int>("frame_height")};
+  }
+  void start() override {
+    topic_.emplace(link_);
+    reader_ = topic_->endpoint(link_.qos, dds::End::kReader);
+    dds_set_status_mask(reader_, DDS_SUBSCRIPTION_MATCHED_STATUS | DDS_LIVELINESS_CHANGED_STATUS);
+    waitset_ = dds_create_waitset(topic_->participant());
+    readable_ = dds_create_readcondition(reader_, DDS_ANY_STATE);
+    dds_waitset_attach(waitset_, readable_, readable_);
+    dds_waitset_attach(waitset_, reader_, reader_);
+    dds_set_status_mask(topic_->entity(), DDS_INCONSISTENT_TOPIC_STATUS);
+    last_sample_ns_ = 0;
+  }
+  void process(kestrel::Context& ctx) override {
+    const std::int64_t deadline = kestrel::now_ns() + wait_ns_;
+    for (;;) {
+      poll_status();
+      if (take(ctx)) break;
+      if (lost_ && end_on_lost_ && ever_matched_) {
+        ctx.log().info("the last publisher of '" + link_.topic + "' is gone: the stream ends");
+        ctx.end_of_stream();
+        break;
+      }
+      const std::int64_t now = kestrel::now_ns();
+      if (idle_end_ns_ > 0 && last_sample_ns_ > 0 && now - last_sample_ns_ >= idle_end_ns_) {
+        ctx.log().info("no sample on '" + link_.topic + "' for " +
+                       std::to_string(idle_end_ns_ / 1'000'000) + " ms: the stream ends");
+        ctx.end_of_stream();
+        break;
+      }
+      const std::int64_t left = deadline - now;
+      if (left <= 0) break;
+      dds_waitset_wait(waitset_, nullptr, 0, left);
+    }
+    publish(ctx);
+    // Its stream over, the reader goes at once: left in place until the graph ends, it would
+    // fill, and a full reliable reader holds up Cyclone DDS's receive thread for the process.
+    if (ctx.end_of_stream_requested()) close();
+  }
+  void stop() override {
+    if (reader_ > 0) publish(context());
+    close();
+  }
+
+ private:
+  // The next sample, converted and emitted; false when there is none to emit.
+  bool take(kestrel::Context& ctx) {
+    for (;;) {
+      void* buf[1] = {nullptr};
+      dds_sample_info_t info[1];
+      dds_return_t n = dds_take(reader_, buf, info, 1, 1);
+      if (n <= 0) return false;
+      bool emitted = false;
+      if (info[0].valid_data) emitted = convert(ctx, buf[0]);
+      dds_return_loan(reader_, buf, n);
+      if (emitted) return true;
+    }
+  }
+  bool convert(kestrel::Context& ctx, const void* sample) {
+    kestrel::PacketHeader h{next_seq_, kestrel::now_ns()};
+    bool numbered = false;
+    std::string why;
+    std::size_t bytes = 0;
+    std::shared_ptr<void> out;
+    switch (link_.message) {
+      case dds::Message::kImage: {
+        const auto& m = *static_cast<const sensor_msgs_msg_dds__Image_*>(sample);
+        numbered = dds::read_header(m.header, h);
+        auto img = ctx.reuse<kestrel::Image>("image");
+        why = dds::from_ros(m, max_bytes_, *img);
+        bytes = dds::wire_size(m);
+        out = img;
+        break;
+      }
+      case dds::Message::kTwist: {
+        const auto& m = *static_cast<const geometry_msgs_msg_dds__Twist_*>(sample);
+        out = std::make_shared<kestrel::VelocitySetpoint>(dds::from_ros(m));
+        bytes = dds::wire_size(m);
+        break;
+      }
+      case dds::Message::kTwistStamped: {
+        const auto& m = *static_cast<const geometry_msgs_msg_dds__TwistStamped_*>(sample);
+        numbered = dds::read_header(m.header, h);
+        out = std::make_shared<kestrel::VelocitySetpoint>(dds::from_ros(m.twist));
+        bytes = dds::wire_size(m);
+        break;
+      }
+      case dds::Message::kDetections: {
+        const auto& m = *static_cast<const vision_msgs_msg_dds__Detection2DArray_*>(sample);
+        numbered = dds::read_header(m.header, h);
+        auto dets = ctx.reuse<kestrel::Detections>("detections");
+        dds::from_ros(m, *dets);
+        dets->frame_size = frame_size_;
+        bytes = dds::wire_size(m);
+        out = dets;
+        break;
+      }
+    }
+    bytes_ += bytes;
+    if (!why.empty()) {
+      if (bad_++ % 100 == 0) {
+        ctx.log().warn("dropped a sample from '" + link_.topic + "': " + why + " (" +
+                       std::to_string(bad_) + " so far)");
+      }
+      return false;
+    }
+    if (numbered) {
+      // Sequence numbers that never came: skipped by the publisher's far end or lost on the
+      // way. A number that goes back is a publisher that started again.
+      if (have_seq_ && h.seq > last_seq_ + 1) lost_seq_ += h.seq - last_seq_ - 1;
+      have_seq_ = true;
+      last_seq_ = h.seq;
+    }
+    next_seq_ = numbered ? h.seq + 1 : next_seq_ + 1;
+    ctx.set_seq(h.seq);
+    ctx.set_capture_ns(h.capture_ns);
+    switch (link_.message) {
+      case dds::Message::kImage:
+        ctx.emit("image", std::static_pointer_cast<kestrel::Image>(out));
+        break;
+      case dds::Message::kTwist:
+      case dds::Message::kTwistStamped:
+        ctx.emit("velocity", std::static_pointer_cast<kestrel::VelocitySetpoint>(out));
+        break;
+      case dds::Message::kDetections:
+        ctx.emit("detections", std::static_pointer_cast<kestrel::Detections>(out));
+        break;
+    }
+    ++samples_;
+    last_sample_ns_ = kestrel::now_ns();
+    if (count_ > 0 && samples_ >= static_cast<std::uint64_t>(count_)) ctx.end_of_stream();
+    return true;
+  }
+  void close() {
+    if (waitset_ > 0) dds_delete(waitset_);
+    if (reader_ > 0) dds_delete(reader_);  // deletes the read condition with it
+    waitset_ = reader_ = readable_ = 0;
+    topic_.reset();
+  }
+  // Publishers come and go: matched and alive writers, and the gaps without one.
+  void poll_status() {
+    dds_subscription_matched_status_t m{};
+    dds_get_subscription_matched_status(reader_, &m);
+    dds_liveliness_changed_status_t l{};
+    dds_get_liveliness_changed_status(reader_, &l);
+    // Matched and alive: a writer whose liveliness lapsed (its process hung or died without
+    // a word) counts as gone, though it stays matched until its participant's lease ends.
+    publishers_ = (l.alive_count == 0 && l.not_alive_count > 0) ? 0 : m.current_count;
+    // A publisher that came and went between two ticks was matched all the same.
+    if (m.total_count > 0 && publishers_ == 0 && !ever_matched_) {
+      ever_matched_ = true;
+      lost_ = false;
+    }
+    const std::int64_t now = kestrel::now_ns();
+    if (publishers_ > 0) {
+      if (lost_ && ever_matched_) {
+        const double gap = (now - lost_at_ns_) * 1e-9;
+        gap_s_ = std::max(gap_s_, gap);
+        context().log().info("a publisher of '" + link_.topic + "' is back after " +
+                             std::to_string(gap) + " s");
+      }
+      ever_matched_ = true;
+      lost_ = false;
+    } else if (ever_matched_ && !lost_) {
+      lost_ = true;
+      lost_at_ns_ = now;
+      ++gaps_;
+      context().log().info("no publisher of '" + link_.topic + "' is left");
+    }
+  }
+  void publish(kestrel::Context& ctx) {
+    dds_sample_lost_status_t sl{};
+    dds_get_sample_lost_status(reader_, &sl);
+    dds_requested_deadline_missed_status_t dm{};
+    dds_get_requested_deadline_missed_status(reader_, &dm);
+    dds_inconsistent_topic_status_t it{};
+    dds_get_inconsistent_topic_status(topic_->entity(), &it);
+    dds_requested_incompatible_qos_status_t iq{};
+    dds_get_requested_incompatible_qos_status(reader_, &iq);
+    // A writer of another type on the topic: Cyclone DDS reports it as the topic's
+    // inconsistency or, with type information, as an incompatible type-consistency QoS.
+    const std::uint32_t typed = it.total_count - topic_inconsistent_;
+    topic_inconsistent_ = it.total_count;
+    std::uint32_t incompatible = iq.total_count - reader_incompatible_;
+    reader_incompatible_ = iq.total_count;
+    std::uint32_t other_type = typed;
+    if (incompatible > 0 && iq.last_policy_id == DDS_TYPE_CONSISTENCY_ENFORCEMENT_QOS_POLICY_ID) {
+      other_type += incompatible;
+      incompatible = 0;
+    }
+    if (other_type > 0) {
+      ctx.log().warn("'" + link_.topic + "': a writer of another type than " +
+                     dds::message_names()[static_cast<std::size_t>(link_.message)] +
+                     " is on the topic; its samples are not taken");
+    }
+    if (incompatible > 0) {
+      ctx.log().warn("'" + link_.topic + "': a writer with incompatible QoS (policy id " +
+                     std::to_string(iq.last_policy_id) +
+                     ": reliability, deadline or liveliness) is not matched");
+    }
+    inconsistent_ += other_type;
+    incompatible_ += incompatible;
+    ctx.metric("samples", samples_);
+    ctx.metric("bytes", bytes_);
+    ctx.metric("bad", bad_);
+    ctx.metric("lost", lost_seq_ + sl.total_count);
+    ctx.metric("publishers", publishers_);
+    ctx.metric("gaps", gaps_);
+    ctx.metric("gap_s", gap_s_);
+    ctx.metric("deadline_missed", dm.total_count);
+    ctx.metric("inconsistent", inconsistent_);
+    ctx.metric("incompatible_qos", incompatible_);
+  }
+
+  dds::Link link_;
+  std::int64_t wait_ns_ = 0, idle_end_ns_ = 0, last_sample_ns_ = 0, lost_at_ns_ = 0;
+  bool end_on_lost_ = true, ever_matched_ = false, lost_ = false, have_seq_ = false;
+  int count_ = 0;
+  std::size_t max_bytes_ = 0;
+  cv::Size frame_size_;
+  std::optional<dds::Topic> topic_;
+  dds_entity_t reader_ = 0, waitset_ = 0, readable_ = 0;
+  std::uint64_t next_seq_ = 0, last_seq_ = 0;
+  std::uint64_t samples_ = 0, bytes_ = 0, bad_ = 0, lost_seq_ = 0, gaps_ = 0;
+  std::uint32_t publishers_ = 0, inconsistent_ = 0, incompatible_ = 0;
+  std::uint32_t topic_inconsistent_ = 0, reader_incompatible_ = 0;  // the statuses' totals
+  double gap_s_ = 0;
+};
+
+}  // namespace
+
+KESTREL_NODE(DdsSubscribe, "dds_subscribe");

@@ -1,0 +1,469 @@
+// The DDS nodes: the ROS 2 messages both ways, the header that carries a packet's sequence
+// number and capture time, bad samples, publishers that come and go.
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <optional>
+#include <kestrel/clock.hpp>
+#include <kestrel/dds/dds.hpp>
+#include <kestrel/error.hpp>
+#include <kestrel/testing.hpp>
+#include <kestrel/types.hpp>
+#include <nlohmann/json.hpp>
+
+namespace {
+
+namespace dds = kestrel::dds;
+using json = nlohmann::json;
+using kestrel::testing::Harness;
+
+// Every test has a domain of its own: ctest runs tests side by side on this machine.
+json link_params(int domain, const std::string& topic, const std::string& message,
+                 json more = json::object()) {
+  json p = {{"domain", domain}, {"topic", topic}, {"message", message}};
+  p.update(more);
+  return p;
+}
+
+json with(json p, const json& more) {
+  p.update(more);
+  return p;
+}
+
+// Ticks `h` until output `port` holds `want` packets, the stream ends or 20 s pass.
+std::size_t tick_until(Harness& h, const std::string& port, std::size_t want) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while (h.packets(port).size() < want && !h.ended() &&
+         std::chrono::steady_clock::now() < deadline)
+    h.process();
+  return h.packets(port).size();
+}
+
+cv::Mat pattern(int rows, int cols, int type) {
+  cv::Mat m(rows, cols, type);
+  cv::randu(m, cv::Scalar::all(0), cv::Scalar::all(255));
+  return m;
+}
+
+TEST(DdsNames, TopicsAndTypesAreRos2s) {
+  EXPECT_EQ(dds::topic_name("drone/mask"), "rt/drone/mask");
+  EXPECT_EQ(dds::topic_name("/cmd_vel"), "rt/cmd_vel");
+  for (const char* bad : {"", "/", "a b", "a//b", "a/", "mask-1"})
+    EXPECT_THROW(dds::topic_name(bad), kestrel::Error) << bad;
+  EXPECT_STREQ(dds::descriptor(dds::Message::kImage)->m_typename,
+               "sensor_msgs::msg::dds_::Image_");
+  EXPECT_STREQ(dds::descriptor(dds::Message::kTwist)->m_typename,
+               "geometry_msgs::msg::dds_::Twist_");
+  EXPECT_STREQ(dds::descriptor(dds::Message::kTwistStamped)->m_typename,
+               "geometry_msgs::msg::dds_::TwistStamped_");
+  EXPECT_STREQ(dds::descriptor(dds::Message::kDetections)->m_typename,
+               "vision_msgs::msg::dds_::Detection2DArray_");
+  try {
+    dds::message_of("sensor_msgs/msg/CompressedImage");
+    FAIL();
+  } catch (const kestrel::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("known: sensor_msgs/msg/Image"), std::string::npos);
+  }
+}
+
+TEST(DdsHeader, CarriesTheSequenceNumberAndTheCaptureTime) {
+  const kestrel::PacketHeader sent{4711, kestrel::now_ns() - 3'000'000};
+  std::string storage;
+  std_msgs_msg_dds__Header_ h{};
+  dds::write_header(sent, "bottom_camera", storage, h);
+  EXPECT_STREQ(h.frame_id, "bottom_camera#4711");
+  EXPECT_EQ(dds::frame_of(h.frame_id), "bottom_camera");
+  // A wall-clock stamp: within a minute of now since 1970.
+  const auto wall_s = std::chrono::duration_cast<std::chrono::seconds>(
+                          std::chrono::system_clock::now().time_since_epoch())
+                          .count();
+  EXPECT_NEAR(h.stamp.sec, wall_s, 60);
+  EXPECT_LT(h.stamp.nanosec, 1'000'000'000u);
+  kestrel::PacketHeader got{0, 0};
+  ASSERT_TRUE(dds::read_header(h, got));
+  EXPECT_EQ(got.seq, 4711u);
+  EXPECT_NEAR(static_cast<double>(got.capture_ns - sent.capture_ns), 0.0, 1e6);  // 1 ms
+  // A ROS 2 peer's frame_id carries no number: the header says so and keeps the seq.
+  char plain[] = "base_link";
+  h.frame_id = plain;
+  got.seq = 9;
+  EXPECT_FALSE(dds::read_header(h, got));
+  EXPECT_EQ(got.seq, 9u);
+  char odd[] = "cam#12x";
+  h.frame_id = odd;
+  EXPECT_FALSE(dds::read_header(h, got));
+}
+
+TEST(DdsImage, GoesOutWithoutACopyAndComesBackEqual) {
+  cv::Mat big = pattern(6, 8, CV_8UC3);
+  kestrel::Image in{big(cv::Rect(1, 1, 3, 2)), "bgr8"};  // not continuous
+  sensor_msgs_msg_dds__Image_ m{};
+  cv::Mat scratch;
+  dds::to_ros(in, m, scratch);
+  EXPECT_EQ(m.height, 2u);
+  EXPECT_EQ(m.width, 3u);
+  EXPECT_EQ(m.step, 9u);
+  EXPECT_STREQ(m.encoding, "bgr8");
+  EXPECT_EQ(m.is_bigendian, 0);
+  ASSERT_EQ(m.data._length, 18u);
+  EXPECT_EQ(m.data._buffer, scratch.data);
+  kestrel::Image out;
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "");
+  EXPECT_EQ(out.encoding, "bgr8");
+  EXPECT_EQ(cv::norm(out.mat, in.mat, cv::NORM_INF), 0.0);
+  // A continuous frame is sent from its own pixels.
+  kestrel::Image whole{pattern(4, 5, CV_32FC1), "f32"};
+  dds::to_ros(whole, m, scratch);
+  EXPECT_EQ(m.data._buffer, whole.mat.data);
+  EXPECT_STREQ(m.encoding, "32FC1");
+  EXPECT_EQ(m.step, 20u);
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "");
+  EXPECT_EQ(out.encoding, "f32");
+  EXPECT_EQ(out.mat.type(), CV_32FC1);
+  EXPECT_EQ(cv::norm(out.mat, whole.mat, cv::NORM_INF), 0.0);
+  EXPECT_THROW(dds::to_ros(kestrel::Image{whole.mat, "yuv"}, m, scratch), kestrel::Error);
+}
+
+TEST(DdsImage, PaddedRowsAreTakenRowByRow) {
+  std::vector<std::uint8_t> data(2 * 8, 0xEE);  // 3 mono8 pixels a row, 8-byte step
+  for (int y = 0; y < 2; ++y)
+    for (int x = 0; x < 3; ++x) data[y * 8 + x] = static_cast<std::uint8_t>(10 * y + x);
+  sensor_msgs_msg_dds__Image_ m{};
+  char enc[] = "mono8";
+  m.encoding = enc;
+  m.height = 2;
+  m.width = 3;
+  m.step = 8;
+  m.data._buffer = data.data();
+  m.data._length = static_cast<std::uint32_t>(data.size());
+  kestrel::Image out;
+  ASSERT_EQ(dds::from_ros(m, 1 << 20, out), "");
+  ASSERT_EQ(out.mat.size(), cv::Size(3, 2));
+  EXPECT_EQ(out.mat.at<std::uint8_t>(1, 2), 12);
+  EXPECT_EQ(out.mat.at<std::uint8_t>(0, 0), 0);
+}
+
+TEST(DdsImage, ABadImageSaysWhatIsWrong) {
+  std::vector<std::uint8_t> data(64);
+  char mono[] = "mono8", yuv[] = "yuv422", mono16[] = "mono16";
+  auto image = [&](std::uint32_t w, std::uint32_t h, std::uint32_t step, std::uint32_t len) {
+    sensor_msgs_msg_dds__Image_ m{};
+    m.encoding = mono;
+    m.width = w;
+    m.height = h;
+    m.step = step;
+    m.data._buffer = data.data();
+    m.data._length = len;
+    return m;
+  };
+  kestrel::Image out;
+  auto m = image(4, 4, 4, 15);
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "truncated: data holds 15 bytes, height x step needs 16");
+  m = image(4, 4, 4, 17);
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "oversized: data holds 17 bytes, height x step needs 16");
+  m = image(4, 4, 3, 12);
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "step 3 is shorter than a row of 4 pixels (4 bytes)");
+  m = image(4, 4, 4, 16);
+  EXPECT_EQ(dds::from_ros(m, 10, out), "height x step is 16 bytes, over max_bytes 10");
+  m = image(0, 4, 4, 0);
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "the image is empty (0x4)");
+  m = image(4, 4, 4, 16);
+  m.encoding = yuv;
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "encoding 'yuv422' is not one Kestrel has");
+  m = image(4, 4, 8, 32);
+  m.encoding = mono16;
+  m.is_bigendian = 1;
+  EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "big-endian pixels are not taken");
+}
+
+TEST(DdsTwist, UsesRos2sAxesOnTheWire) {
+  geometry_msgs_msg_dds__Twist_ t{};
+  dds::to_ros(kestrel::VelocitySetpoint{1.5, 0.25, -0.5, 0.3}, t);
+  EXPECT_EQ(t.linear.x, 1.5);    // forward
+  EXPECT_EQ(t.linear.y, -0.25);  // right is -left
+  EXPECT_EQ(t.linear.z, 0.5);    // down is -up
+  EXPECT_EQ(t.angular.x, 0.0);
+  EXPECT_EQ(t.angular.y, 0.0);
+  EXPECT_EQ(t.angular.z, -0.3);  // clockwise is -counter-clockwise
+  auto back = dds::from_ros(t);
+  EXPECT_EQ(back.vx, 1.5);
+  EXPECT_EQ(back.vy, 0.25);
+  EXPECT_EQ(back.vz, -0.5);
+  EXPECT_EQ(back.yaw_rate, 0.3);
+}
+
+TEST(DdsDetections, EachItemIsADetection2DWithOneHypothesis) {
+  kestrel::Detections in;
+  in.items.push_back({0, "cap", 0.875f, cv::Rect2f(10, 20, 30, 40)});
+  in.items.push_back({3, "", 0.5f, cv::Rect2f(1.5f, 2.5f, 4, 6)});
+  std::string storage;
+  std_msgs_msg_dds__Header_ h{};
+  dds::write_header({5, kestrel::now_ns()}, "cam", storage, h);
+  dds::DetectionsStorage keep;
+  vision_msgs_msg_dds__Detection2DArray_ m{};
+  dds::to_ros(in, h, keep, m);
+  ASSERT_EQ(m.detections._length, 2u);
+  const auto& d = m.detections._buffer[0];
+  EXPECT_STREQ(d.header.frame_id, "cam#5");
+  ASSERT_EQ(d.results._length, 1u);
+  EXPECT_STREQ(d.results._buffer[0].hypothesis.class_id, "0");
+  EXPECT_DOUBLE_EQ(d.results._buffer[0].hypothesis.score, 0.875);
+  EXPECT_EQ(d.results._buffer[0].pose.pose.orientation.w, 1.0);
+  EXPECT_EQ(d.bbox.center.position.x, 25.0);
+  EXPECT_EQ(d.bbox.center.position.y, 40.0);
+  EXPECT_EQ(d.bbox.center.theta, 0.0);
+  EXPECT_EQ(d.bbox.size_x, 30.0);
+  EXPECT_EQ(d.bbox.size_y, 40.0);
+  EXPECT_STREQ(d.id, "cap");
+  kestrel::Detections out;
+  dds::from_ros(m, out);
+  ASSERT_EQ(out.items.size(), 2u);
+  for (std::size_t i = 0; i < 2; ++i) {
+    EXPECT_EQ(out.items[i].label, in.items[i].label);
+    EXPECT_EQ(out.items[i].name, in.items[i].name);
+    EXPECT_EQ(out.items[i].score, in.items[i].score);
+    EXPECT_EQ(out.items[i].box, in.items[i].box);
+  }
+}
+
+TEST(DdsWire, SizesFollowXcdr1Alignment) {
+  geometry_msgs_msg_dds__Twist_ t{};
+  EXPECT_EQ(dds::wire_size(t), 4u + 48u);
+  // Header: sec, nanosec, then "a#1" as length + 4 bytes = 16; six doubles from 16.
+  geometry_msgs_msg_dds__TwistStamped_ ts{};
+  char id[] = "a#1";
+  ts.header.frame_id = id;
+  EXPECT_EQ(dds::wire_size(ts), 4u + 16u + 48u);
+  // Header 16, height 20, width 24, "mono8" 24+4+6 = 34, is_bigendian 35, step 36-40, data
+  // length 44, 6 bytes 50.
+  sensor_msgs_msg_dds__Image_ im{};
+  char enc[] = "mono8";
+  im.header.frame_id = id;
+  im.encoding = enc;
+  im.data._length = 6;
+  EXPECT_EQ(dds::wire_size(im), 4u + 50u);
+}
+
+// A publisher and a subscriber in this process: one participant, local delivery.
+TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
+  auto params = link_params(101, "test/image", "sensor_msgs/msg/Image");
+  Harness sub("dds_subscribe", with(params, {{"wait_s", 0.05}}));
+  sub.process();  // its reader exists before the first write
+  Harness pub("dds_publish", with(params, {{"wait_readers", 1}, {"frame_id", "cam"}}));
+  kestrel::Image frame{pattern(144, 176, CV_8UC1), "mono8"};
+  const std::int64_t captured = kestrel::now_ns() - 2'000'000;
+  for (std::uint64_t seq : {7u, 8u, 11u}) {
+    pub.set_header({seq, captured + static_cast<std::int64_t>(seq)});
+    pub.input("image", frame);
+    pub.process();
+  }
+  ASSERT_EQ(tick_until(sub, "image", 3), 3u);
+  auto packets = sub.packets("image");
+  EXPECT_EQ(packets[0].header.seq, 7u);
+  EXPECT_EQ(packets[2].header.seq, 11u);
+  EXPECT_NEAR(static_cast<double>(packets[0].header.capture_ns - (captured + 7)), 0.0, 1e6);
+  auto img = packets[0].as<kestrel::Image>();
+  EXPECT_EQ(img->encoding, "mono8");
+  EXPECT_EQ(cv::norm(img->mat, frame.mat, cv::NORM_INF), 0.0);
+  auto pm = pub.metrics();
+  EXPECT_EQ(pm["samples"], 3);
+  EXPECT_EQ(pm["readers"], 1);
+  // "cam#7\0" (and "cam#11\0") end the header at 18 (19), so height starts at 20: then as
+  // in DdsWire, 4 bytes further on.
+  EXPECT_EQ(pm["bytes"], 3 * (4 + 48 + 176 * 144));
+  auto sm = sub.metrics();
+  EXPECT_EQ(sm["samples"], 3);
+  EXPECT_EQ(sm["lost"], 2);  // 9 and 10 never came
+  EXPECT_EQ(sm["bad"], 0);
+  EXPECT_EQ(sm["publishers"], 1);
+  pub.stop();
+  sub.stop();
+}
+
+TEST(DdsNodes, TwistAndDetectionsTravelField_by_field) {
+  auto tw = link_params(102, "test/cmd_vel", "geometry_msgs/msg/Twist");
+  auto dt = link_params(102, "test/detections", "vision_msgs/msg/Detection2DArray");
+  Harness tsub("dds_subscribe", with(tw, {{"wait_s", 0.05}}));
+  Harness dsub("dds_subscribe",
+               with(dt, {{"wait_s", 0.05}, {"frame_width", 176}, {"frame_height", 144}}));
+  tsub.process();
+  dsub.process();
+  Harness tpub("dds_publish", with(tw, {{"wait_readers", 1}}));
+  Harness dpub("dds_publish", with(dt, {{"wait_readers", 1}}));
+  tpub.input("velocity", kestrel::VelocitySetpoint{0.5, -0.25, 0.125, -0.75});
+  tpub.process();
+  kestrel::Detections dets;
+  dets.items.push_back({0, "cap", 0.9f, cv::Rect2f(30, 40, 70, 70)});
+  dpub.set_header({42, kestrel::now_ns()});
+  dpub.input("detections", dets);
+  dpub.process();
+  ASSERT_EQ(tick_until(tsub, "velocity", 1), 1u);
+  ASSERT_EQ(tick_until(dsub, "detections", 1), 1u);
+  auto v = tsub.outputs<kestrel::VelocitySetpoint>("velocity")[0];
+  EXPECT_EQ(v->vx, 0.5);
+  EXPECT_EQ(v->vy, -0.25);
+  EXPECT_EQ(v->vz, 0.125);
+  EXPECT_EQ(v->yaw_rate, -0.75);
+  EXPECT_EQ(tsub.packets("velocity")[0].header.seq, 0u);  // a Twist has no header: numbered here
+  auto d = dsub.outputs<kestrel::Detections>("detections")[0];
+  EXPECT_EQ(dsub.packets("detections")[0].header.seq, 42u);
+  EXPECT_EQ(d->frame_size, cv::Size(176, 144));
+  ASSERT_EQ(d->items.size(), 1u);
+  EXPECT_EQ(d->items[0].label, 0);
+  EXPECT_EQ(d->items[0].name, "cap");
+  EXPECT_FLOAT_EQ(d->items[0].score, 0.9f);
+  EXPECT_EQ(d->items[0].box, cv::Rect2f(30, 40, 70, 70));
+  for (Harness* h : {&tpub, &dpub, &tsub, &dsub}) h->stop();
+}
+
+TEST(DdsNodes, APublisherThatPublishesWhatItIsNotWiredForSaysWhichInput) {
+  Harness pub("dds_publish", link_params(103, "test/x", "geometry_msgs/msg/Twist"));
+  pub.input("image", kestrel::Image{pattern(2, 2, CV_8UC1), "mono8"});
+  try {
+    pub.process();
+    FAIL();
+  } catch (const kestrel::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("from input 'velocity', which got no packet"),
+              std::string::npos)
+        << e.what();
+  }
+  pub.stop();
+}
+
+// A raw writer of this test's own on the subscriber's topic: what a faulty peer could send.
+class RawWriter {
+ public:
+  RawWriter(int domain, const std::string& topic, dds::Message m) {
+    dds::Link l;
+    l.domain = domain;
+    l.ros_topic = topic;
+    l.topic = dds::topic_name(topic);
+    l.message = m;
+    topic_.emplace(l);
+    writer_ = topic_->endpoint(l.qos, dds::End::kWriter);
+  }
+  ~RawWriter() { dds_delete(writer_); }
+  void write(const void* sample) { EXPECT_EQ(dds_write(writer_, sample), DDS_RETCODE_OK); }
+  void wait_for_reader() {
+    for (int i = 0; i < 2000; ++i) {
+      dds_publication_matched_status_t st{};
+      dds_get_publication_matched_status(writer_, &st);
+      if (st.current_count > 0) return;
+      dds_sleepfor(DDS_MSECS(10));
+    }
+    FAIL() << "no reader matched";
+  }
+
+ private:
+  std::optional<dds::Topic> topic_;
+  dds_entity_t writer_ = 0;
+};
+
+TEST(DdsNodes, BadImagesAreCountedAndTheStreamGoesOn) {
+  Harness sub("dds_subscribe", link_params(104, "test/bad", "sensor_msgs/msg/Image",
+                                           {{"wait_s", 0.05}, {"max_bytes", 1000}}));
+  sub.process();
+  RawWriter w(104, "test/bad", dds::Message::kImage);
+  w.wait_for_reader();
+  std::vector<std::uint8_t> data(4000, 7);
+  char mono[] = "mono8", id[] = "peer#0";
+  sensor_msgs_msg_dds__Image_ m{};
+  m.header.frame_id = id;
+  m.encoding = mono;
+  m.width = m.height = m.step = 10;
+  m.data._buffer = data.data();
+  m.data._length = 99;  // truncated
+  w.write(&m);
+  m.data._length = 101;  // oversized
+  w.write(&m);
+  m.width = m.height = m.step = 40;  // 1600 bytes: over max_bytes
+  m.data._length = 1600;
+  w.write(&m);
+  m.width = m.height = m.step = 10;
+  m.data._length = 100;  // good
+  w.write(&m);
+  ASSERT_EQ(tick_until(sub, "image", 1), 1u);
+  EXPECT_EQ(sub.outputs<kestrel::Image>("image")[0]->mat.at<std::uint8_t>(9, 9), 7);
+  auto metrics = sub.metrics();
+  EXPECT_EQ(metrics["bad"], 3);
+  EXPECT_EQ(metrics["samples"], 1);
+  sub.stop();
+}
+
+TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
+  auto twist = [](double vx) {
+    geometry_msgs_msg_dds__Twist_ t{};
+    t.linear.x = vx;
+    return t;
+  };
+  // on_lost wait: the gap is counted and the next publisher's samples are taken.
+  Harness sub("dds_subscribe", link_params(105, "test/gap", "geometry_msgs/msg/Twist",
+                                           {{"wait_s", 0.05}, {"on_lost", "wait"}}));
+  sub.process();
+  {
+    RawWriter w(105, "test/gap", dds::Message::kTwist);
+    w.wait_for_reader();
+    auto t = twist(1.0);
+    w.write(&t);
+    ASSERT_EQ(tick_until(sub, "velocity", 1), 1u);
+  }
+  for (int i = 0; i < 400 && sub.metrics()["publishers"] != 0; ++i) sub.process();
+  EXPECT_EQ(sub.metrics()["publishers"], 0);
+  EXPECT_EQ(sub.metrics()["gaps"], 1);
+  EXPECT_FALSE(sub.ended());
+  {
+    RawWriter w(105, "test/gap", dds::Message::kTwist);
+    w.wait_for_reader();
+    auto t = twist(2.0);
+    w.write(&t);
+    ASSERT_EQ(tick_until(sub, "velocity", 2), 2u);
+  }
+  EXPECT_EQ(sub.outputs<kestrel::VelocitySetpoint>("velocity")[1]->vx, 2.0);
+  EXPECT_GT(sub.metrics()["gap_s"].get<double>(), 0.0);
+  sub.stop();
+
+  // on_lost end: what came is taken, then the stream ends.
+  Harness ends("dds_subscribe", link_params(105, "test/end", "geometry_msgs/msg/Twist",
+                                            {{"wait_s", 0.05}}));
+  ends.process();
+  {
+    RawWriter w(105, "test/end", dds::Message::kTwist);
+    w.wait_for_reader();
+    for (double vx : {1.0, 2.0, 3.0}) {
+      auto t = twist(vx);
+      w.write(&t);
+    }
+  }
+  tick_until(ends, "velocity", 4);
+  EXPECT_TRUE(ends.ended());
+  EXPECT_EQ(ends.outputs<kestrel::VelocitySetpoint>("velocity").size(), 3u);
+  EXPECT_EQ(ends.metrics()["gaps"], 1);
+  ends.stop();
+}
+
+TEST(DdsNodes, AWriterOfAnotherTypeOnTheTopicIsCountedNotTaken) {
+  Harness sub("dds_subscribe", link_params(106, "test/typed", "sensor_msgs/msg/Image",
+                                           {{"wait_s", 0.05}}));
+  sub.process();
+  // Another participant (as another process would be) writes Twists on the image topic.
+  dds_entity_t other = dds_create_participant(106, nullptr, nullptr);
+  ASSERT_GT(other, 0);
+  dds_entity_t topic =
+      dds_create_topic(other, &geometry_msgs_msg_dds__Twist__desc, "rt/test/typed", nullptr, nullptr);
+  ASSERT_GT(topic, 0);
+  dds_entity_t writer = dds_create_writer(other, topic, nullptr, nullptr);
+  ASSERT_GT(writer, 0);
+  geometry_msgs_msg_dds__Twist_ t{};
+  for (int i = 0; i < 50 && sub.metrics()["inconsistent"] == 0; ++i) {
+    dds_write(writer, &t);
+    sub.process();
+  }
+  auto m = sub.metrics();
+  EXPECT_GE(m["inconsistent"].get<int>(), 1);
+  EXPECT_EQ(m["samples"], 0);
+  EXPECT_EQ(m["publishers"], 0);
+  dds_delete(other);
+  sub.stop();
+}
+
+}  // namespace
