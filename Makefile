@@ -65,6 +65,7 @@ bench: build
 	bash tests/bench/table2_8.sh $(BUILD)
 	bash tests/bench/stereo.sh $(BUILD)
 	$(BUILD)/bin/mavlink_bench
+	bash tests/bench/dds.sh $(BUILD)
 	$(BUILD)/bin/cap_vs_loop
 
 # Regenerates schemas/graph.schema.json from the node contracts (a test checks it).

@@ -138,6 +138,9 @@ kestrel_unit_test(mavlink_test unit)
 kestrel_unit_test(dds_test unit)
 target_link_libraries(dds_test PRIVATE kestrel_dds)
 kestrel_unit_test(dds_mission_test unit)
+add_executable(udp_relay interop/udp_relay.cpp)
+add_dependencies(dds_mission_test udp_relay)
+target_compile_definitions(dds_mission_test PRIVATE KESTREL_UDP_RELAY="$<TARGET_FILE:udp_relay>")
 # The interop peer: eProsima Fast DDS, its C++ types made by fastddsgen from the same IDL as
 # the DDS nodes' (generated code: its warnings are not ours).
 find_package(fastrtps REQUIRED)

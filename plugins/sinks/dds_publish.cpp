@@ -108,7 +108,12 @@ class DdsPublish final : public kestrel::Node {
                        "; the sample is dropped (" + std::to_string(dropped_) + " so far)");
       }
     }
-    publish(ctx);
+    // The metrics are totals: at most every kMetricsPeriodNs (and at stop).
+    const std::int64_t now = kestrel::now_ns();
+    if (now - published_ns_ >= kMetricsPeriodNs) {
+      publish(ctx);
+      published_ns_ = now;
+    }
   }
   void stop() override {
     publish(context());
@@ -165,7 +170,9 @@ class DdsPublish final : public kestrel::Node {
     ctx.metric("deadline_missed", deadline_missed_);
   }
 
+  static constexpr std::int64_t kMetricsPeriodNs = 50'000'000;
   dds::Link link_;
+  std::int64_t published_ns_ = 0;
   std::string frame_, frame_id_;
   int wait_readers_ = 0;
   double wait_readers_s_ = 0;

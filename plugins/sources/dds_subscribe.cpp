@@ -27,9 +27,10 @@ class DdsSubscribe final : public kestrel::Node {
         "A sample that cannot be used (an image whose data is shorter or longer than height x\n"
         "step, over max_bytes, or of an encoding Kestrel has not) is dropped, counted and\n"
         "logged; a writer of another type on the topic is counted as inconsistent.\n"
-        "Metrics: samples, bytes, bad, lost (sequence numbers that never came, and samples\n"
-        "the middleware reports lost), publishers, gaps, gap_s (the longest), deadline_missed,\n"
-        "inconsistent, incompatible_qos.\n"
+        "Metrics: samples, bytes, rate_hz (from the first sample to the last), bad, lost\n"
+        "(sequence numbers that never came, and samples the middleware reports lost),\n"
+        "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
+        "incompatible_qos.\n"
         "  {\"id\": \"mask\", \"type\": \"dds_subscribe\",\n"
         "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
     s.output<kestrel::Image>("image").doc("sensor_msgs/msg/Image");
@@ -72,8 +73,8 @@ class DdsSubscribe final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     const std::int64_t deadline = kestrel::now_ns() + wait_ns_;
     for (;;) {
-      poll_status();
       if (take(ctx)) break;
+      poll_status();  // publishers matter only while there is nothing to take
       if (lost_ && end_on_lost_ && ever_matched_) {
         ctx.log().info("the last publisher of '" + link_.topic + "' is gone: the stream ends");
         ctx.end_of_stream();
@@ -90,7 +91,12 @@ class DdsSubscribe final : public kestrel::Node {
       if (left <= 0) break;
       dds_waitset_wait(waitset_, nullptr, 0, left);
     }
-    publish(ctx);
+    // The metrics are totals: at most every kMetricsPeriodNs, and when the stream ends.
+    const std::int64_t now = kestrel::now_ns();
+    if (ctx.end_of_stream_requested() || now - published_ns_ >= kMetricsPeriodNs) {
+      publish(ctx);
+      published_ns_ = now;
+    }
     // Its stream over, the reader goes at once: left in place until the graph ends, it would
     // fill, and a full reliable reader holds up Cyclone DDS's receive thread for the process.
     if (ctx.end_of_stream_requested()) close();
@@ -109,7 +115,10 @@ class DdsSubscribe final : public kestrel::Node {
       dds_return_t n = dds_take(reader_, buf, info, 1, 1);
       if (n <= 0) return false;
       bool emitted = false;
-      if (info[0].valid_data) emitted = convert(ctx, buf[0]);
+      if (info[0].valid_data) {
+        if (lost_) poll_status();  // a sample after a gap: its publisher has come
+        emitted = convert(ctx, buf[0]);
+      }
       dds_return_loan(reader_, buf, n);
       if (emitted) return true;
     }
@@ -186,6 +195,7 @@ class DdsSubscribe final : public kestrel::Node {
     }
     ++samples_;
     last_sample_ns_ = kestrel::now_ns();
+    if (samples_ == 1) first_sample_ns_ = last_sample_ns_;
     if (count_ > 0 && samples_ >= static_cast<std::uint64_t>(count_)) ctx.end_of_stream();
     return true;
   }
@@ -227,6 +237,7 @@ class DdsSubscribe final : public kestrel::Node {
     }
   }
   void publish(kestrel::Context& ctx) {
+    poll_status();
     dds_sample_lost_status_t sl{};
     dds_get_sample_lost_status(reader_, &sl);
     dds_requested_deadline_missed_status_t dm{};
@@ -260,6 +271,9 @@ class DdsSubscribe final : public kestrel::Node {
     incompatible_ += incompatible;
     ctx.metric("samples", samples_);
     ctx.metric("bytes", bytes_);
+    ctx.metric("rate_hz", samples_ > 1 ? (samples_ - 1) * 1e9 / double(last_sample_ns_ -
+                                                                       first_sample_ns_)
+                                       : 0.0);
     ctx.metric("bad", bad_);
     ctx.metric("lost", lost_seq_ + sl.total_count);
     ctx.metric("publishers", publishers_);
@@ -270,8 +284,11 @@ class DdsSubscribe final : public kestrel::Node {
     ctx.metric("incompatible_qos", incompatible_);
   }
 
+  static constexpr std::int64_t kMetricsPeriodNs = 50'000'000;
   dds::Link link_;
+  std::int64_t published_ns_ = 0;
   std::int64_t wait_ns_ = 0, idle_end_ns_ = 0, last_sample_ns_ = 0, lost_at_ns_ = 0;
+  std::int64_t first_sample_ns_ = 0;
   bool end_on_lost_ = true, ever_matched_ = false, lost_ = false, have_seq_ = false;
   int count_ = 0;
   std::size_t max_bytes_ = 0;

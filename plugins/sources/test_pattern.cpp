@@ -10,7 +10,9 @@ class TestPattern final : public kestrel::Node {
   static void describe(kestrel::Spec& s) {
     s.doc(
         "Synthetic frames: pixel (x, y) of frame n is (x + y + speed * n) mod 256 (gradient),\n"
-        "or 8x8 squares that swap every frame (checker). Ends after `count` frames (0: never).\n"
+        "or 8x8 squares that swap every frame (checker), or frame 0 of the gradient every time\n"
+        "(still: one shared frame, no work a tick, for measuring what carries frames).\n"
+        "Ends after `count` frames (0: never).\n"
         "  {\"id\": \"camera\", \"type\": \"test_pattern\",\n"
         "   \"params\": {\"width\": 176, \"height\": 144, \"count\": 100}}");
     s.output<kestrel::Image>("image")
@@ -24,7 +26,7 @@ class TestPattern final : public kestrel::Node {
     s.param<int>("width", 640, "frame width in pixels").range(1, 8192);
     s.param<int>("height", 480, "frame height in pixels").range(1, 8192);
     s.param<std::int64_t>("count", 0, "frames before end of stream; 0: endless").range(0, 1e12);
-    s.param("pattern", "gradient", "what to draw").choices({"gradient", "checker"});
+    s.param("pattern", "gradient", "what to draw").choices({"gradient", "checker", "still"});
     s.param("encoding", "mono8", "pixel format").choices({"mono8", "bgr8"});
     s.param<int>("speed", 1, "gradient shift per frame in pixels").range(0, 255);
   }
@@ -32,6 +34,7 @@ class TestPattern final : public kestrel::Node {
     size_ = cv::Size(p.get<int>("width"), p.get<int>("height"));
     count_ = p.get<std::int64_t>("count");
     checker_ = p.get<std::string>("pattern") == "checker";
+    still_ = p.get<std::string>("pattern") == "still";
     encoding_ = p.get<std::string>("encoding");
     speed_ = p.get<int>("speed");
   }
@@ -48,6 +51,19 @@ class TestPattern final : public kestrel::Node {
   void process(kestrel::Context& ctx) override {
     auto n = static_cast<std::int64_t>(ctx.header().seq);
     if (count_ > 0 && n >= count_) return ctx.end_of_stream();
+    if (still_) {
+      if (!frame0_) {
+        auto f = std::make_shared<kestrel::Image>();
+        f->encoding = encoding_;
+        if (encoding_ == "bgr8") {
+          cv::cvtColor(base_, f->mat, cv::COLOR_GRAY2BGR);
+        } else {
+          base_.copyTo(f->mat);
+        }
+        frame0_ = std::move(f);
+      }
+      return ctx.emit("image", frame0_);
+    }
     // Into the port's pooled image (and this node's buffers): a steady stream allocates
     // nothing.
     auto out = ctx.reuse<kestrel::Image>("image");
@@ -74,7 +90,8 @@ class TestPattern final : public kestrel::Node {
  private:
   cv::Size size_;
   std::int64_t count_ = 0;
-  bool checker_ = false;
+  bool checker_ = false, still_ = false;
+  std::shared_ptr<const kestrel::Image> frame0_;
   std::string encoding_;
   int speed_ = 1;
   cv::Mat base_;

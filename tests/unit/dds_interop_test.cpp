@@ -125,12 +125,14 @@ TEST(DdsInterop, AFastDdsPeerReadsKestrelsImagesAndKestrelReadsItsTwists) {
   auto got = json_lines(dir / "twists.jsonl");
   ASSERT_EQ(got.size(), std::size_t(twists)) << logs;
   // The peer writes from when it matches Kestrel's reader; the reader takes them from when it
-  // matches the peer's writer: the first it takes is any k, the next ones follow.
-  const int k0 = static_cast<int>(got[0]["value"]["vx"].get<double>() - 0.5 + 0.25);
-  EXPECT_GE(k0, 0);
+  // matches the peer's writer, and keeps the newest 8 when its node falls behind: each one
+  // taken is some k, later than the one before, every field of it k's.
+  int last_k = -1;
   for (int i = 0; i < twists; ++i) {
-    const int k = k0 + i;
     const json& v = got[i]["value"];
+    const int k = static_cast<int>(v["vx"].get<double>());  // k + 0.5
+    EXPECT_GT(k, last_k);
+    last_k = k;
     EXPECT_DOUBLE_EQ(v["vx"].get<double>(), k + 0.5);
     EXPECT_DOUBLE_EQ(v["vy"].get<double>(), 2.0 * k);
     EXPECT_DOUBLE_EQ(v["vz"].get<double>(), -0.25 * k);

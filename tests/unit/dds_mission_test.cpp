@@ -1,6 +1,7 @@
 // The cap mission split over DDS: graphs/cap_drone.json and graphs/cap_ground.json as two
 // kestrel processes, the loop closed across them.
 #include <gtest/gtest.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <filesystem>
@@ -110,7 +111,128 @@ TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
     EXPECT_GT(ground_ms, mask_ms);
     EXPECT_GT(trip_ms, mask_ms);
     EXPECT_LT(trip_ms, 1000.0);
+    std::printf("loopback split (%s first): in view %.3f, centre error %.2f px, mask p50 %.2f ms, "
+                "ground end p50 %.2f ms, command round trip p50 %.2f ms\n",
+                ground_first ? "ground" : "drone", score["in_view_fraction"].get<double>(),
+                score["center_error_mean_px"].get<double>(), mask_ms, ground_ms, trip_ms);
   }
+}
+
+// Two machines: the drone and the ground in network namespaces of their own, joined only by
+// this test's UDP relay (tests/interop/udp_relay.cpp) in a third, 20 ms each way and 5% of the
+// datagrams lost. The kernel here has no netem qdisc. Each side sees the other at the relay's
+// address on its own link: Cyclone DDS advertises that address (ExternalNetworkAddress) and
+// sends discovery to it by unicast, from fixed participant indices, so the relay knows the
+// ports.
+class Namespaces {
+ public:
+  explicit Namespaces(const std::string& tag) : d_("kd" + tag), g_("kg" + tag), r_("kr" + tag) {
+    const std::vector<std::string> steps = {
+        "ip netns add " + d_, "ip netns add " + g_, "ip netns add " + r_,
+        "ip link add " + d_ + "a type veth peer name " + d_ + "b",
+        "ip link add " + g_ + "a type veth peer name " + g_ + "b",
+        "ip link set " + d_ + "a netns " + d_, "ip link set " + d_ + "b netns " + r_,
+        "ip link set " + g_ + "a netns " + g_, "ip link set " + g_ + "b netns " + r_,
+        in(d_, "ip addr add 10.201.1.2/24 dev " + d_ + "a"),
+        in(r_, "ip addr add 10.201.1.1/24 dev " + d_ + "b"),
+        in(g_, "ip addr add 10.201.2.2/24 dev " + g_ + "a"),
+        in(r_, "ip addr add 10.201.2.1/24 dev " + g_ + "b"),
+        in(d_, "ip link set " + d_ + "a up"), in(d_, "ip link set lo up"),
+        in(g_, "ip link set " + g_ + "a up"), in(g_, "ip link set lo up"),
+        in(r_, "ip link set " + d_ + "b up"), in(r_, "ip link set " + g_ + "b up"),
+    };
+    for (const auto& step : steps) {
+      auto c = kestrel::test::run_command(step);
+      if (c.status != 0) {
+        why_ = "'" + step + "' failed: " + c.out;
+        return;
+      }
+    }
+    ok_ = true;
+  }
+  ~Namespaces() {
+    for (const auto& n : {d_, g_, r_}) kestrel::test::run_command("ip netns del " + n);
+  }
+  bool ok() const { return ok_; }
+  const std::string& why() const { return why_; }
+  std::string drone() const { return "ip netns exec " + d_; }
+  std::string ground() const { return "ip netns exec " + g_; }
+  std::string relay() const { return "ip netns exec " + r_; }
+
+ private:
+  static std::string in(const std::string& ns, const std::string& cmd) {
+    return "ip netns exec " + ns + " " + cmd;
+  }
+  std::string d_, g_, r_, why_;
+  bool ok_ = false;
+};
+
+// A Cyclone DDS configuration for one side: its own address, the address it is seen at, its
+// participant index and its one peer's discovery port.
+std::string side_config(const std::string& own, const std::string& seen_at, int index,
+                        const std::string& peer) {
+  return "<CycloneDDS xmlns=\"https://cdds.io/config\"><Domain Id=\"any\"><General>"
+         "<Interfaces><NetworkInterface address=\"" + own + "\"/></Interfaces>"
+         "<AllowMulticast>false</AllowMulticast>"
+         "<ExternalNetworkAddress>" + seen_at + "</ExternalNetworkAddress></General>"
+         "<Discovery><ParticipantIndex>" + std::to_string(index) + "</ParticipantIndex>"
+         "<Peers><Peer Address=\"" + peer + "\"/></Peers><SPDPInterval>1s</SPDPInterval>"
+         "</Discovery></Domain></CycloneDDS>";
+}
+
+TEST(DdsSplitMission, AcrossTwoNetworkNamespacesWithDelayAndLoss) {
+  Namespaces ns(std::to_string(getpid() % 100000));
+  if (!ns.ok()) GTEST_SKIP() << "network namespaces cannot be made here: " << ns.why();
+  fs::path dir = kestrel::test::scratch_dir("dds_netns_" + std::to_string(getpid()));
+  // Domain 0 in namespaces of their own: discovery 7410 + 2 x index, data one above.
+  const int drone_disc = 7410, ground_disc = 7412;
+  std::ofstream(dir / "drone.xml")
+      << side_config("10.201.1.2", "10.201.2.1", 0, "10.201.1.1:" + std::to_string(ground_disc));
+  std::ofstream(dir / "ground.xml")
+      << side_config("10.201.2.2", "10.201.1.1", 1, "10.201.2.1:" + std::to_string(drone_disc));
+  std::string maps;
+  for (int port : {drone_disc, drone_disc + 1})  // the ground sends to the drone's ports
+    maps += " --map 10.201.2.1:" + std::to_string(port) + "=10.201.1.2:" + std::to_string(port) +
+            "@10.201.1.1";
+  for (int port : {ground_disc, ground_disc + 1})
+    maps += " --map 10.201.1.1:" + std::to_string(port) + "=10.201.2.2:" + std::to_string(port) +
+            "@10.201.2.1";
+  const std::string relay_log = (dir / "relay.log").string();
+  auto started = kestrel::test::run_command(
+      "sh -c '" + ns.relay() + " " + KESTREL_UDP_RELAY + " --delay-ms 20 --loss 0.05 --seed 7" +
+      maps + " > /dev/null 2> " + relay_log + " & echo $! > " + (dir / "relay.pid").string() + "'");
+  ASSERT_EQ(started.status, 0) << started.out;
+  SplitRun r = run_split(dir, 0, 240, true,
+                         "CYCLONEDDS_URI=file://" + (dir / "drone.xml").string() + " " + ns.drone(),
+                         "CYCLONEDDS_URI=file://" + (dir / "ground.xml").string() + " " + ns.ground());
+  int relay_pid = 0;
+  std::ifstream(dir / "relay.pid") >> relay_pid;
+  if (relay_pid > 0) kill(relay_pid, SIGTERM);
+  // It prints what it relayed and dropped as it ends.
+  long relayed = 0, dropped = 0;
+  for (int i = 0; i < 500 && relayed == 0; ++i) {
+    std::ifstream log(relay_log);
+    std::string word;
+    log >> word >> relayed >> word >> dropped;
+    if (relayed == 0) usleep(10'000);
+  }
+  EXPECT_GT(relayed, 1000);
+  EXPECT_NEAR(static_cast<double>(dropped) / (relayed + dropped), 0.05, 0.025);
+  ASSERT_EQ(r.drone_status, 0) << r.out << logs(dir);
+  ASSERT_EQ(r.ground_status, 0) << r.out << logs(dir);
+  const json& score = r.ground["nodes"]["score"]["metrics"];
+  // Reliable samples lost on the link come again: every frame arrives, some late.
+  EXPECT_EQ(score["frames"], 240) << logs(dir);
+  EXPECT_EQ(r.ground["nodes"]["mask"]["metrics"]["lost"], 0);
+  EXPECT_GE(score["in_view_fraction"].get<double>(), 0.9) << logs(dir);
+  const double mask_ms = r.ground["nodes"]["mask"]["latency_ns"]["p50"].get<double>() / 1e6;
+  EXPECT_GT(mask_ms, 20.0);  // the relay's delay at least
+  std::printf("netns split: %ld datagrams relayed, %ld dropped; in view %.3f, centre error "
+              "%.2f px, mask p50 %.1f ms, ground end p50 %.1f ms, command round trip p50 %.1f ms\n",
+              relayed, dropped, score["in_view_fraction"].get<double>(),
+              score["center_error_mean_px"].get<double>(),
+              mask_ms, r.ground["nodes"]["score"]["latency_ns"]["p50"].get<double>() / 1e6,
+              r.drone["nodes"]["commands"]["latency_ns"]["p50"].get<double>() / 1e6);
 }
 
 }  // namespace

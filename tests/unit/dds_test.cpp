@@ -265,9 +265,11 @@ TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
   auto img = packets[0].as<kestrel::Image>();
   EXPECT_EQ(img->encoding, "mono8");
   EXPECT_EQ(cv::norm(img->mat, frame.mat, cv::NORM_INF), 0.0);
+  sub.stop();  // the metrics are published at most every 50 ms, and at stop
+  pub.stop();
   auto pm = pub.metrics();
   EXPECT_EQ(pm["samples"], 3);
-  EXPECT_EQ(pm["readers"], 1);
+  EXPECT_EQ(pm["readers"], 0);  // the subscriber stopped first
   // "cam#7\0" (and "cam#11\0") end the header at 18 (19), so height starts at 20: then as
   // in DdsWire, 4 bytes further on.
   EXPECT_EQ(pm["bytes"], 3 * (4 + 48 + 176 * 144));
@@ -276,8 +278,6 @@ TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
   EXPECT_EQ(sm["lost"], 2);  // 9 and 10 never came
   EXPECT_EQ(sm["bad"], 0);
   EXPECT_EQ(sm["publishers"], 1);
-  pub.stop();
-  sub.stop();
 }
 
 TEST(DdsNodes, TwistAndDetectionsTravelField_by_field) {
@@ -384,10 +384,10 @@ TEST(DdsNodes, BadImagesAreCountedAndTheStreamGoesOn) {
   w.write(&m);
   ASSERT_EQ(tick_until(sub, "image", 1), 1u);
   EXPECT_EQ(sub.outputs<kestrel::Image>("image")[0]->mat.at<std::uint8_t>(9, 9), 7);
+  sub.stop();
   auto metrics = sub.metrics();
   EXPECT_EQ(metrics["bad"], 3);
   EXPECT_EQ(metrics["samples"], 1);
-  sub.stop();
 }
 
 TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
@@ -407,7 +407,7 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
     w.write(&t);
     ASSERT_EQ(tick_until(sub, "velocity", 1), 1u);
   }
-  for (int i = 0; i < 400 && sub.metrics()["publishers"] != 0; ++i) sub.process();
+  for (int i = 0; i < 400 && sub.metrics()["gaps"] != 1; ++i) sub.process();
   EXPECT_EQ(sub.metrics()["publishers"], 0);
   EXPECT_EQ(sub.metrics()["gaps"], 1);
   EXPECT_FALSE(sub.ended());
@@ -419,8 +419,8 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
     ASSERT_EQ(tick_until(sub, "velocity", 2), 2u);
   }
   EXPECT_EQ(sub.outputs<kestrel::VelocitySetpoint>("velocity")[1]->vx, 2.0);
-  EXPECT_GT(sub.metrics()["gap_s"].get<double>(), 0.0);
   sub.stop();
+  EXPECT_GT(sub.metrics()["gap_s"].get<double>(), 0.0);
 
   // on_lost end: what came is taken, then the stream ends.
   Harness ends("dds_subscribe", link_params(105, "test/end", "geometry_msgs/msg/Twist",
@@ -437,8 +437,8 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
   tick_until(ends, "velocity", 4);
   EXPECT_TRUE(ends.ended());
   EXPECT_EQ(ends.outputs<kestrel::VelocitySetpoint>("velocity").size(), 3u);
-  EXPECT_EQ(ends.metrics()["gaps"], 1);
   ends.stop();
+  EXPECT_EQ(ends.metrics()["gaps"], 1);
 }
 
 TEST(DdsNodes, AWriterOfAnotherTypeOnTheTopicIsCountedNotTaken) {
@@ -458,12 +458,12 @@ TEST(DdsNodes, AWriterOfAnotherTypeOnTheTopicIsCountedNotTaken) {
     dds_write(writer, &t);
     sub.process();
   }
+  dds_delete(other);
+  sub.stop();
   auto m = sub.metrics();
   EXPECT_GE(m["inconsistent"].get<int>(), 1);
   EXPECT_EQ(m["samples"], 0);
   EXPECT_EQ(m["publishers"], 0);
-  dds_delete(other);
-  sub.stop();
 }
 
 }  // namespace

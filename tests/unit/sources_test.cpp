@@ -96,6 +96,23 @@ TEST(SyntheticFloor, PatchesModeLabelsCapsAndOthers) {
                kestrel::Error);
 }
 
+TEST(TestPattern, StillSendsFrameZeroOfTheGradientSharedEveryTick) {
+  kestrel::testing::Harness h("test_pattern", {{"width", 5},
+                                              {"height", 3},
+                                              {"pattern", "still"},
+                                              {"encoding", "bgr8"},
+                                              {"count", 3}});
+  for (int i = 0; i < 4; ++i) h.process();
+  EXPECT_TRUE(h.ended());
+  auto frames = h.outputs<kestrel::Image>("image");
+  ASSERT_EQ(frames.size(), 3u);
+  EXPECT_EQ(frames[0].get(), frames[2].get());  // one payload, no work a tick
+  EXPECT_EQ(frames[0]->encoding, "bgr8");
+  ASSERT_EQ(frames[0]->mat.type(), CV_8UC3);
+  EXPECT_EQ(frames[0]->mat.at<cv::Vec3b>(2, 4), cv::Vec3b(6, 6, 6));  // x + y
+  h.stop();
+}
+
 TEST(ImageFolder, ClassesFromFoldersAndCorruptFilesSkippedAndCounted) {
   fs::path d = kestrel::test::scratch_dir("folder");
   fs::create_directories(d / "cap");

@@ -1,0 +1,118 @@
+#!/usr/bin/env bash
+# Images over DDS on loopback, Kestrel against Cyclone DDS's own ddsperf in one run on this
+# machine, two processes each, the same network configuration (graphs/dds/loopback.xml through
+# CYCLONEDDS_URI) and the same sample size:
+#   throughput: a still test_pattern frame as fast as it goes through dds_publish (reliable,
+#     keep-all, queue samples) to dds_subscribe, each graph sequential (one thread: the
+#     pipelined executor's hand-off from source to publisher costs more than the write here), against `ddsperf pub size S` / `ddsperf sub`
+#     (reliable, keep-all); samples per second and CPU (both processes) per sample;
+#   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
+#     its source nothing, so this is publish -> subscriber's node end), against half of
+#     `ddsperf ping 100Hz size S`'s round trip.
+# Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
+# samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
+# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 2 minutes.
+set -euo pipefail
+root=$(cd "$(dirname "$0")/../.." && pwd)
+build=$(cd "${1:-$root/build}" && pwd)
+kestrel="$build/bin/kestrel"
+[[ -x "$kestrel" ]] || { echo "no $kestrel: build first (make build)" >&2; exit 1; }
+command -v ddsperf >/dev/null || bash "$root/.ci/install-deps"
+export CYCLONEDDS_URI="file://$root/graphs/dds/loopback.xml"
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+domain=42
+secs=8
+
+median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
+cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'
+jq_() { python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
+
+# The pair of Kestrel graphs: a still frame out, samples in.
+graphs() {  # width height encoding count max_fps (0: unpaced) queue
+  local pace=""
+  [[ $5 == 0 ]] || pace="\"max_fps\": $5,"
+  cat > "$work/pub.json" <<EOF
+{"name": "bench_pub", "executor": {"kind": "sequential"}, "nodes": [
+  {"id": "frame", "type": "test_pattern", $pace
+   "params": {"width": $1, "height": $2, "encoding": "$3", "pattern": "still", "count": $4}},
+  {"id": "pub", "type": "dds_publish", "inputs": {"image": "frame.image"},
+   "params": {"topic": "bench/image", "domain": $domain, "wait_readers": 1, "queue": $6}}]}
+EOF
+  cat > "$work/sub.json" <<EOF
+{"name": "bench_sub", "executor": {"kind": "sequential"}, "nodes": [
+  {"id": "sub", "type": "dds_subscribe",
+   "params": {"topic": "bench/image", "domain": $domain, "count": $4, "queue": $6,
+              "idle_end_s": 5}}]}
+EOF
+}
+
+kestrel_pair() {  # -> $work/sub_report.json, $work/{pub,sub}.time
+  /usr/bin/time -f '%U %S' -o "$work/sub.time" "$kestrel" run "$work/sub.json" --log-level warn \
+    --report "$work/sub_report.json" >/dev/null &
+  local sub=$!
+  /usr/bin/time -f '%U %S' -o "$work/pub.time" "$kestrel" run "$work/pub.json" --log-level warn \
+    >/dev/null
+  wait $sub
+}
+
+ddsperf_throughput() {  # size -> "rate_per_s cpu_us_per_sample"
+  /usr/bin/time -f '%U %S' -o "$work/dsub.time" ddsperf -i $domain -D $secs -T KS sub \
+    > "$work/dsub.log" 2>&1 &
+  local sub=$!
+  /usr/bin/time -f '%U %S' -o "$work/dpub.time" ddsperf -i $domain -D $secs -T KS pub size "$1" \
+    > /dev/null 2>&1
+  wait $sub
+  # Seconds 3.. of the sub's per-second lines: "delta N" samples in that second.
+  local rate total
+  rate=$(awk '/size/ && $2 + 0 >= 3 {for (i = 1; i < NF; i++) if ($i == "delta") print $(i + 1)}' \
+    "$work/dsub.log" | median)
+  total=$(awk '/size/ {for (i = 1; i < NF; i++) if ($i == "total") t = $(i + 1)} END {print t}' \
+    "$work/dsub.log")
+  echo "$rate $(python3 -c "print(($(cpu_s "$work/dpub.time") + $(cpu_s "$work/dsub.time")) * 1e6 / $total)")"
+}
+
+ddsperf_latency() {  # size -> "p50_us p99_us" of one way (half the round trip)
+  ddsperf -i $domain -D $secs pong > /dev/null 2>&1 &
+  local pong=$!
+  ddsperf -i $domain -D $secs ping 100Hz size "$1" > "$work/ping.log" 2>&1
+  wait $pong || true
+  local p50 p99
+  p50=$(awk '/ mean / && $2 + 0 >= 3 {for (i = 1; i < NF; i++) if ($i == "50%") print $(i + 1)}' \
+    "$work/ping.log" | tr -d 'us' | median)
+  p99=$(awk '/ mean / && $2 + 0 >= 3 {for (i = 1; i < NF; i++) if ($i == "99%") print $(i + 1)}' \
+    "$work/ping.log" | tr -d 'us' | median)
+  python3 -c "print($p50 / 2, $p99 / 2)"
+}
+
+printf '%-22s %14s %14s %10s %12s %12s %8s\n' "" "samples/s" "ddsperf" "ratio" "cpu us/smp" \
+  "ddsperf" ""
+for spec in "176 144 mono8" "640 480 bgr8"; do
+  read -r w h enc <<< "$spec"
+  ch=$([[ $enc == bgr8 ]] && echo 3 || echo 1)
+  # The sample ddsperf sends: the same bytes as the Image's CDR (header and fields, ~52 bytes,
+  # plus the pixels).
+  size=$((w * h * ch + 56))
+  count=$([[ $enc == bgr8 ]] && echo 6000 || echo 150000)
+  best_rate=0 best_cpu=0 best_q=0
+  for q in 8 32; do
+    graphs "$w" "$h" "$enc" "$count" 0 "$q"
+    kestrel_pair
+    rate=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
+    cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
+    if python3 -c "import sys; sys.exit(0 if $rate > $best_rate else 1)"; then
+      best_rate=$rate best_cpu=$cpu best_q=$q
+    fi
+  done
+  read -r drate dcpu <<< "$(ddsperf_throughput $size)"
+  printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (queue %s; target >= 0.8x)\n' \
+    "${w}x${h} $enc" "$best_rate" "$drate" "$(python3 -c "print($best_rate / $drate)")" \
+    "$best_cpu" "$dcpu" "$best_q"
+  graphs "$w" "$h" "$enc" 600 100 8
+  kestrel_pair
+  read -r kp50 kp99 <<< "$(jq_ "$work/sub_report.json" \
+    "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)")"
+  read -r dp50 dp99 <<< "$(ddsperf_latency $size)"
+  printf '%-22s p50 %8.1f us  p99 %8.1f us | ddsperf one way p50 %8.1f us  p99 %8.1f us | p50 ratio %.2fx (target <= 1.5x)\n' \
+    "  latency at 100 Hz" "$kp50" "$kp99" "$dp50" "$dp99" "$(python3 -c "print($kp50 / $dp50)")"
+done
