@@ -21,11 +21,12 @@ class DdsPublish final : public kestrel::Node {
         "The packet's capture time goes in header.stamp (wall clock) and its sequence number\n"
         "in header.frame_id as \"<frame_id>#<seq>\", so a Kestrel subscriber keeps both and\n"
         "the latency spans processes (Twist has no header: they are lost). Wire the input the\n"
-        "message names. QoS: policy block is reliable, keep-all up to queue (a full queue\n"
-        "blocks up to max_block_s, then the sample is dropped and counted); latest is best\n"
-        "effort, keep-last 1. wait_readers holds the first write until that many subscribers\n"
+        "message names. QoS: policy block is reliable and keep-all (past Cyclone's WhcHigh\n"
+        "bytes unacknowledged a write waits up to max_block_s, then the sample is dropped\n"
+        "and counted); latest is best effort, keep-last 1. wait_readers holds the first write until that many subscribers\n"
         "match (up to wait_readers_s), so a closed loop does not run ahead of its far end.\n"
-        "Metrics: samples, bytes (XCDR1), dropped, readers, deadline_missed.\n"
+        "Metrics: samples, bytes (XCDR1), dropped, readers, deadline_missed,\n"
+        "incompatible_qos.\n"
         "  {\"id\": \"out\", \"type\": \"dds_publish\", \"inputs\": {\"image\": \"slice.mask\"},\n"
         "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
     s.input<kestrel::Image>("image").optional().doc("for sensor_msgs/msg/Image");
@@ -108,9 +109,9 @@ class DdsPublish final : public kestrel::Node {
                        "; the sample is dropped (" + std::to_string(dropped_) + " so far)");
       }
     }
-    // The metrics are totals: at most every kMetricsPeriodNs (and at stop).
+    // The metrics are totals: at most every dds::kMetricsPeriodNs (50 ms) (and at stop).
     const std::int64_t now = kestrel::now_ns();
-    if (now - published_ns_ >= kMetricsPeriodNs) {
+    if (now - published_ns_ >= dds::kMetricsPeriodNs) {
       publish(ctx);
       published_ns_ = now;
     }
@@ -163,14 +164,21 @@ class DdsPublish final : public kestrel::Node {
     dds_offered_deadline_missed_status_t d{};
     dds_get_offered_deadline_missed_status(writer_, &d);
     deadline_missed_ += d.total_count_change;
+    dds_offered_incompatible_qos_status_t iq{};
+    dds_get_offered_incompatible_qos_status(writer_, &iq);
+    if (iq.total_count > incompatible_) {
+      ctx.log().warn("'" + link_.topic + "': a reader with incompatible QoS (policy id " +
+                     std::to_string(iq.last_policy_id) + ") is not matched");
+    }
+    incompatible_ = iq.total_count;
     ctx.metric("samples", samples_);
     ctx.metric("bytes", bytes_);
     ctx.metric("dropped", dropped_);
     ctx.metric("readers", m.current_count);
     ctx.metric("deadline_missed", deadline_missed_);
+    ctx.metric("incompatible_qos", incompatible_);
   }
 
-  static constexpr std::int64_t kMetricsPeriodNs = 50'000'000;
   dds::Link link_;
   std::int64_t published_ns_ = 0;
   std::string frame_, frame_id_;
@@ -182,6 +190,7 @@ class DdsPublish final : public kestrel::Node {
   cv::Mat scratch_;
   dds::DetectionsStorage detections_;
   std::uint64_t samples_ = 0, bytes_ = 0, dropped_ = 0, deadline_missed_ = 0;
+  std::uint32_t incompatible_ = 0;
 };
 
 }  // namespace

@@ -76,6 +76,7 @@ class DdsSubscribe final : public kestrel::Node {
       if (take(ctx)) break;
       poll_status();  // publishers matter only while there is nothing to take
       if (lost_ && end_on_lost_ && ever_matched_) {
+        if (take(ctx)) break;  // one that came between the take and the status
         ctx.log().info("the last publisher of '" + link_.topic + "' is gone: the stream ends");
         ctx.end_of_stream();
         break;
@@ -91,9 +92,9 @@ class DdsSubscribe final : public kestrel::Node {
       if (left <= 0) break;
       dds_waitset_wait(waitset_, nullptr, 0, left);
     }
-    // The metrics are totals: at most every kMetricsPeriodNs, and when the stream ends.
+    // The metrics are totals: at most every dds::kMetricsPeriodNs (50 ms), and when the stream ends.
     const std::int64_t now = kestrel::now_ns();
-    if (ctx.end_of_stream_requested() || now - published_ns_ >= kMetricsPeriodNs) {
+    if (ctx.end_of_stream_requested() || now - published_ns_ >= dds::kMetricsPeriodNs) {
       publish(ctx);
       published_ns_ = now;
     }
@@ -284,7 +285,6 @@ class DdsSubscribe final : public kestrel::Node {
     ctx.metric("incompatible_qos", incompatible_);
   }
 
-  static constexpr std::int64_t kMetricsPeriodNs = 50'000'000;
   dds::Link link_;
   std::int64_t published_ns_ = 0;
   std::int64_t wait_ns_ = 0, idle_end_ns_ = 0, last_sample_ns_ = 0, lost_at_ns_ = 0;

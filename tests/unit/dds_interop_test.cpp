@@ -47,7 +47,7 @@ std::string gradient_fnv1a(int width, int height, int n) {
 
 TEST(DdsInterop, AFastDdsPeerReadsKestrelsImagesAndKestrelReadsItsTwists) {
   fs::path dir = kestrel::test::scratch_dir("dds_interop_" + std::to_string(getpid()));
-  const int domain = 120;
+  const int domain = 75;  // below the ephemeral ports: see dds_test.cpp
   const int frames = 5, twists = 5;
   json graph = {
       {"name", "interop"},
@@ -77,13 +77,15 @@ TEST(DdsInterop, AFastDdsPeerReadsKestrelsImagesAndKestrelReadsItsTwists) {
          {"params", {{"file", (dir / "twists.jsonl").string()}}}}}}};
   std::ofstream(dir / "interop.json") << graph.dump(2);
   const auto before = std::chrono::system_clock::now();
-  const std::string peer = std::string("ASAN_OPTIONS=detect_leaks=0 ") + FASTDDS_PEER +
+  // Each process ends within two minutes, whatever the other does.
+  const std::string peer = std::string("ASAN_OPTIONS=detect_leaks=0 timeout -k 5 120 ") +
+                           FASTDDS_PEER +
                            " --domain " + std::to_string(domain) +
                            " --image-topic interop/image --images " + std::to_string(frames) +
                            " --twist-topic interop/cmd_vel --twists 1" +
                            " > " + (dir / "peer.jsonl").string() + " 2> " +
                            (dir / "peer.err").string();
-  const std::string kestrel = std::string(KESTREL_RUNNER) + " run " +
+  const std::string kestrel = std::string("timeout -k 5 120 ") + KESTREL_RUNNER + " run " +
                               (dir / "interop.json").string() + " --report " +
                               (dir / "run.json").string() + " > " + (dir / "kestrel.log").string() +
                               " 2>&1";

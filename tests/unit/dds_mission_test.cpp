@@ -18,6 +18,9 @@ using json = nlohmann::json;
 
 const std::string kRunner = KESTREL_RUNNER;
 const std::string kGraphs = std::string(KESTREL_SOURCE_DIR) + "/graphs/";
+// Every process the tests start ends within two minutes: a half that never meets the other
+// would wait without end, and the test with it until ctest's limit.
+const std::string kBounded = "timeout -k 5 120 ";
 
 // Sets the domain of every DDS node of both graphs: a test's own, apart from others running.
 std::string domain_sets(int domain, const std::vector<std::string>& nodes) {
@@ -40,12 +43,12 @@ SplitRun run_split(const fs::path& dir, int domain, int frames, bool ground_firs
                    const std::string& drone_prefix = "", const std::string& ground_prefix = "",
                    const std::string& extra_sets = "") {
   const std::string drone =
-      drone_prefix + " " + kRunner + " run " + kGraphs + "cap_drone.json --set camera.count=" +
+      drone_prefix + " " + kBounded + kRunner + " run " + kGraphs + "cap_drone.json --set camera.count=" +
       std::to_string(frames) + domain_sets(domain, {"mask_out", "truth_out", "commands"}) +
       extra_sets + " --report " + (dir / "drone.json").string() + " > " +
       (dir / "drone.log").string() + " 2>&1";
   const std::string ground =
-      ground_prefix + " " + kRunner + " run " + kGraphs + "cap_ground.json" +
+      ground_prefix + " " + kBounded + kRunner + " run " + kGraphs + "cap_ground.json" +
       domain_sets(domain, {"mask", "truth", "cmd_out"}) + " --report " +
       (dir / "ground.json").string() + " > " + (dir / "ground.log").string() + " 2>&1";
   const std::string& first = ground_first ? ground : drone;
@@ -84,9 +87,11 @@ std::string logs(const fs::path& dir) {
 }
 
 TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
-  fs::path dir = kestrel::test::scratch_dir("dds_split_" + std::to_string(getpid()));
+  const fs::path top = kestrel::test::scratch_dir("dds_split_" + std::to_string(getpid()));
   for (bool ground_first : {true, false}) {
-    SplitRun r = run_split(dir, 110 + ground_first, 240, ground_first);
+    const fs::path dir = top / (ground_first ? "ground_first" : "drone_first");
+    fs::create_directories(dir);
+    SplitRun r = run_split(dir, 70 + ground_first, 240, ground_first);
     ASSERT_EQ(r.drone_status, 0) << r.out << logs(dir);
     ASSERT_EQ(r.ground_status, 0) << r.out << logs(dir);
     const json& score = r.ground["nodes"]["score"]["metrics"];
@@ -116,6 +121,47 @@ TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
                 ground_first ? "ground" : "drone", score["in_view_fraction"].get<double>(),
                 score["center_error_mean_px"].get<double>(), mask_ms, ground_ms, trip_ms);
   }
+}
+
+// A drone that dies mid-run (SIGKILL: no goodbye on the wire): the ground notices by the
+// 30 fps links' liveliness lease (1 s), counts the gap, and ends its run cleanly.
+TEST(DdsSplitMission, TheGroundEndsCleanlyWhenTheDroneIsKilledMidRun) {
+  const fs::path dir = kestrel::test::scratch_dir("dds_kill_" + std::to_string(getpid()));
+  const int domain = 72;
+  const std::string ground_status = (dir / "ground.status").string();
+  auto started = kestrel::test::run_command(
+      "sh -c '(" + kBounded + kRunner + " run " + kGraphs + "cap_ground.json" +
+      domain_sets(domain, {"mask", "truth", "cmd_out"}) + " --report " +
+      (dir / "ground.json").string() + " > " + (dir / "ground.log").string() +
+      " 2>&1; echo $? > " + ground_status + ") > /dev/null 2>&1 & " + kRunner + " run " + kGraphs +
+      "cap_drone.json" + domain_sets(domain, {"mask_out", "truth_out", "commands"}) + " > " +
+      (dir / "drone.log").string() + " 2>&1 & echo $! > " + (dir / "drone.pid").string() + "'");
+  ASSERT_EQ(started.status, 0) << started.out;
+  int drone = 0;
+  std::ifstream(dir / "drone.pid") >> drone;
+  ASSERT_GT(drone, 0);
+  auto file_has = [](const fs::path& p, const std::string& what) {
+    std::ifstream in(p);
+    std::string all((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    return all.find(what) != std::string::npos;
+  };
+  // The drone's 5-second summary: frames have been flowing for a while.
+  for (int i = 0; i < 6000 && !file_has(dir / "drone.log", "t=5.0s"); ++i) usleep(10'000);
+  ASSERT_TRUE(file_has(dir / "drone.log", "t=5.0s")) << logs(dir);
+  kill(drone, SIGKILL);
+  for (int i = 0; i < 6000 && !fs::exists(ground_status); ++i) usleep(10'000);
+  int status = -1;
+  std::ifstream(ground_status) >> status;
+  ASSERT_EQ(status, 0) << logs(dir);
+  std::ifstream in(dir / "ground.json");
+  json ground = json::parse(in);
+  const json& mask = ground["nodes"]["mask"]["metrics"];
+  EXPECT_EQ(mask["gaps"], 1);
+  EXPECT_EQ(mask["publishers"], 0);
+  const int frames = ground["nodes"]["score"]["metrics"]["frames"].get<int>();
+  EXPECT_GT(frames, 100);  // five seconds at 30 fps
+  EXPECT_LT(frames, 600);
+  EXPECT_TRUE(file_has(dir / "ground.log", "no publisher of 'rt/cap/mask' is left")) << logs(dir);
 }
 
 // Two machines: the drone and the ground in network namespaces of their own, joined only by
@@ -152,6 +198,8 @@ class Namespaces {
   }
   ~Namespaces() {
     for (const auto& n : {d_, g_, r_}) kestrel::test::run_command("ip netns del " + n);
+    // A pair that a failed step left in this namespace (deleting one end deletes both).
+    for (const auto& n : {d_, g_}) kestrel::test::run_command("ip link del " + n + "a");
   }
   bool ok() const { return ok_; }
   const std::string& why() const { return why_; }
@@ -199,7 +247,7 @@ TEST(DdsSplitMission, AcrossTwoNetworkNamespacesWithDelayAndLoss) {
             "@10.201.2.1";
   const std::string relay_log = (dir / "relay.log").string();
   auto started = kestrel::test::run_command(
-      "sh -c '" + ns.relay() + " " + KESTREL_UDP_RELAY + " --delay-ms 20 --loss 0.05 --seed 7" +
+      "sh -c '" + ns.relay() + " timeout -k 5 150 " + KESTREL_UDP_RELAY + " --delay-ms 20 --loss 0.05 --seed 7" +
       maps + " > /dev/null 2> " + relay_log + " & echo $! > " + (dir / "relay.pid").string() + "'");
   ASSERT_EQ(started.status, 0) << started.out;
   SplitRun r = run_split(dir, 0, 240, true,
@@ -224,7 +272,7 @@ TEST(DdsSplitMission, AcrossTwoNetworkNamespacesWithDelayAndLoss) {
   // Reliable samples lost on the link come again: every frame arrives, some late.
   EXPECT_EQ(score["frames"], 240) << logs(dir);
   EXPECT_EQ(r.ground["nodes"]["mask"]["metrics"]["lost"], 0);
-  EXPECT_GE(score["in_view_fraction"].get<double>(), 0.9) << logs(dir);
+  EXPECT_GE(score["in_view_fraction"].get<double>(), 0.95) << logs(dir);
   const double mask_ms = r.ground["nodes"]["mask"]["latency_ns"]["p50"].get<double>() / 1e6;
   EXPECT_GT(mask_ms, 20.0);  // the relay's delay at least
   std::printf("netns split: %ld datagrams relayed, %ld dropped; in view %.3f, centre error "

@@ -17,7 +17,9 @@ namespace dds = kestrel::dds;
 using json = nlohmann::json;
 using kestrel::testing::Harness;
 
-// Every test has a domain of its own: ctest runs tests side by side on this machine.
+// Every test has a domain of its own: ctest runs tests side by side on this machine. Domains
+// 60-100: their ports (7400 + 250 d + 10 + 2 x participant) stay below Linux's ephemeral
+// range (32768-60999), where another program's socket could take a participant's port.
 json link_params(int domain, const std::string& topic, const std::string& message,
                  json more = json::object()) {
   json p = {{"domain", domain}, {"topic", topic}, {"message", message}};
@@ -246,7 +248,7 @@ TEST(DdsWire, SizesFollowXcdr1Alignment) {
 
 // A publisher and a subscriber in this process: one participant, local delivery.
 TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
-  auto params = link_params(101, "test/image", "sensor_msgs/msg/Image");
+  auto params = link_params(61, "test/image", "sensor_msgs/msg/Image");
   Harness sub("dds_subscribe", with(params, {{"wait_s", 0.05}}));
   sub.process();  // its reader exists before the first write
   Harness pub("dds_publish", with(params, {{"wait_readers", 1}, {"frame_id", "cam"}}));
@@ -281,8 +283,8 @@ TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
 }
 
 TEST(DdsNodes, TwistAndDetectionsTravelField_by_field) {
-  auto tw = link_params(102, "test/cmd_vel", "geometry_msgs/msg/Twist");
-  auto dt = link_params(102, "test/detections", "vision_msgs/msg/Detection2DArray");
+  auto tw = link_params(62, "test/cmd_vel", "geometry_msgs/msg/Twist");
+  auto dt = link_params(62, "test/detections", "vision_msgs/msg/Detection2DArray");
   Harness tsub("dds_subscribe", with(tw, {{"wait_s", 0.05}}));
   Harness dsub("dds_subscribe",
                with(dt, {{"wait_s", 0.05}, {"frame_width", 176}, {"frame_height", 144}}));
@@ -317,7 +319,7 @@ TEST(DdsNodes, TwistAndDetectionsTravelField_by_field) {
 }
 
 TEST(DdsNodes, APublisherThatPublishesWhatItIsNotWiredForSaysWhichInput) {
-  Harness pub("dds_publish", link_params(103, "test/x", "geometry_msgs/msg/Twist"));
+  Harness pub("dds_publish", link_params(63, "test/x", "geometry_msgs/msg/Twist"));
   pub.input("image", kestrel::Image{pattern(2, 2, CV_8UC1), "mono8"});
   try {
     pub.process();
@@ -360,10 +362,10 @@ class RawWriter {
 };
 
 TEST(DdsNodes, BadImagesAreCountedAndTheStreamGoesOn) {
-  Harness sub("dds_subscribe", link_params(104, "test/bad", "sensor_msgs/msg/Image",
+  Harness sub("dds_subscribe", link_params(64, "test/bad", "sensor_msgs/msg/Image",
                                            {{"wait_s", 0.05}, {"max_bytes", 1000}}));
   sub.process();
-  RawWriter w(104, "test/bad", dds::Message::kImage);
+  RawWriter w(64, "test/bad", dds::Message::kImage);
   w.wait_for_reader();
   std::vector<std::uint8_t> data(4000, 7);
   char mono[] = "mono8", id[] = "peer#0";
@@ -374,7 +376,7 @@ TEST(DdsNodes, BadImagesAreCountedAndTheStreamGoesOn) {
   m.data._buffer = data.data();
   m.data._length = 99;  // truncated
   w.write(&m);
-  m.data._length = 101;  // oversized
+  m.data._length = 61;  // oversized
   w.write(&m);
   m.width = m.height = m.step = 40;  // 1600 bytes: over max_bytes
   m.data._length = 1600;
@@ -397,11 +399,11 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
     return t;
   };
   // on_lost wait: the gap is counted and the next publisher's samples are taken.
-  Harness sub("dds_subscribe", link_params(105, "test/gap", "geometry_msgs/msg/Twist",
+  Harness sub("dds_subscribe", link_params(65, "test/gap", "geometry_msgs/msg/Twist",
                                            {{"wait_s", 0.05}, {"on_lost", "wait"}}));
   sub.process();
   {
-    RawWriter w(105, "test/gap", dds::Message::kTwist);
+    RawWriter w(65, "test/gap", dds::Message::kTwist);
     w.wait_for_reader();
     auto t = twist(1.0);
     w.write(&t);
@@ -412,7 +414,7 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
   EXPECT_EQ(sub.metrics()["gaps"], 1);
   EXPECT_FALSE(sub.ended());
   {
-    RawWriter w(105, "test/gap", dds::Message::kTwist);
+    RawWriter w(65, "test/gap", dds::Message::kTwist);
     w.wait_for_reader();
     auto t = twist(2.0);
     w.write(&t);
@@ -423,11 +425,11 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
   EXPECT_GT(sub.metrics()["gap_s"].get<double>(), 0.0);
 
   // on_lost end: what came is taken, then the stream ends.
-  Harness ends("dds_subscribe", link_params(105, "test/end", "geometry_msgs/msg/Twist",
+  Harness ends("dds_subscribe", link_params(65, "test/end", "geometry_msgs/msg/Twist",
                                             {{"wait_s", 0.05}}));
   ends.process();
   {
-    RawWriter w(105, "test/end", dds::Message::kTwist);
+    RawWriter w(65, "test/end", dds::Message::kTwist);
     w.wait_for_reader();
     for (double vx : {1.0, 2.0, 3.0}) {
       auto t = twist(vx);
@@ -442,11 +444,11 @@ TEST(DdsNodes, APublisherThatGoesAwayIsAGapOrTheEnd) {
 }
 
 TEST(DdsNodes, AWriterOfAnotherTypeOnTheTopicIsCountedNotTaken) {
-  Harness sub("dds_subscribe", link_params(106, "test/typed", "sensor_msgs/msg/Image",
+  Harness sub("dds_subscribe", link_params(66, "test/typed", "sensor_msgs/msg/Image",
                                            {{"wait_s", 0.05}}));
   sub.process();
   // Another participant (as another process would be) writes Twists on the image topic.
-  dds_entity_t other = dds_create_participant(106, nullptr, nullptr);
+  dds_entity_t other = dds_create_participant(66, nullptr, nullptr);
   ASSERT_GT(other, 0);
   dds_entity_t topic =
       dds_create_topic(other, &geometry_msgs_msg_dds__Twist__desc, "rt/test/typed", nullptr, nullptr);

@@ -232,10 +232,10 @@ void describe_link(Spec& s) {
                                  "else loopback only (graphs/dds/loopback.xml)")
       .existing_file();
   s.param<std::string>("policy", "block",
-                       "block: reliable, keep all up to queue (no loss); latest: best effort, "
-                       "keep the newest")
+                       "block: reliable, the writer keeps all, the reader the newest queue; "
+                       "latest: best effort, keep the newest")
       .choices({"block", "latest"});
-  s.param<int>("queue", 8, "samples kept (policy block)").range(1, 1 << 20);
+  s.param<int>("queue", 8, "samples a reader keeps untaken (policy block)").range(1, 1 << 20);
   s.param<double>("fps", 0.0,
                   "the stream's frame rate (its source's max_fps): a deadline of 2 periods "
                   "and a liveliness lease of 10 (at least 1 s); 0: none. Both ends must agree")
@@ -301,7 +301,11 @@ void write_header(const PacketHeader& h, const std::string& frame, std::string& 
 bool read_header(const std_msgs_msg_dds__Header_& in, PacketHeader& h) {
   const std::int64_t wall =
       std::int64_t{in.stamp.sec} * 1'000'000'000 + std::int64_t{in.stamp.nanosec};
-  h.capture_ns = wall - wall_minus_steady();
+  const std::int64_t offset = wall_minus_steady();
+  // An unset stamp (0), or one ahead of this clock, would make nonsense of the latencies:
+  // the sample counts as captured now.
+  const std::int64_t now = kestrel::now_ns();
+  h.capture_ns = (wall <= 0 || wall - offset > now) ? now : wall - offset;
   const char* id = in.frame_id ? in.frame_id : "";
   const char* hash = std::strrchr(id, '#');
   if (!hash || !hash[1]) return false;

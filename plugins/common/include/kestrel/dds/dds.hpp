@@ -61,8 +61,9 @@ class KESTREL_API Participant {
   std::string key_, origin_;
 };
 
-/// The QoS of a link, from the edge policy the node names: `block` is reliable, and the
-/// writer keeps every sample up to `queue` unacknowledged ones (then a write waits: the
+/// The QoS of a link, from the edge policy the node names: `block` is reliable and keep-all
+/// at the writer (Cyclone DDS 0.10 bounds a writer's unacknowledged data by bytes, its
+/// WhcHigh watermark, 500 kB by default, rather than by `queue`; past it a write waits: the
 /// network's back-pressure); the reader keeps the newest `queue` untaken ones. A keep-all
 /// reader would pass a slow consumer's back-pressure on too, but a full one stalls Cyclone
 /// DDS's receive thread, and with it every topic of the process (seen with a reader whose
@@ -163,6 +164,9 @@ KESTREL_API std::size_t wire_size(const sensor_msgs_msg_dds__Image_& m);
 KESTREL_API std::size_t wire_size(const geometry_msgs_msg_dds__Twist_& m);
 KESTREL_API std::size_t wire_size(const geometry_msgs_msg_dds__TwistStamped_& m);
 KESTREL_API std::size_t wire_size(const vision_msgs_msg_dds__Detection2DArray_& m);
+
+/// How often the nodes publish their metrics (totals) at most; they also do at the end.
+inline constexpr std::int64_t kMetricsPeriodNs = 50'000'000;
 
 /// "DDS_RETCODE_TIMEOUT (-10)" for an error code.
 KESTREL_API std::string retcode(dds_return_t rc);
