@@ -109,7 +109,7 @@ class DdsPublish final : public kestrel::Node {
                        "; the sample is dropped (" + std::to_string(dropped_) + " so far)");
       }
     }
-    // The metrics are totals: at most every dds::kMetricsPeriodNs (50 ms) (and at stop).
+    // The metrics are totals: every 50 ms at most, and at stop.
     const std::int64_t now = kestrel::now_ns();
     if (now - published_ns_ >= dds::kMetricsPeriodNs) {
       publish(ctx);

@@ -92,7 +92,7 @@ class DdsSubscribe final : public kestrel::Node {
       if (left <= 0) break;
       dds_waitset_wait(waitset_, nullptr, 0, left);
     }
-    // The metrics are totals: at most every dds::kMetricsPeriodNs (50 ms), and when the stream ends.
+    // The metrics are totals: every 50 ms at most, and when the stream ends.
     const std::int64_t now = kestrel::now_ns();
     if (ctx.end_of_stream_requested() || now - published_ns_ >= dds::kMetricsPeriodNs) {
       publish(ctx);
