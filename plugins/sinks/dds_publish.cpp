@@ -117,6 +117,17 @@ class DdsPublish final : public kestrel::Node {
     }
   }
   void stop() override {
+    // End of stream drains: what a reliable reader has not acknowledged yet (a sample the
+    // link lost, waiting for its repair) goes before the writer, whose end tells the far
+    // side to drop what it still waits for.
+    if (writer_ > 0 && link_.qos.reliable) {
+      dds_return_t rc = dds_wait_for_acks(writer_, DDS_SECS(kDrainS));
+      if (rc != DDS_RETCODE_OK) {
+        context().log().warn("'" + link_.topic + "': not every sample was acknowledged within " +
+                             std::to_string(kDrainS) + " s of the end (" + dds::retcode(rc) +
+                             ")");
+      }
+    }
     publish(context());
     if (writer_ > 0) dds_delete(writer_);
     writer_ = 0;
@@ -179,6 +190,7 @@ class DdsPublish final : public kestrel::Node {
     ctx.metric("incompatible_qos", incompatible_);
   }
 
+  static constexpr int kDrainS = 5;  // longest wait for the acknowledgements at the end
   dds::Link link_;
   std::int64_t published_ns_ = 0;
   std::string frame_, frame_id_;
