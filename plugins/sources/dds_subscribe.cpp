@@ -29,6 +29,8 @@ class DdsSubscribe final : public kestrel::Node {
         "logged; a writer of another type on the topic is counted as inconsistent.\n"
         "Metrics: samples, bytes, rate_hz (from the first sample to the last), bad, lost\n"
         "(sequence numbers that never came, and samples the middleware reports lost),\n"
+        "first_seq (the first sample's number: what a Kestrel publisher wrote before this\n"
+        "reader had matched it never comes, as DDS's volatile durability has it),\n"
         "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
         "incompatible_qos.\n"
         "  {\"id\": \"mask\", \"type\": \"dds_subscribe\",\n"
@@ -176,6 +178,7 @@ class DdsSubscribe final : public kestrel::Node {
       // Sequence numbers that never came: skipped by the publisher's far end or lost on the
       // way. A number that goes back is a publisher that started again.
       if (have_seq_ && h.seq > last_seq_ + 1) lost_seq_ += h.seq - last_seq_ - 1;
+      if (!have_seq_) first_seq_ = static_cast<std::int64_t>(h.seq);
       have_seq_ = true;
       last_seq_ = h.seq;
     }
@@ -277,6 +280,7 @@ class DdsSubscribe final : public kestrel::Node {
                                        : 0.0);
     ctx.metric("bad", bad_);
     ctx.metric("lost", lost_seq_ + sl.total_count);
+    ctx.metric("first_seq", first_seq_);
     ctx.metric("publishers", publishers_);
     ctx.metric("gaps", gaps_);
     ctx.metric("gap_s", gap_s_);
@@ -289,6 +293,7 @@ class DdsSubscribe final : public kestrel::Node {
   std::int64_t published_ns_ = 0;
   std::int64_t wait_ns_ = 0, idle_end_ns_ = 0, last_sample_ns_ = 0, lost_at_ns_ = 0;
   std::int64_t first_sample_ns_ = 0;
+  std::int64_t first_seq_ = -1;  // of the first numbered sample taken; -1: none yet
   bool end_on_lost_ = true, ever_matched_ = false, lost_ = false, have_seq_ = false;
   int count_ = 0;
   std::size_t max_bytes_ = 0;

@@ -78,7 +78,11 @@ TEST(DdsInterop, AFastDdsPeerReadsKestrelsImagesAndKestrelReadsItsTwists) {
   std::ofstream(dir / "interop.json") << graph.dump(2);
   const auto before = std::chrono::system_clock::now();
   // Each process ends within two minutes, whatever the other does.
-  const std::string peer = std::string("ASAN_OPTIONS=detect_leaks=0 timeout -k 5 120 ") +
+  const std::string peer = std::string(
+                               // Fast DDS 2.9's own teardown deletes with a size
+                               // AddressSanitizer takes for a mismatch.
+                               "ASAN_OPTIONS=detect_leaks=0:new_delete_type_mismatch=0 "
+                               "timeout -k 5 120 ") +
                            FASTDDS_PEER +
                            " --domain " + std::to_string(domain) +
                            " --image-topic interop/image --images " + std::to_string(frames) +

@@ -76,6 +76,33 @@ SplitRun run_split(const fs::path& dir, int domain, int frames, bool ground_firs
   return r;
 }
 
+// Every frame from the first the ground took went out, came in, was scored and commanded,
+// and (but for the first few) its command came back. Frames written before the far reader had
+// matched the writer never come (DDS's volatile durability): a few at most, at the start.
+void expect_every_frame_after_the_first(const SplitRun& r, int frames) {
+  const json& mask_out = r.drone["nodes"]["mask_out"]["metrics"];
+  EXPECT_EQ(mask_out["samples"], frames);
+  for (const char* topic : {"mask", "truth"}) {
+    const json& m = r.ground["nodes"][topic]["metrics"];
+    const int first = m["first_seq"].get<int>();
+    EXPECT_GE(first, 0) << topic;
+    EXPECT_LT(first, 30) << topic;
+    EXPECT_EQ(m["samples"].get<int>() + first, frames) << topic;
+    EXPECT_EQ(m["lost"], 0) << topic;
+    EXPECT_EQ(m["bad"], 0) << topic;
+  }
+  const json& mask = r.ground["nodes"]["mask"]["metrics"];
+  const int taken = mask["samples"].get<int>();
+  // Each sample holds the 176 x 144 mask, and the ground took no more than the drone sent.
+  EXPECT_GT(mask["bytes"].get<double>(), taken * 176.0 * 144.0);
+  EXPECT_LE(mask["bytes"].get<double>(), mask_out["bytes"].get<double>());
+  const int scored = r.ground["nodes"]["score"]["metrics"]["frames"].get<int>();
+  EXPECT_GE(scored, frames - 30);
+  EXPECT_LE(scored, taken);
+  EXPECT_EQ(r.ground["nodes"]["cmd_out"]["metrics"]["samples"], taken);
+  EXPECT_GE(r.drone["nodes"]["commands"]["metrics"]["samples"].get<int>(), taken - 30);
+}
+
 std::string logs(const fs::path& dir) {
   std::string s;
   for (const char* f : {"drone.log", "ground.log"}) {
@@ -95,18 +122,8 @@ TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
     ASSERT_EQ(r.drone_status, 0) << r.out << logs(dir);
     ASSERT_EQ(r.ground_status, 0) << r.out << logs(dir);
     const json& score = r.ground["nodes"]["score"]["metrics"];
-    EXPECT_EQ(score["frames"], 240) << logs(dir);
     EXPECT_GE(score["in_view_fraction"].get<double>(), 0.95) << logs(dir);
-    // Every frame went out, came in, and its command came back.
-    const json& mask_out = r.drone["nodes"]["mask_out"]["metrics"];
-    const json& mask = r.ground["nodes"]["mask"]["metrics"];
-    EXPECT_EQ(mask_out["samples"], 240);
-    EXPECT_EQ(mask["samples"], 240);
-    EXPECT_EQ(mask["lost"], 0);
-    EXPECT_EQ(mask["bad"], 0);
-    EXPECT_EQ(mask["bytes"], mask_out["bytes"]);
-    EXPECT_EQ(r.ground["nodes"]["cmd_out"]["metrics"]["samples"], 240);
-    EXPECT_EQ(r.drone["nodes"]["commands"]["metrics"]["samples"], 240);
+    expect_every_frame_after_the_first(r, 240);
     // The ground's latencies start at the drone's camera: above its own nodes' time, and
     // the command's round trip above the ground's.
     const double ground_ms = r.ground["nodes"]["score"]["latency_ns"]["p50"].get<double>() / 1e6;
@@ -270,8 +287,7 @@ TEST(DdsSplitMission, AcrossTwoNetworkNamespacesWithDelayAndLoss) {
   ASSERT_EQ(r.ground_status, 0) << r.out << logs(dir);
   const json& score = r.ground["nodes"]["score"]["metrics"];
   // Reliable samples lost on the link come again: every frame arrives, some late.
-  EXPECT_EQ(score["frames"], 240) << logs(dir);
-  EXPECT_EQ(r.ground["nodes"]["mask"]["metrics"]["lost"], 0);
+  expect_every_frame_after_the_first(r, 240);
   EXPECT_GE(score["in_view_fraction"].get<double>(), 0.95) << logs(dir);
   const double mask_ms = r.ground["nodes"]["mask"]["latency_ns"]["p50"].get<double>() / 1e6;
   EXPECT_GT(mask_ms, 20.0);  // the relay's delay at least
