@@ -73,6 +73,7 @@ class DdsSubscribe final : public kestrel::Node {
     last_sample_ns_ = 0;
   }
   void process(kestrel::Context& ctx) override {
+    if (reader_ == 0) return ctx.end_of_stream();  // closed when its stream ended
     const std::int64_t deadline = kestrel::now_ns() + wait_ns_;
     for (;;) {
       if (take(ctx)) break;
