@@ -3,8 +3,10 @@
 #include <cstdint>
 #include <fstream>
 #include <kestrel/plugin.hpp>
+#include <kestrel/vision/conv2d.hpp>
 #include <kestrel/vision/types.hpp>
 #include <map>
+#include <mutex>
 #include <opencv2/dnn.hpp>
 #include <opencv2/dnn/all_layers.hpp>
 #include <opencv2/imgproc.hpp>
@@ -191,6 +193,118 @@ std::vector<std::string> name_list(const std::string& text) {
   return v;
 }
 
+// A convolution layer for cv::dnn computed by kestrel::vision::DirectConv2d, for layers with
+// few taps (conv2d.hpp says why: cv::dnn's im2col does not shrink with the kernel count, so 3
+// selected kernels would cost nearly what 10 do). create() stands in for cv::dnn's
+// "Convolution" while the cnn node imports a model (registered for the import only; the ONNX
+// importer makes every layer then). A layer that does not qualify (grouped, strided, more
+// than kMaxTaps taps a kernel, weights that are not constants) is cv::dnn's own, as made
+// without it. A direct layer takes a following plain ReLU into its loop, as cv::dnn's own
+// would, and no batch-norm or other fusion (that layer then runs by itself). Its type is
+// "DirectConvolution": cv::dnn takes a layer of type "Convolution" for its own class. CPU
+// only: the node sets that target.
+class DirectConvolutionLayer final : public cv::dnn::Layer {
+ public:
+  // Taps a kernel (in channels x kernel height x width) up to which the direct loop runs:
+  // a 7x7 kernel on one channel (49), a 3x3 on three (27).
+  static constexpr int kMaxTaps = 64;
+  static constexpr const char* kType = "DirectConvolution";
+
+  DirectConvolutionLayer(const cv::dnn::LayerParams& params,
+                         cv::Ptr<cv::dnn::BaseConvolutionLayer> shapes)
+      : Layer(params), shapes_(std::move(shapes)) {
+    type = kType;
+  }
+
+  static cv::Ptr<cv::dnn::Layer> create(cv::dnn::LayerParams& params) {
+    cv::Ptr<cv::dnn::BaseConvolutionLayer> own = cv::dnn::ConvolutionLayer::create(params);
+    const cv::Mat w = params.blobs.empty() ? cv::Mat() : params.blobs[0];
+    auto ones = [](const std::vector<std::size_t>& v) {
+      return std::all_of(v.begin(), v.end(), [](std::size_t x) { return x == 1; });
+    };
+    // An ONNX auto_pad (padMode) is left to cv::dnn: its SAME padding is (k - 1) / 2 a side
+    // whatever the dilation, and its output size is the input's.
+    const bool direct = params.get<int>("group", 1) == 1 && w.dims == 4 && w.type() == CV_32F &&
+                        own->kernel_size.size() == 2 && ones(own->strides) &&
+                        own->padMode.empty() &&
+                        std::int64_t(w.size[1]) * w.size[2] * w.size[3] <= kMaxTaps;
+    if (!direct) return own;
+    return cv::makePtr<DirectConvolutionLayer>(params, own);
+  }
+
+  // Output shapes and the padding come from cv::dnn's own layer (shapes_), which reads the
+  // same params; it computes nothing here.
+  bool getMemoryShapes(const std::vector<cv::dnn::MatShape>& inputs, const int required,
+                       std::vector<cv::dnn::MatShape>& outputs,
+                       std::vector<cv::dnn::MatShape>& internals) const override {
+    shapes_->getMemoryShapes(inputs, required, outputs, internals);
+    internals.clear();
+    return false;
+  }
+
+  bool supportBackend(int backend) override { return backend == cv::dnn::DNN_BACKEND_OPENCV; }
+
+  void finalize(cv::InputArrayOfArrays inputs, cv::OutputArrayOfArrays outputs) override {
+    // The padding is known now (an ONNX auto_pad is resolved from the input's size).
+    shapes_->finalize(inputs, outputs);
+    const cv::Mat& w = blobs.at(0);
+    kestrel::vision::Conv2dShape s;
+    s.out_channels = w.size[0];
+    s.in_channels = w.size[1];
+    s.kernel_h = w.size[2];
+    s.kernel_w = w.size[3];
+    s.dilation_h = int(shapes_->dilations.at(0));
+    s.dilation_w = int(shapes_->dilations.at(1));
+    s.pad_top = int(shapes_->pads_begin.at(0));
+    s.pad_left = int(shapes_->pads_begin.at(1));
+    s.pad_bottom = int(shapes_->pads_end.at(0));
+    s.pad_right = int(shapes_->pads_end.at(1));
+    std::vector<float> bias;
+    if (blobs.size() > 1) {
+      cv::Mat b;
+      blobs[1].convertTo(b, CV_32F);
+      bias.assign(b.ptr<float>(), b.ptr<float>() + b.total());
+    }
+    const float* wp = w.ptr<float>();
+    conv_ = kestrel::vision::DirectConv2d(s, std::vector<float>(wp, wp + w.total()),
+                                          std::move(bias));
+  }
+
+  // cv::dnn offers each activation that follows in turn: one plain ReLU is taken, anything
+  // after it runs as its own layer (as cv::dnn's own layer refuses a second activation). An
+  // empty layer undoes the fusion.
+  bool setActivation(const cv::Ptr<cv::dnn::ActivationLayer>& layer) override {
+    if (layer.empty()) {
+      relu_ = false;
+      return false;
+    }
+    if (relu_) return false;
+    auto relu = layer.dynamicCast<cv::dnn::ReLULayer>();
+    relu_ = !relu.empty() && relu->negativeSlope == 0.0f;
+    return relu_;
+  }
+
+  void forward(cv::InputArrayOfArrays inputs_arr, cv::OutputArrayOfArrays outputs_arr,
+               cv::OutputArrayOfArrays) override {
+    // Views of the first input and output: no vectors of Mats made a call.
+    const cv::Mat in = inputs_arr.getMat(0);
+    cv::Mat& out = outputs_arr.getMatRef(0);
+    const auto& s = conv_.shape();
+    CV_Assert(in.dims == 4 && in.type() == CV_32F && in.isContinuous() &&
+              in.size[1] == s.in_channels);
+    CV_Assert(out.dims == 4 && out.type() == CV_32F && out.isContinuous() &&
+              out.size[0] == in.size[0] && out.size[1] == s.out_channels &&
+              out.size[2] == conv_.out_height(in.size[2]) &&
+              out.size[3] == conv_.out_width(in.size[3]));
+    conv_.run(in.ptr<float>(), in.size[0], in.size[2], in.size[3], out.ptr<float>(), relu_);
+  }
+
+ private:
+  cv::Ptr<cv::dnn::BaseConvolutionLayer> shapes_;
+  bool relu_ = false;
+  kestrel::vision::DirectConv2d conv_;
+};
+
 // Thesis section 2.3: the CNN of Table 2.2/2.4 (trained by tools/train_cnn.py) run by
 // cv::dnn; with a GAP head the class activation map of section 2.3.2 (Fig 2.19).
 class Cnn final : public kestrel::Node {
@@ -228,6 +342,10 @@ class Cnn final : public kestrel::Node {
         "per proposal: train_cnn.py --arch circle names the layers conv, fc, out). A model\n"
         "with a fixed input height and width other than input_size fails at configure.\n"
         "frame_scale < 1 feeds the net a smaller frame (cheaper; the mask stays full size).\n"
+        "convolution auto: a convolution of stride 1, ungrouped, with at most 64 taps a\n"
+        "kernel (in channels x kernel area) is computed directly from its taps, its cost in\n"
+        "proportion to its kernels (thesis Table 2.8's selective kernels), where cv::dnn's\n"
+        "own lays out every window first (metric direct_conv_layers); dnn: cv::dnn's own.\n"
         "One call at a time: a cv::dnn::Net may not run two forward passes at once.\n"
         "  {\"id\": \"cnn\", \"type\": \"cnn\", \"inputs\": {\"image\": \"camera.image\"},\n"
         "   \"params\": {\"model\": \"models/crack_cnn.onnx\", \"mode\": \"frame\"}}\n"
@@ -275,6 +393,10 @@ class Cnn final : public kestrel::Node {
     s.param<int>("min_blob", 30, "refine dark: least pixels of a connected dark group")
         .range(0, 1 << 20);
     s.param<int>("min_area", 0, "least region area in pixels for a detection").range(0, 1 << 30);
+    s.param("convolution", "auto",
+            "auto: layers of stride 1 with up to 64 taps a kernel run direct (cost ~ kernels); "
+            "dnn: cv::dnn's own for all")
+        .choices({"auto", "dnn"});
   }
 
   void configure(const kestrel::Params& p) override {
@@ -377,12 +499,28 @@ class Cnn final : public kestrel::Node {
     min_area_ = p.get<int>("min_area");
     min_blob_ = p.get<int>("min_blob");
     frame_scale_ = p.get<double>("frame_scale");
+    direct_conv_ = p.get<std::string>("convolution") == "auto";
   }
 
   void start() override {
     const std::string file = "model '" + path_.string() + "'";
     try {
-      net_ = cv::dnn::readNetFromONNX(path_.string());
+      if (direct_conv_) {
+        // The direct layers stand in for "Convolution" while this model's layers are made
+        // (the factory keeps a stack per type: cv::dnn's own is back after this). cv::dnn's
+        // registry is the process's: two cnn nodes starting at once take turns.
+        static std::mutex import_mutex;
+        const std::lock_guard<std::mutex> lock(import_mutex);
+        struct Registration {
+          Registration() {
+            cv::dnn::LayerFactory::registerLayer("Convolution", DirectConvolutionLayer::create);
+          }
+          ~Registration() { cv::dnn::LayerFactory::unregisterLayer("Convolution"); }
+        } registration;
+        net_ = cv::dnn::readNetFromONNX(path_.string());
+      } else {
+        net_ = cv::dnn::readNetFromONNX(path_.string());
+      }
     } catch (const cv::Exception& e) {
       throw kestrel::Error(kestrel::ErrorCode::kParam,
                            where_ + "cv::dnn cannot read " + file + ": " + e.err);
@@ -393,9 +531,15 @@ class Cnn final : public kestrel::Node {
     net_.setPreferableTarget(cv::dnn::DNN_TARGET_CPU);
     layer_names_ = net_.getLayerNames();
     channels_ = 1;
+    direct_layers_ = 0;
+    for (const auto& name : layer_names_) {
+      if (net_.getLayer(net_.getLayerId(name))->type == DirectConvolutionLayer::kType)
+        ++direct_layers_;
+    }
     for (const auto& name : layer_names_) {
       auto layer = net_.getLayer(net_.getLayerId(name));
-      if (layer->type == "Convolution" && !layer->blobs.empty() && layer->blobs[0].dims == 4) {
+      if ((layer->type == "Convolution" || layer->type == DirectConvolutionLayer::kType) &&
+          !layer->blobs.empty() && layer->blobs[0].dims == 4) {
         channels_ = layer->blobs[0].size[1];  // weights: out x in x kh x kw
         break;
       }
@@ -531,7 +675,11 @@ class Cnn final : public kestrel::Node {
   }
 
   void stop() override {
-    if (calls_) publish(context());
+    if (calls_) {
+      publish(context());
+    } else {
+      context().metric("direct_conv_layers", direct_layers_);
+    }
   }
 
  private:
@@ -812,6 +960,7 @@ class Cnn final : public kestrel::Node {
       ctx.metric("layer_ms." + name, layer_ticks_[i] * ms);
       ctx.metric("layer_ms_per_item." + name, layer_ticks_[i] * item_ms);
     }
+    ctx.metric("direct_conv_layers", direct_layers_);
     ctx.metric("calls", calls_);
     ctx.metric("items", double(items_) / double(calls_));
   }
@@ -832,10 +981,11 @@ class Cnn final : public kestrel::Node {
   int min_area_ = 0;
   int min_blob_ = 30;
   double frame_scale_ = 1.0;
+  bool direct_conv_ = true;
 
   cv::dnn::Net net_;
   std::vector<cv::String> layer_names_, out_names_;
-  int channels_ = 1, outputs_ = 0, target_ = -1;
+  int channels_ = 1, outputs_ = 0, target_ = -1, direct_layers_ = 0;
   cv::Ptr<cv::dnn::Layer> fc_;
   cv::Mat fc_weights_, fc_bias_;
   std::vector<double> layer_ticks_, timings_;

@@ -20,7 +20,7 @@ install(DIRECTORY include/kestrel DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 # synthetic stereo hall).
 # Plugins link it; out-of-tree plugins can use the same types.
 kestrel_common_library(kestrel_vision vision
-  src/atomic_file.cpp src/ccd.cpp src/crack_scene.cpp src/crack_segment.cpp src/device.cpp
+  src/atomic_file.cpp src/ccd.cpp src/conv2d.cpp src/crack_scene.cpp src/crack_segment.cpp src/device.cpp
   src/floor_scene.cpp src/glvq_model.cpp src/moments.cpp src/grid.cpp src/target_scene.cpp
   src/library_noise.cpp src/overlay.cpp src/stereo_calibration.cpp src/stereo_scene.cpp
   LINK kestrel_core opencv_core opencv_imgproc opencv_calib3d Eigen3::Eigen)

@@ -9,7 +9,9 @@
 #include <fstream>
 #include <kestrel/testing.hpp>
 #include <kestrel/types.hpp>
+#include <kestrel/vision/conv2d.hpp>
 #include <kestrel/vision/types.hpp>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <opencv2/dnn.hpp>
@@ -594,6 +596,177 @@ TEST(CnnParity, OnnxInCvDnnMatchesPyTorch) {
               frame.size());
   }
   EXPECT_GE(checked, 8);
+}
+
+// ---- the direct convolution (kestrel/vision/conv2d.hpp) and the node's use of it ----------
+
+TEST(DirectConv2d, AHandComputedCaseWithPaddingAndBias) {
+  // 1..9 in a 3x3, padded by 1 all round; the kernel [[1, 0], [0, -1]] takes the pixel up and
+  // left minus the pixel itself, plus 0.5.
+  kestrel::vision::Conv2dShape s;
+  s.kernel_h = s.kernel_w = 2;
+  s.pad_top = s.pad_left = s.pad_bottom = s.pad_right = 1;
+  kestrel::vision::DirectConv2d conv(s, {1, 0, 0, -1}, {0.5f});
+  const std::vector<float> in{1, 2, 3, 4, 5, 6, 7, 8, 9};
+  ASSERT_EQ(conv.out_height(3), 4);
+  ASSERT_EQ(conv.out_width(3), 4);
+  std::vector<float> out(16, 99.0f);
+  conv.run(in.data(), 1, 3, 3, out.data(), false);
+  const std::vector<float> expected{-0.5f, -1.5f, -2.5f, 0.5f, -3.5f, -3.5f, -3.5f, 3.5f,
+                                    -6.5f, -3.5f, -3.5f, 6.5f, 0.5f,  7.5f,  8.5f,  9.5f};
+  for (std::size_t i = 0; i < 16; ++i) EXPECT_FLOAT_EQ(out[i], expected[i]) << i;
+  conv.run(in.data(), 1, 3, 3, out.data(), true);
+  for (std::size_t i = 0; i < 16; ++i) EXPECT_FLOAT_EQ(out[i], std::max(0.0f, expected[i])) << i;
+}
+
+// The definition, summed in double, against the vector loops: several channels, a kernel of
+// unequal sides dilated both ways, with unequal padding (the padded copy) and without (read
+// in place), output rows of 1 to 70 pixels (blocks of 1, 2, 3 and 4 vectors, rows narrower
+// than a vector, the last vector overlapping the one before), two images, with and without
+// ReLU; and nothing is written past the output.
+TEST(DirectConv2d, MatchesTheDefinitionOnAnyShape) {
+  cv::RNG rng(7);
+  const std::vector<int> out_widths{1, 7, 8, 9, 20, 33, 46, 70};
+  int checked = 0;
+  for (bool padding : {true, false}) {
+    kestrel::vision::Conv2dShape s;
+    s.in_channels = 3;
+    s.out_channels = 5;
+    s.kernel_h = 3;
+    s.kernel_w = 5;
+    s.dilation_h = 2;
+    s.dilation_w = 2;
+    if (padding) {
+      s.pad_top = 2;
+      s.pad_left = 1;
+      s.pad_right = 3;
+    }
+    std::vector<float> w(std::size_t(5 * 3 * 3 * 5)), b(5);
+    for (auto& v : w) v = float(rng.uniform(-1.0, 1.0));
+    for (auto& v : b) v = float(rng.uniform(-1.0, 1.0));
+    kestrel::vision::DirectConv2d conv(s, w, b);
+    for (int ow_wanted : out_widths) {
+      // The kernel spans 9 columns and 5 rows; the padding adds 4 columns and 2 rows.
+      const int width = ow_wanted + (padding ? 4 : 8), h = padding ? 6 : 8;
+      for (bool relu : {false, true}) {
+        const int batch = 2, oh = conv.out_height(h), ow = conv.out_width(width);
+        ASSERT_EQ(oh, 4);
+        ASSERT_EQ(ow, ow_wanted);
+        std::vector<float> in(std::size_t(batch * 3 * h * width));
+        for (auto& v : in) v = float(rng.uniform(-2.0, 2.0));
+        const std::size_t n_out = std::size_t(batch * 5 * oh * ow);
+        std::vector<float> out(n_out + 16, -12345.0f);
+        conv.run(in.data(), batch, h, width, out.data(), relu);
+        for (int n = 0; n < batch; ++n) {
+          for (int o = 0; o < 5; ++o) {
+            for (int y = 0; y < oh; ++y) {
+              for (int x = 0; x < ow; ++x) {
+                double sum = b[std::size_t(o)];
+                for (int c = 0; c < 3; ++c) {
+                  for (int ky = 0; ky < 3; ++ky) {
+                    for (int kx = 0; kx < 5; ++kx) {
+                      const int iy = y + 2 * ky - s.pad_top, ix = x + 2 * kx - s.pad_left;
+                      if (iy < 0 || iy >= h || ix < 0 || ix >= width) continue;
+                      sum += double(w[std::size_t(((o * 3 + c) * 3 + ky) * 5 + kx)]) *
+                             double(in[std::size_t(((n * 3 + c) * h + iy) * width + ix)]);
+                    }
+                  }
+                }
+                if (relu) sum = std::max(sum, 0.0);
+                const float got = out[std::size_t(((n * 5 + o) * oh + y) * ow + x)];
+                ASSERT_NEAR(got, sum, 1e-5 * (1 + std::abs(sum)))
+                    << "padding " << padding << " width " << ow << " relu " << relu << " at "
+                    << n << "," << o << "," << y << "," << x;
+                ++checked;
+              }
+            }
+          }
+        }
+        for (std::size_t i = n_out; i < out.size(); ++i) ASSERT_EQ(out[i], -12345.0f) << ow;
+      }
+    }
+  }
+  EXPECT_EQ(checked, 2 * 2 * 2 * 5 * 4 * std::accumulate(out_widths.begin(), out_widths.end(), 0));
+}
+
+TEST(DirectConv2d, WeightsOrBiasesOfTheWrongCountAreRefused) {
+  kestrel::vision::Conv2dShape s;
+  s.out_channels = 2;
+  s.kernel_h = s.kernel_w = 3;
+  try {
+    kestrel::vision::DirectConv2d(s, std::vector<float>(17), {});
+    ADD_FAILURE() << "17 weights for 18 taps were taken";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_THAT(e.what(), HasSubstr("17 weights for 18 taps"));
+  }
+  try {
+    kestrel::vision::DirectConv2d(s, std::vector<float>(18), std::vector<float>(3));
+    ADD_FAILURE() << "3 biases for 2 kernels were taken";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_THAT(e.what(), HasSubstr("3 biases for 2 kernels"));
+  }
+}
+
+// convolution auto (the default) runs the circle nets' 7x7 layer directly, dnn through
+// cv::dnn's own layer: the same probabilities to 1e-5 patch by patch. Loading a model
+// elsewhere afterwards gets cv::dnn's own layer (the direct one is registered for the node's
+// import only).
+TEST(CnnCircle, DirectConvolutionAgreesWithCvDnnsOwnAndStaysInTheNode) {
+  std::vector<cv::Mat> images;
+  for (int i = 0; i < 12; ++i) {
+    cv::Mat m(28, 28, CV_8UC1, cv::Scalar(90 + 10 * i));
+    cv::circle(m, {14, 14}, 3 + i % 8, cv::Scalar(i % 2 ? 20 : 240), 2);
+    images.push_back(m);
+  }
+  for (int k : {10, 3}) {
+    std::map<std::string, std::vector<std::vector<float>>> scores;
+    for (const char* engine : {"auto", "dnn"}) {
+      Harness h("cnn", {{"model", circle_model(k).string()},
+                        {"target_class", "target"},
+                        {"convolution", engine}});
+      h.unwire("mask");
+      h.input("patches", proposals(images, {640, 480}));
+      h.process();
+      for (const auto& c : h.outputs<kestrel::vision::Classes>("classes").at(0)->items)
+        scores[engine].push_back(c.scores);
+      h.stop();
+      EXPECT_EQ(h.metrics()["direct_conv_layers"], std::string(engine) == "auto" ? 1 : 0)
+          << engine << " k" << k;
+    }
+    ASSERT_EQ(scores["auto"].size(), images.size());
+    ASSERT_EQ(scores["dnn"].size(), images.size());
+    for (std::size_t i = 0; i < images.size(); ++i) {
+      for (std::size_t j = 0; j < 2; ++j)
+        EXPECT_NEAR(scores["auto"][i][j], scores["dnn"][i][j], 1e-5) << "k" << k << " " << i;
+    }
+  }
+  cv::dnn::Net net = cv::dnn::readNetFromONNX(circle_model(3).string());
+  cv::Ptr<cv::dnn::Layer> conv = onnx_layer(net, "conv");
+  ASSERT_TRUE(conv);
+  EXPECT_EQ(conv->type, "Convolution");
+}
+
+// Frame mode on the GAP model, whose three layers (5x5 on one channel, 3x3 on three) are all
+// direct: the heat map agrees with cv::dnn's own to 1e-5.
+TEST(Cnn, FrameModeDirectConvolutionAgreesWithCvDnnsOwn) {
+  cv::Mat frame(120, 160, CV_8UC1, cv::Scalar(128));
+  cv::line(frame, {10, 60}, {150, 70}, cv::Scalar(60), 2);
+  cv::circle(frame, {40, 30}, 12, cv::Scalar(200), 3);
+  std::map<std::string, cv::Mat> heat;
+  for (const char* engine : {"auto", "dnn"}) {
+    Harness h("cnn", {{"model", gap_model()}, {"mode", "frame"}, {"convolution", engine}});
+    h.input("image", gray(frame));
+    h.process();
+    heat[engine] = h.outputs<kestrel::Detections>("detections").at(0)->heat_map.clone();
+    h.stop();
+    EXPECT_EQ(h.metrics()["direct_conv_layers"], std::string(engine) == "auto" ? 3 : 0)
+        << engine;
+  }
+  ASSERT_EQ(heat["auto"].size(), cv::Size(160, 120));
+  EXPECT_LE(cv::norm(heat["auto"], heat["dnn"], cv::NORM_INF), 1e-5);
+  double lo = 0, hi = 0;
+  cv::minMaxLoc(heat["dnn"], &lo, &hi);
+  EXPECT_GT(hi - lo, 0.01);  // a map with something in it
 }
 
 }  // namespace
