@@ -5,7 +5,10 @@
 // as the synthetic_floor camera does, against a hand-written two-thread loop: one thread
 // renders the frames, the other runs the same detector calls on them, a bounded queue between.
 //
-//   cap_vs_loop [--frames N] [--runs R] [--model FILE]
+//   cap_vs_loop [--frames N] [--runs R] [--model FILE] [--only sequential|loop|pool|two]
+//
+// --only runs that one of the four alone, R times, and prints its time: for a profiler
+// (perf record) to see one side.
 #include <algorithm>
 #include <condition_variable>
 #include <cstdio>
@@ -117,6 +120,7 @@ double median(std::vector<double> v) {
 int main(int argc, char** argv) {
   int n = 2000, runs = 7;
   std::string model_file = std::string(KESTREL_SOURCE_DIR) + "/graphs/models/cap_glvq.json";
+  std::string only;
   for (int i = 1; i + 1 < argc; i += 2) {
     std::string a = argv[i];
     if (a == "--frames")
@@ -125,10 +129,19 @@ int main(int argc, char** argv) {
       runs = std::atoi(argv[i + 1]);
     else if (a == "--model")
       model_file = argv[i + 1];
+    else if (a == "--only")
+      only = argv[i + 1];
     else {
-      std::fprintf(stderr, "usage: cap_vs_loop [--frames N] [--runs R] [--model FILE]\n");
+      std::fprintf(stderr,
+                   "usage: cap_vs_loop [--frames N] [--runs R] [--model FILE] "
+                   "[--only sequential|loop|pool|two]\n");
       return 2;
     }
+  }
+  if (!only.empty() && only != "sequential" && only != "loop" && only != "pool" && only != "two") {
+    std::fprintf(stderr, "cap_vs_loop: --only takes sequential, loop, pool or two, not '%s'\n",
+                 only.c_str());
+    return 2;
   }
   const int distinct = 100;
   auto images = render_cap_frames(distinct);
@@ -179,6 +192,25 @@ int main(int argc, char** argv) {
 
   std::vector<double> framework_us, loop_us, pool_us, two_us;
   long framework_found = 0, pool_found = 0, two_found = 0;
+  if (!only.empty()) {
+    std::vector<double> us;
+    for (int r = 0; r < runs; ++r) {
+      long found = 0;
+      if (only == "sequential") {
+        us.push_back(kestrel_run(sequential, found));
+      } else if (only == "pool") {
+        us.push_back(kestrel_run(pool, found));
+      } else if (only == "two") {
+        us.push_back(two_thread_loop(loop, n, queue));
+      } else {
+        std::int64_t t0 = kestrel::now_ns();
+        for (int i = 0; i < n; ++i) loop.frame(images[std::size_t(i % distinct)]);
+        us.push_back(double(kestrel::now_ns() - t0) / 1e3 / n);
+      }
+    }
+    std::printf("%s: %.1f us/frame, median of %d runs\n", only.c_str(), median(us), runs);
+    return 0;
+  }
   for (int r = 0; r < runs; ++r) {
     // The source only hands out pre-rendered frames; its calls are left in, as a camera
     // driver's would be.

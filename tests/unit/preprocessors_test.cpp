@@ -53,6 +53,31 @@ TEST(GraySlice, KeepsTheBandInclusive) {
   for (int i = 0; i < 5; ++i) EXPECT_EQ(mask[0]->mat.at<std::uint8_t>(0, i), expected[i]) << i;
 }
 
+// Every level, in rows long enough for vector loops and their tails, from a view whose rows
+// are not contiguous: 255 exactly for 10..20.
+TEST(GraySlice, EveryLevelOfAWideViewIsSlicedAlike) {
+  cv::Mat frame(4, 300, CV_8UC1, cv::Scalar(0));
+  for (int y = 0; y < 4; ++y) {
+    for (int x = 0; x < 300; ++x) frame.at<std::uint8_t>(y, x) = std::uint8_t((x + 37 * y) % 256);
+  }
+  const cv::Mat view = frame(cv::Rect(3, 1, 283, 3));
+  Harness h("gray_slice", {{"low", 10}, {"high", 20}});
+  h.input("image", kestrel::Image{view, "mono8"});
+  h.process();
+  const cv::Mat& m = h.outputs<kestrel::Image>("mask").at(0)->mat;
+  ASSERT_EQ(m.size(), view.size());
+  int kept = 0;
+  for (int y = 0; y < view.rows; ++y) {
+    for (int x = 0; x < view.cols; ++x) {
+      const int level = view.at<std::uint8_t>(y, x);
+      ASSERT_EQ(m.at<std::uint8_t>(y, x), level >= 10 && level <= 20 ? 255 : 0)
+          << "level " << level << " at " << x << "," << y;
+      kept += m.at<std::uint8_t>(y, x) == 255;
+    }
+  }
+  EXPECT_GE(kept, 3 * 11);  // each row holds every level at least once
+}
+
 TEST(GraySlice, BadParamsAndInputsAreNamed) {
   EXPECT_THROW(Harness("gray_slice", {{"low", 300}}), kestrel::Error);  // range, as in a graph
   try {
