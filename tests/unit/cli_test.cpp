@@ -153,6 +153,10 @@ class BackgroundRun {
   bool wait_for_log(const std::string& text) {
     return poll([&] { return slurp(dir_ / "err.txt").find(text) != std::string::npos; });
   }
+  // Polls until `name` exists in the run's directory; false after kPatience.
+  bool wait_for_file(const std::string& name) {
+    return poll([&] { return std::filesystem::exists(dir_ / name); });
+  }
   void signal(int sig) {
     ASSERT_TRUE(poll([&] { return std::filesystem::exists(dir_ / "pid.txt"); }));
     if (pid_ <= 0) pid_ = std::stoi(slurp(dir_ / "pid.txt"));
@@ -263,6 +267,9 @@ TEST(Cli, SigtermWithMetricsStillDrainsAndFinishesTheVideo) {
   BackgroundRun run(dir, "run g.json --metrics 127.0.0.1:0 --report run.json");
   ASSERT_TRUE(run.wait_for_log("running 2 nodes with the pipelined executor")) << run.err();
   EXPECT_THAT(run.err(), HasSubstr("metrics at http://127.0.0.1:"));
+  // The writer opens its part file with the first frame: a SIGTERM before that (a loaded
+  // machine once sent it there) leaves no video to finish.
+  ASSERT_TRUE(run.wait_for_file(".v.part.avi")) << run.err();
   run.signal(SIGTERM);
   ASSERT_EQ(run.status(), 0) << run.err() << run.out();
   EXPECT_THAT(run.err(), HasSubstr("SIGTERM received: stopping sources and draining"));
