@@ -244,6 +244,12 @@ class DirectConvolutionLayer final : public cv::dnn::Layer {
 
   bool supportBackend(int backend) override { return backend == cv::dnn::DNN_BACKEND_OPENCV; }
 
+  // The same arithmetic as cv::dnn's own layer: Net::getFLOPS counts it alike.
+  std::int64_t getFLOPS(const std::vector<cv::dnn::MatShape>& inputs,
+                        const std::vector<cv::dnn::MatShape>& outputs) const override {
+    return shapes_->getFLOPS(inputs, outputs);
+  }
+
   void finalize(cv::InputArrayOfArrays inputs, cv::OutputArrayOfArrays outputs) override {
     // The padding is known now (an ONNX auto_pad is resolved from the input's size).
     shapes_->finalize(inputs, outputs);
