@@ -34,13 +34,13 @@ class GraySlice final : public kestrel::Node {
     }
     auto out = ctx.reuse<kestrel::Image>("mask");  // a frame of the same size keeps its block
     out->mat.create(in->mat.size(), CV_8UC1);
-    // cv::inRange's result, without the heap buffer it takes for scalar bounds at every call.
+    // cv::inRange's result, without the heap buffer it takes for scalar bounds at every call,
     // 16 pixels a vector (GCC's vector extensions: SSE2 or NEON, the baseline). A pixel loop
-    // is not vectorised at -O2 and cost 6 times as much (31 us of a 176x144 frame's 530);
-    // cv::inRange takes a heap buffer at every call. In [low, high] is (v - low) <= (high -
-    // low) in unsigned bytes; SSE2 compares signed bytes only, so both sides have their top
-    // bit flipped, which keeps their order. A vector comparison gives 0xff or 0. (Vectors of
-    // 32 bytes are compared byte by byte where the build has no AVX2.)
+    // is not vectorised at -O2: it took 31 us of a 176x144 frame's 530, 6 times what
+    // cv::inRange takes. In [low, high] is (v - low) <= (high - low) in unsigned bytes; SSE2
+    // compares signed bytes only, so both sides have their top bit flipped, which keeps their
+    // order. A vector comparison gives 0xff or 0. (GCC compares vectors of 32 bytes byte by
+    // byte where the build has no AVX2, hence 16.)
     using Bytes = unsigned char __attribute__((vector_size(16)));
     using SignedBytes = signed char __attribute__((vector_size(16)));
     const Bytes lo = Bytes{} + static_cast<unsigned char>(low_);

@@ -121,6 +121,10 @@ int main(int argc, char** argv) {
   int n = 2000, runs = 7;
   std::string model_file = std::string(KESTREL_SOURCE_DIR) + "/graphs/models/cap_glvq.json";
   std::string only;
+  if (argc % 2 == 0) {  // an option without its value
+    std::fprintf(stderr, "cap_vs_loop: %s needs a value\n", argv[argc - 1]);
+    return 2;
+  }
   for (int i = 1; i + 1 < argc; i += 2) {
     std::string a = argv[i];
     if (a == "--frames")
@@ -137,6 +141,10 @@ int main(int argc, char** argv) {
                    "[--only sequential|loop|pool|two]\n");
       return 2;
     }
+  }
+  if (n < 1 || runs < 1) {
+    std::fprintf(stderr, "cap_vs_loop: --frames and --runs must be at least 1\n");
+    return 2;
   }
   if (!only.empty() && only != "sequential" && only != "loop" && only != "pool" && only != "two") {
     std::fprintf(stderr, "cap_vs_loop: --only takes sequential, loop, pool or two, not '%s'\n",

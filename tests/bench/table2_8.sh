@@ -46,7 +46,7 @@ layers='(re) => { let t = 0; const m = r.nodes.cnn.metrics;
 # and conv20, pool20, fc20 (ms per proposal) and leaves the reports as $out/times_TAG.json
 # and $out/times20_TAG.json. Uncapped, because at 10 fps every frame's pass starts with caches
 # that 100 ms of other work has emptied, and that costs the same for 3 kernels as for 10 (the
-# ratio of 3 to 10 kernels came out 0.36-0.43 capped against 0.34-0.36 uncapped).
+# ratio of 3 to 10 kernels came out 0.36-0.43 capped against 0.29-0.36 uncapped).
 conv_times() {
   local model=$1 engine=$2 tag=$3
   q "$root/graphs/circle_targets.json" --frames 100 --set executor.max_fps=0 \

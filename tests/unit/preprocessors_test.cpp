@@ -3,6 +3,7 @@
 
 #include <kestrel/testing.hpp>
 #include <kestrel/types.hpp>
+#include <utility>
 
 #include "test_util.hpp"
 
@@ -54,28 +55,33 @@ TEST(GraySlice, KeepsTheBandInclusive) {
 }
 
 // Every level, in rows long enough for vector loops and their tails, from a view whose rows
-// are not contiguous: 255 exactly for 10..20.
+// are not contiguous, for bands at both ends of the range, one level wide and all of it:
+// 255 exactly inside the band.
 TEST(GraySlice, EveryLevelOfAWideViewIsSlicedAlike) {
   cv::Mat frame(4, 300, CV_8UC1, cv::Scalar(0));
   for (int y = 0; y < 4; ++y) {
     for (int x = 0; x < 300; ++x) frame.at<std::uint8_t>(y, x) = std::uint8_t((x + 37 * y) % 256);
   }
   const cv::Mat view = frame(cv::Rect(3, 1, 283, 3));
-  Harness h("gray_slice", {{"low", 10}, {"high", 20}});
-  h.input("image", kestrel::Image{view, "mono8"});
-  h.process();
-  const cv::Mat& m = h.outputs<kestrel::Image>("mask").at(0)->mat;
-  ASSERT_EQ(m.size(), view.size());
-  int kept = 0;
-  for (int y = 0; y < view.rows; ++y) {
-    for (int x = 0; x < view.cols; ++x) {
-      const int level = view.at<std::uint8_t>(y, x);
-      ASSERT_EQ(m.at<std::uint8_t>(y, x), level >= 10 && level <= 20 ? 255 : 0)
-          << "level " << level << " at " << x << "," << y;
-      kept += m.at<std::uint8_t>(y, x) == 255;
+  const std::pair<int, int> bands[] = {{10, 20}, {0, 0},   {255, 255}, {77, 77},
+                                       {0, 255}, {0, 90}, {200, 255}, {127, 128}};
+  for (const auto& [low, high] : bands) {
+    Harness h("gray_slice", {{"low", low}, {"high", high}});
+    h.input("image", kestrel::Image{view, "mono8"});
+    h.process();
+    const cv::Mat& m = h.outputs<kestrel::Image>("mask").at(0)->mat;
+    ASSERT_EQ(m.size(), view.size());
+    int kept = 0;
+    for (int y = 0; y < view.rows; ++y) {
+      for (int x = 0; x < view.cols; ++x) {
+        const int level = view.at<std::uint8_t>(y, x);
+        ASSERT_EQ(m.at<std::uint8_t>(y, x), level >= low && level <= high ? 255 : 0)
+            << "band " << low << ".." << high << ", level " << level << " at " << x << "," << y;
+        kept += m.at<std::uint8_t>(y, x) == 255;
+      }
     }
+    EXPECT_GE(kept, 3 * (high - low + 1)) << low << ".." << high;  // each row has every level
   }
-  EXPECT_GE(kept, 3 * 11);  // each row holds every level at least once
 }
 
 TEST(GraySlice, BadParamsAndInputsAreNamed) {
