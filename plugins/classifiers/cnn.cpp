@@ -251,7 +251,8 @@ class DirectConvolutionLayer final : public cv::dnn::Layer {
   }
 
   void finalize(cv::InputArrayOfArrays inputs, cv::OutputArrayOfArrays outputs) override {
-    // The padding is known now (an ONNX auto_pad is resolved from the input's size).
+    // cv::dnn's own layer reads the kernel, dilation and padding from the params; the weights
+    // and the bias are the blobs.
     shapes_->finalize(inputs, outputs);
     const cv::Mat& w = blobs.at(0);
     kestrel::vision::Conv2dShape s;
