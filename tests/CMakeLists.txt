@@ -110,6 +110,10 @@ kestrel_unit_test(cli_test cli)
 kestrel_unit_test(accounting_test accounting)
 kestrel_unit_test(buffer_pool_test executor)
 kestrel_unit_test(live_params_test executor)
+# The DDS subscriber's hand-off between threads: header-only, so it runs under TSan with the
+# executor tests without Cyclone DDS or the plugins.
+kestrel_unit_test(dds_inbox_test executor)
+target_include_directories(dds_inbox_test PRIVATE ${PROJECT_SOURCE_DIR}/plugins/common/include)
 kestrel_unit_test(harness_test unit)
 kestrel_unit_test(preprocessors_test unit)
 kestrel_unit_test(saliency_test unit)

@@ -1,6 +1,10 @@
 #include <kestrel/clock.hpp>
 #include <kestrel/dds/dds.hpp>
+#include <kestrel/dds/inbox.hpp>
 #include <kestrel/plugin.hpp>
+#include <atomic>
+#include <chrono>
+#include <memory>
 #include <optional>
 
 namespace {
@@ -19,8 +23,11 @@ class DdsSubscribe final : public kestrel::Node {
         "detections (vision_msgs/msg/Detection2DArray; frame size from frame_width and\n"
         "frame_height). A header whose frame_id ends \"#<seq>\" (a Kestrel publisher) gives\n"
         "the packet its sequence number and capture time, so latency spans processes; other\n"
-        "samples are numbered here and stamped with header.stamp. Each tick waits up to wait_s\n"
-        "for a sample and emits nothing if none comes. Before the first publisher matches it\n"
+        "samples are numbered here and stamped with header.stamp. Samples are taken and\n"
+        "converted as they arrive, on the thread Cyclone DDS delivers them on (as its ddsperf\n"
+        "takes them), and wait for the node's tick: the newest queue of them (1 under policy\n"
+        "latest), older ones dropped. Each tick waits up to wait_s for a sample and emits\n"
+        "nothing if none comes. Before the first publisher matches it\n"
         "waits without end; when the last one goes (ends, or its liveliness lapses) on_lost\n"
         "`end` ends the stream once what came is taken, `wait` waits for another, and each such\n"
         "gap is counted. idle_end_s ends the stream that long after the last sample.\n"
@@ -29,6 +36,9 @@ class DdsSubscribe final : public kestrel::Node {
         "logged; a writer of another type on the topic is counted as inconsistent.\n"
         "Metrics: samples, bytes, rate_hz (from the first sample to the last), bad, lost\n"
         "(sequence numbers that never came, and samples the middleware reports lost),\n"
+        "dropped (taken, then replaced by newer ones before a tick emitted them; a Kestrel\n"
+        "publisher's also count in lost), receive_thread_s (seconds spent taking and converting\n"
+        "on Cyclone DDS's threads, which the node's CPU time leaves out),\n"
         "first_seq (the first sample's number: what a Kestrel publisher wrote before this\n"
         "reader had matched it never comes, as DDS's volatile durability has it),\n"
         "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
@@ -63,12 +73,22 @@ class DdsSubscribe final : public kestrel::Node {
   }
   void start() override {
     topic_.emplace(link_);
-    reader_ = topic_->endpoint(link_.qos, dds::End::kReader);
-    dds_set_status_mask(reader_, DDS_SUBSCRIPTION_MATCHED_STATUS | DDS_LIVELINESS_CHANGED_STATUS);
-    waitset_ = dds_create_waitset(topic_->participant());
-    readable_ = dds_create_readcondition(reader_, DDS_ANY_STATE);
-    dds_waitset_attach(waitset_, readable_, readable_);
-    dds_waitset_attach(waitset_, reader_, reader_);
+    received_ns_.store(0, std::memory_order_relaxed);
+    inbox_ = std::make_unique<dds::Inbox<Received>>(link_.qos.reliable ? link_.qos.queue : 1);
+    // Samples are taken on the thread that delivers them, as ddsperf takes them: a wait on
+    // a waitset from the node's thread cost about 60 µs a sample more on this machine (the
+    // wake, then a take that reads the sample from another core's cache).
+    dds_listener_t* listener = dds_create_listener(this);
+    dds_lset_data_available(listener, &DdsSubscribe::on_data_available);
+    dds_lset_subscription_matched(listener, &DdsSubscribe::on_subscription_matched);
+    dds_lset_liveliness_changed(listener, &DdsSubscribe::on_liveliness_changed);
+    try {
+      reader_ = topic_->endpoint(link_.qos, dds::End::kReader, listener);
+    } catch (...) {
+      dds_delete_listener(listener);
+      throw;
+    }
+    dds_delete_listener(listener);
     dds_set_status_mask(topic_->entity(), DDS_INCONSISTENT_TOPIC_STATUS);
     last_sample_ns_ = 0;
   }
@@ -93,7 +113,7 @@ class DdsSubscribe final : public kestrel::Node {
       }
       const std::int64_t left = deadline - now;
       if (left <= 0) break;
-      dds_waitset_wait(waitset_, nullptr, 0, left);
+      inbox_->wait_until(std::chrono::steady_clock::now() + std::chrono::nanoseconds(left));
     }
     // The metrics are totals: every 50 ms at most, and when the stream ends.
     const std::int64_t now = kestrel::now_ns();
@@ -102,101 +122,145 @@ class DdsSubscribe final : public kestrel::Node {
       published_ns_ = now;
     }
     // Its stream over, the reader goes at once: left in place until the graph ends, it would
-    // fill, and a full reliable reader holds up Cyclone DDS's receive thread for the process.
+    // take and convert samples that nobody emits.
     if (ctx.end_of_stream_requested()) close();
   }
   void stop() override {
     if (reader_ > 0) publish(context());
     close();
   }
+  ~DdsSubscribe() override { close(); }  // no listener may call into a node that is gone
 
  private:
-  // The next sample, converted and emitted; false when there is none to emit.
-  bool take(kestrel::Context& ctx) {
+  // One sample as the listener converted it, waiting in the inbox for the node's tick.
+  struct Received {
+    kestrel::PacketHeader header;
+    bool numbered = false;  // its header carried a Kestrel sequence number
+    std::size_t bytes = 0;  // on the wire
+    std::string why;        // not empty: the sample is unusable, and why
+    kestrel::Image image;
+    kestrel::VelocitySetpoint velocity;
+    kestrel::Detections detections;
+  };
+
+  // Cyclone DDS's listeners: on its receive thread (or, for a writer in this process, on the
+  // writer's), never on the node's. They touch only the inbox, the atomic timer and what
+  // configure() set before the reader existed.
+  static void on_data_available(dds_entity_t reader, void* self) {
+    static_cast<DdsSubscribe*>(self)->receive(reader);
+  }
+  static void on_subscription_matched(dds_entity_t, const dds_subscription_matched_status_t,
+                                      void* self) {
+    static_cast<DdsSubscribe*>(self)->inbox_->poke();
+  }
+  static void on_liveliness_changed(dds_entity_t, const dds_liveliness_changed_status_t,
+                                    void* self) {
+    static_cast<DdsSubscribe*>(self)->inbox_->poke();
+  }
+  void receive(dds_entity_t reader) {
+    const std::int64_t began = kestrel::now_ns();
     for (;;) {
       void* buf[1] = {nullptr};
       dds_sample_info_t info[1];
-      dds_return_t n = dds_take(reader_, buf, info, 1, 1);
-      if (n <= 0) return false;
-      bool emitted = false;
+      const dds_return_t n = dds_take(reader, buf, info, 1, 1);
+      if (n <= 0) break;
       if (info[0].valid_data) {
-        if (lost_) poll_status();  // a sample after a gap: its publisher has come
-        emitted = convert(ctx, buf[0]);
+        Received* r = inbox_->begin();
+        convert(buf[0], *r);
+        inbox_->commit(r);
       }
-      dds_return_loan(reader_, buf, n);
-      if (emitted) return true;
+      dds_return_loan(reader, buf, n);
     }
+    received_ns_.fetch_add(kestrel::now_ns() - began, std::memory_order_relaxed);
   }
-  bool convert(kestrel::Context& ctx, const void* sample) {
-    kestrel::PacketHeader h{next_seq_, kestrel::now_ns()};
-    bool numbered = false;
-    std::string why;
-    std::size_t bytes = 0;
-    std::shared_ptr<void> out;
+  void convert(const void* sample, Received& r) const {
+    r.header = {0, kestrel::now_ns()};
+    r.numbered = false;
+    r.why.clear();
     switch (link_.message) {
       case dds::Message::kImage: {
         const auto& m = *static_cast<const sensor_msgs_msg_dds__Image_*>(sample);
-        numbered = dds::read_header(m.header, h);
-        auto img = ctx.reuse<kestrel::Image>("image");
-        why = dds::from_ros(m, max_bytes_, *img);
-        bytes = dds::wire_size(m);
-        out = img;
+        r.numbered = dds::read_header(m.header, r.header);
+        r.why = dds::from_ros(m, max_bytes_, r.image);
+        r.bytes = dds::wire_size(m);
         break;
       }
       case dds::Message::kTwist: {
         const auto& m = *static_cast<const geometry_msgs_msg_dds__Twist_*>(sample);
-        out = std::make_shared<kestrel::VelocitySetpoint>(dds::from_ros(m));
-        bytes = dds::wire_size(m);
+        r.velocity = dds::from_ros(m);
+        r.bytes = dds::wire_size(m);
         break;
       }
       case dds::Message::kTwistStamped: {
         const auto& m = *static_cast<const geometry_msgs_msg_dds__TwistStamped_*>(sample);
-        numbered = dds::read_header(m.header, h);
-        out = std::make_shared<kestrel::VelocitySetpoint>(dds::from_ros(m.twist));
-        bytes = dds::wire_size(m);
+        r.numbered = dds::read_header(m.header, r.header);
+        r.velocity = dds::from_ros(m.twist);
+        r.bytes = dds::wire_size(m);
         break;
       }
       case dds::Message::kDetections: {
         const auto& m = *static_cast<const vision_msgs_msg_dds__Detection2DArray_*>(sample);
-        numbered = dds::read_header(m.header, h);
-        auto dets = ctx.reuse<kestrel::Detections>("detections");
-        dds::from_ros(m, *dets);
-        dets->frame_size = frame_size_;
-        bytes = dds::wire_size(m);
-        out = dets;
+        r.numbered = dds::read_header(m.header, r.header);
+        dds::from_ros(m, r.detections);
+        r.detections.heat_map.release();  // none travels
+        r.bytes = dds::wire_size(m);
         break;
       }
     }
-    bytes_ += bytes;
-    if (!why.empty()) {
+  }
+
+  // The oldest sample the listener has converted, emitted; false when none is left to emit.
+  bool take(kestrel::Context& ctx) {
+    while (inbox_->take(got_)) {
+      if (lost_) poll_status();  // a sample after a gap: its publisher has come
+      if (emit(ctx, got_)) return true;
+    }
+    return false;
+  }
+  bool emit(kestrel::Context& ctx, Received& r) {
+    bytes_ += r.bytes;
+    if (!r.why.empty()) {
       if (bad_++ % 100 == 0) {
-        ctx.log().warn("dropped a sample from '" + link_.topic + "': " + why + " (" +
+        ctx.log().warn("dropped a sample from '" + link_.topic + "': " + r.why + " (" +
                        std::to_string(bad_) + " so far)");
       }
       return false;
     }
-    if (numbered) {
+    kestrel::PacketHeader h = r.header;
+    if (r.numbered) {
       // Sequence numbers that never came: skipped by the publisher's far end or lost on the
       // way. A number that goes back is a publisher that started again.
       if (have_seq_ && h.seq > last_seq_ + 1) lost_seq_ += h.seq - last_seq_ - 1;
       if (!have_seq_) first_seq_ = static_cast<std::int64_t>(h.seq);
       have_seq_ = true;
       last_seq_ = h.seq;
+    } else {
+      h.seq = next_seq_;
     }
-    next_seq_ = numbered ? h.seq + 1 : next_seq_ + 1;
+    next_seq_ = h.seq + 1;
     ctx.set_seq(h.seq);
     ctx.set_capture_ns(h.capture_ns);
+    // The received buffers go out in pooled objects; the pool's old ones go back to the
+    // inbox's slot for the next sample.
+    using std::swap;
     switch (link_.message) {
-      case dds::Message::kImage:
-        ctx.emit("image", std::static_pointer_cast<kestrel::Image>(out));
+      case dds::Message::kImage: {
+        auto img = ctx.reuse<kestrel::Image>("image");
+        swap(*img, r.image);
+        ctx.emit("image", std::move(img));
         break;
+      }
       case dds::Message::kTwist:
       case dds::Message::kTwistStamped:
-        ctx.emit("velocity", std::static_pointer_cast<kestrel::VelocitySetpoint>(out));
+        ctx.emit("velocity", r.velocity);
         break;
-      case dds::Message::kDetections:
-        ctx.emit("detections", std::static_pointer_cast<kestrel::Detections>(out));
+      case dds::Message::kDetections: {
+        auto dets = ctx.reuse<kestrel::Detections>("detections");
+        swap(*dets, r.detections);
+        dets->frame_size = frame_size_;
+        ctx.emit("detections", std::move(dets));
         break;
+      }
     }
     ++samples_;
     last_sample_ns_ = kestrel::now_ns();
@@ -205,9 +269,9 @@ class DdsSubscribe final : public kestrel::Node {
     return true;
   }
   void close() {
-    if (waitset_ > 0) dds_delete(waitset_);
-    if (reader_ > 0) dds_delete(reader_);  // deletes the read condition with it
-    waitset_ = reader_ = readable_ = 0;
+    // Deleting the reader waits for a listener call in progress; none comes after it.
+    if (reader_ > 0) dds_delete(reader_);
+    reader_ = 0;
     topic_.reset();
   }
   // Publishers come and go: matched and alive writers, and the gaps without one.
@@ -281,6 +345,8 @@ class DdsSubscribe final : public kestrel::Node {
                                        : 0.0);
     ctx.metric("bad", bad_);
     ctx.metric("lost", lost_seq_ + sl.total_count);
+    ctx.metric("dropped", inbox_ ? inbox_->dropped() : 0);
+    ctx.metric("receive_thread_s", received_ns_.load(std::memory_order_relaxed) * 1e-9);
     ctx.metric("first_seq", first_seq_);
     ctx.metric("publishers", publishers_);
     ctx.metric("gaps", gaps_);
@@ -300,7 +366,10 @@ class DdsSubscribe final : public kestrel::Node {
   std::size_t max_bytes_ = 0;
   cv::Size frame_size_;
   std::optional<dds::Topic> topic_;
-  dds_entity_t reader_ = 0, waitset_ = 0, readable_ = 0;
+  dds_entity_t reader_ = 0;
+  std::unique_ptr<dds::Inbox<Received>> inbox_;  // from the listener to the node's thread
+  Received got_;  // the sample being emitted; its old buffers go back to the inbox
+  std::atomic<std::int64_t> received_ns_{0};  // time in receive(), on Cyclone DDS's threads
   std::uint64_t next_seq_ = 0, last_seq_ = 0;
   std::uint64_t samples_ = 0, bytes_ = 0, bad_ = 0, lost_seq_ = 0, gaps_ = 0;
   std::uint32_t publishers_ = 0, inconsistent_ = 0, incompatible_ = 0;

@@ -7,11 +7,16 @@
 #     pipelined executor's hand-off from source to publisher costs more than the write here), against `ddsperf pub size S` / `ddsperf sub`
 #     (reliable, keep-all); samples per second and CPU (both processes) per sample;
 #   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
-#     its source nothing, so this is publish -> subscriber's node end), against half of
-#     `ddsperf ping 100Hz size S`'s round trip.
+#     its source nothing, so this is publish -> subscriber's node end), against ddsperf's own
+#     one-way latency: `ddsperf pub 100Hz size S` to `ddsperf -l sub`, which takes each sample
+#     in a listener and times it from the write's source timestamp (the clocks are one here).
+#     Also printed: `ddsperf ping 100Hz size S` / `pong`, whose figures are already half the
+#     round trip (ddsperf divides by 2 before it prints), for reference.
+#     Latency on this VM moves by half from one minute to the next, so ROUNDS rounds (default
+#     3) alternate Kestrel and ddsperf, and the ratio is the median of the rounds' ratios.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
-# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 2 minutes.
+# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 4 minutes.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
@@ -23,6 +28,7 @@ work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 domain=42
 secs=8
+rounds=${ROUNDS:-3}
 
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'
@@ -72,17 +78,26 @@ ddsperf_throughput() {  # size -> "rate_per_s cpu_us_per_sample"
   echo "$rate $(python3 -c "print(($(cpu_s "$work/dpub.time") + $(cpu_s "$work/dsub.time")) * 1e6 / $total)")"
 }
 
-ddsperf_latency() {  # size -> "p50_us p99_us" of one way (half the round trip)
+# The median of the per-second "KEY" lines' PCT field from second 3 on, in µs.
+ddsperf_pct() {  # log key pct
+  awk -v key="$2" -v pct="$3" '$0 ~ key && $2 + 0 >= 3 {
+      for (i = 1; i < NF; i++) if ($i == pct) print $(i + 1) }' "$1" | tr -d 'us' | median
+}
+
+ddsperf_one_way() {  # size -> "p50_us p99_us", publish -> the listener's take
+  ddsperf -i $domain -D $secs -l sub > "$work/lsub.log" 2>&1 &
+  local sub=$!
+  ddsperf -i $domain -D $secs pub 100Hz size "$1" > /dev/null 2>&1
+  wait $sub || true
+  echo "$(ddsperf_pct "$work/lsub.log" sublat 50%) $(ddsperf_pct "$work/lsub.log" sublat 99%)"
+}
+
+ddsperf_ping() {  # size -> "p50_us p99_us" as ddsperf prints them: half the round trip
   ddsperf -i $domain -D $secs pong > /dev/null 2>&1 &
   local pong=$!
   ddsperf -i $domain -D $secs ping 100Hz size "$1" > "$work/ping.log" 2>&1
   wait $pong || true
-  local p50 p99
-  p50=$(awk '/ mean / && $2 + 0 >= 3 {for (i = 1; i < NF; i++) if ($i == "50%") print $(i + 1)}' \
-    "$work/ping.log" | tr -d 'us' | median)
-  p99=$(awk '/ mean / && $2 + 0 >= 3 {for (i = 1; i < NF; i++) if ($i == "99%") print $(i + 1)}' \
-    "$work/ping.log" | tr -d 'us' | median)
-  python3 -c "print($p50 / 2, $p99 / 2)"
+  echo "$(ddsperf_pct "$work/ping.log" ' mean ' 50%) $(ddsperf_pct "$work/ping.log" ' mean ' 99%)"
 }
 
 printf '%-22s %14s %14s %10s %12s %12s %8s\n' "" "samples/s" "ddsperf" "ratio" "cpu us/smp" \
@@ -108,11 +123,19 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (queue %s; target >= 0.8x)\n' \
     "${w}x${h} $enc" "$best_rate" "$drate" "$(python3 -c "print($best_rate / $drate)")" \
     "$best_cpu" "$dcpu" "$best_q"
-  graphs "$w" "$h" "$enc" 600 100 8
-  kestrel_pair
-  read -r kp50 kp99 <<< "$(jq_ "$work/sub_report.json" \
-    "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)")"
-  read -r dp50 dp99 <<< "$(ddsperf_latency $size)"
-  printf '%-22s p50 %8.1f us  p99 %8.1f us | ddsperf one way p50 %8.1f us  p99 %8.1f us | p50 ratio %.2fx (target <= 1.5x)\n' \
-    "  latency at 100 Hz" "$kp50" "$kp99" "$dp50" "$dp99" "$(python3 -c "print($kp50 / $dp50)")"
+  ratios=""
+  for r in $(seq "$rounds"); do
+    graphs "$w" "$h" "$enc" 600 100 8
+    kestrel_pair
+    read -r kp50 kp99 <<< "$(jq_ "$work/sub_report.json" \
+      "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)")"
+    read -r dp50 dp99 <<< "$(ddsperf_one_way $size)"
+    ratio=$(python3 -c "print($kp50 / $dp50)")
+    ratios="$ratios $ratio"
+    printf '%-22s p50 %8.1f us  p99 %8.1f us | ddsperf one way p50 %8.1f us  p99 %8.1f us | %.2fx\n' \
+      "  latency, round $r" "$kp50" "$kp99" "$dp50" "$dp99" "$ratio"
+  done
+  read -r pp50 pp99 <<< "$(ddsperf_ping $size)"
+  printf '%-22s p50 ratio %.2fx, the median of %s rounds (target <= 1.5x); ddsperf ping/pong: p50 %.1f us  p99 %.1f us\n' \
+    "  latency at 100 Hz" "$(printf '%s\n' $ratios | median)" "$rounds" "$pp50" "$pp99"
 done

@@ -282,6 +282,40 @@ TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
   EXPECT_EQ(sm["publishers"], 1);
 }
 
+// Samples are taken as they arrive and wait for the node's tick: a node slower than its
+// publisher gets the newest `queue` of them, and the rest count as dropped.
+TEST(DdsNodes, ASlowSubscriberGetsTheNewestQueueAndCountsTheRestDropped) {
+  auto params = link_params(67, "test/slow", "sensor_msgs/msg/Image", {{"queue", 2}});
+  Harness sub("dds_subscribe", with(params, {{"wait_s", 0.05}}));
+  sub.process();
+  Harness pub("dds_publish", with(params, {{"wait_readers", 1}}));
+  kestrel::Image frame{pattern(24, 32, CV_8UC1), "mono8"};
+  for (std::uint64_t seq = 1; seq <= 5; ++seq) {
+    pub.set_header({seq, kestrel::now_ns()});
+    pub.input("image", frame);
+    pub.process();
+  }
+  pub.stop();  // waits for the reader's acknowledgements: every sample has been delivered
+  // The last sample put is never the one dropped, so the stream ends on seq 5.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while ((sub.packets("image").empty() || sub.packets("image").back().header.seq != 5) &&
+         std::chrono::steady_clock::now() < deadline)
+    sub.process();
+  auto packets = sub.packets("image");
+  ASSERT_FALSE(packets.empty());
+  EXPECT_EQ(packets.back().header.seq, 5u);
+  for (std::size_t i = 1; i < packets.size(); ++i)
+    EXPECT_GT(packets[i].header.seq, packets[i - 1].header.seq);
+  EXPECT_EQ(cv::norm(packets.back().as<kestrel::Image>()->mat, frame.mat, cv::NORM_INF), 0.0);
+  sub.stop();
+  auto m = sub.metrics();
+  EXPECT_EQ(m["samples"].get<std::size_t>(), packets.size());
+  EXPECT_EQ(m["samples"].get<int>() + m["dropped"].get<int>(), 5);
+  EXPECT_EQ(m["dropped"], 3);  // none was emitted before all five had come: 4 and 5 are kept
+  EXPECT_EQ(packets.front().header.seq, 4u);
+  EXPECT_GE(m["receive_thread_s"].get<double>(), 0.0);
+}
+
 TEST(DdsNodes, TwistAndDetectionsTravelField_by_field) {
   auto tw = link_params(62, "test/cmd_vel", "geometry_msgs/msg/Twist");
   auto dt = link_params(62, "test/detections", "vision_msgs/msg/Detection2DArray");

@@ -267,10 +267,10 @@ Topic::Topic(const Link& link)
   }
 }
 
-dds_entity_t Topic::endpoint(const LinkQos& qos, End end) const {
+dds_entity_t Topic::endpoint(const LinkQos& qos, End end, const dds_listener_t* listener) const {
   dds_qos_t* q = make_qos(qos, end);
-  dds_entity_t e = end == End::kWriter ? dds_create_writer(participant(), topic_, q, nullptr)
-                                       : dds_create_reader(participant(), topic_, q, nullptr);
+  dds_entity_t e = end == End::kWriter ? dds_create_writer(participant(), topic_, q, listener)
+                                       : dds_create_reader(participant(), topic_, q, listener);
   dds_delete_qos(q);
   if (e < 0) {
     throw Error(ErrorCode::kNode, std::string("cannot make a DDS ") +

@@ -105,7 +105,9 @@ class KESTREL_API Topic {
   const Participant& domain() const { return *participant_; }
   /// A writer or reader on the topic with the link's QoS; throws Error(kNode) naming the
   /// topic when Cyclone DDS refuses it. The caller deletes it before the Topic goes.
-  dds_entity_t endpoint(const LinkQos& qos, End end) const;
+  /// `listener`, if given, is set at creation, so that it misses no sample.
+  dds_entity_t endpoint(const LinkQos& qos, End end,
+                        const dds_listener_t* listener = nullptr) const;
 
  private:
   std::shared_ptr<Participant> participant_;

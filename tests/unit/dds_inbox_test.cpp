@@ -1,0 +1,148 @@
+// The DDS subscriber's hand-off from Cyclone DDS's threads to the node's (kestrel::dds::Inbox):
+// oldest first, the newest kept, buffers that go round, wake-ups, and producers on threads of
+// their own (run under TSan with the executor tests).
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <kestrel/dds/inbox.hpp>
+#include <thread>
+#include <vector>
+
+namespace {
+
+using kestrel::dds::Inbox;
+using Clock = std::chrono::steady_clock;
+
+struct Value {
+  int producer = -1;
+  std::uint64_t seq = 0;
+  std::vector<std::uint8_t> data;
+};
+
+void put(Inbox<Value>& inbox, int producer, std::uint64_t seq, std::size_t bytes = 16) {
+  Value* v = inbox.begin();
+  v->producer = producer;
+  v->seq = seq;
+  v->data.assign(bytes, static_cast<std::uint8_t>(seq));
+  inbox.commit(v);
+}
+
+TEST(DdsInbox, TakesOldestFirstAndKeepsTheNewestWhenFull) {
+  Inbox<Value> inbox(3);
+  for (std::uint64_t s = 1; s <= 5; ++s) put(inbox, 0, s);
+  EXPECT_EQ(inbox.waiting(), 3u);
+  EXPECT_EQ(inbox.dropped(), 2u);  // 1 and 2 made room for 4 and 5
+  Value got;
+  std::vector<std::uint64_t> seqs;
+  while (inbox.take(got)) {
+    seqs.push_back(got.seq);
+    EXPECT_EQ(got.data.size(), 16u);
+    EXPECT_EQ(got.data[15], static_cast<std::uint8_t>(got.seq));
+  }
+  EXPECT_EQ(seqs, (std::vector<std::uint64_t>{3, 4, 5}));
+  EXPECT_FALSE(inbox.take(got));
+  EXPECT_EQ(got.seq, 5u);  // a take that finds nothing leaves the value as it was
+}
+
+TEST(DdsInbox, ACapacityOfZeroKeepsOne) {
+  Inbox<Value> inbox(0);
+  put(inbox, 0, 1);
+  put(inbox, 0, 2);
+  Value got;
+  ASSERT_TRUE(inbox.take(got));
+  EXPECT_EQ(got.seq, 2u);
+  EXPECT_EQ(inbox.dropped(), 1u);
+}
+
+TEST(DdsInbox, BuffersGoRoundBetweenTheConsumerAndTheSlots) {
+  Inbox<Value> inbox(2);
+  Value mine;
+  mine.data.resize(4096);
+  const std::uint8_t* my_block = mine.data.data();
+  put(inbox, 0, 1, 4096);
+  ASSERT_TRUE(inbox.take(mine));  // the slot now holds my old block
+  const std::uint8_t* its_block = mine.data.data();
+  EXPECT_NE(its_block, my_block);
+  // The next value is filled into the slot that took my block: assign() of the same size
+  // keeps it, so nothing is allocated.
+  put(inbox, 0, 2, 4096);
+  Value again;
+  ASSERT_TRUE(inbox.take(again));
+  EXPECT_EQ(again.data.data(), my_block);
+  EXPECT_EQ(again.seq, 2u);
+}
+
+TEST(DdsInbox, AnAbandonedSlotIsUsedAgain) {
+  Inbox<Value> inbox(1);
+  Value* first = inbox.begin();
+  inbox.abandon(first);
+  EXPECT_EQ(inbox.begin(), first);
+  EXPECT_EQ(inbox.waiting(), 0u);
+}
+
+TEST(DdsInbox, WaitReturnsForAValueOrAPokeAndOtherwiseAtItsDeadline) {
+  Inbox<Value> inbox(2);
+  // Nothing: the deadline passes.
+  const auto before = Clock::now();
+  EXPECT_FALSE(inbox.wait_until(before + std::chrono::milliseconds(20)));
+  EXPECT_GE(Clock::now() - before, std::chrono::milliseconds(20));
+  // A poke wakes one wait, and only one.
+  inbox.poke();
+  EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+  EXPECT_FALSE(inbox.wait_until(Clock::now() + std::chrono::milliseconds(1)));
+  // A value from another thread wakes a wait that has no deadline to speak of.
+  std::thread producer([&] { put(inbox, 1, 7); });
+  EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+  producer.join();
+  Value got;
+  ASSERT_TRUE(inbox.take(got));
+  EXPECT_EQ(got.seq, 7u);
+  // A value waiting already: the wait returns at once, however often.
+  put(inbox, 1, 8);
+  EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+  EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+}
+
+// Two producers fill at once while the consumer takes: every value is taken whole, each
+// producer's in its order, and taken + dropped is what was put.
+TEST(DdsInbox, ProducersOnTheirOwnThreadsAndOneConsumer) {
+  constexpr int kProducers = 2;
+  constexpr std::uint64_t kEach = 20000;
+  Inbox<Value> inbox(4);
+  std::atomic<int> done{0};
+  std::vector<std::thread> producers;
+  for (int p = 0; p < kProducers; ++p) {
+    producers.emplace_back([&, p] {
+      for (std::uint64_t s = 1; s <= kEach; ++s) put(inbox, p, s, 64 + s % 64);
+      done.fetch_add(1);
+    });
+  }
+  std::uint64_t taken = 0;
+  std::uint64_t last[kProducers] = {0, 0};
+  bool whole = true, ordered = true;
+  Value got;
+  for (;;) {
+    if (inbox.take(got)) {
+      ++taken;
+      whole = whole && got.data.size() == 64 + got.seq % 64 &&
+              got.data.back() == static_cast<std::uint8_t>(got.seq) &&
+              got.data.front() == static_cast<std::uint8_t>(got.seq);
+      ordered = ordered && got.seq > last[got.producer];
+      last[got.producer] = got.seq;
+      continue;
+    }
+    if (done.load() == kProducers && inbox.waiting() == 0) break;
+    inbox.wait_until(Clock::now() + std::chrono::milliseconds(10));
+  }
+  for (auto& t : producers) t.join();
+  EXPECT_TRUE(whole);
+  EXPECT_TRUE(ordered);
+  // The last value put is never dropped: nothing came after it to make room for.
+  EXPECT_TRUE(last[0] == kEach || last[1] == kEach) << last[0] << " " << last[1];
+  EXPECT_EQ(taken + inbox.dropped(), kProducers * kEach);
+  EXPECT_GT(taken, 0u);
+}
+
+}  // namespace
