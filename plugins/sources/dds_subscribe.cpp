@@ -36,9 +36,10 @@ class DdsSubscribe final : public kestrel::Node {
         "logged; a writer of another type on the topic is counted as inconsistent.\n"
         "Metrics: samples, bytes, rate_hz (from the first sample to the last), bad, lost\n"
         "(sequence numbers that never came, and samples the middleware reports lost),\n"
-        "dropped (taken, then replaced by newer ones before a tick emitted them; a Kestrel\n"
-        "publisher's also count in lost), receive_thread_s (seconds spent taking and converting\n"
-        "on Cyclone DDS's threads, which the node's CPU time leaves out),\n"
+        "dropped (taken, then replaced by newer ones before a tick emitted them; after the\n"
+        "first one emitted, a Kestrel publisher's also count in lost), receive_thread_s\n"
+        "(seconds spent taking and converting on Cyclone DDS's threads, outside the node's\n"
+        "CPU time: its receive thread, or a publisher's node thread in the same process),\n"
         "first_seq (the first sample's number: what a Kestrel publisher wrote before this\n"
         "reader had matched it never comes, as DDS's volatile durability has it),\n"
         "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
@@ -99,7 +100,11 @@ class DdsSubscribe final : public kestrel::Node {
       if (take(ctx)) break;
       poll_status();  // publishers matter only while there is nothing to take
       if (lost_ && end_on_lost_ && ever_matched_) {
-        if (take(ctx)) break;  // one that came between the take and the status
+        // One that came between the take and the status: in the inbox, or still in the
+        // reader's history with its listener call waiting behind the status's (Cyclone DDS
+        // calls a reader's listeners one at a time), so take what the history holds here.
+        receive(reader_);
+        if (take(ctx)) break;
         ctx.log().info("the last publisher of '" + link_.topic + "' is gone: the stream ends");
         ctx.end_of_stream();
         break;
@@ -144,8 +149,8 @@ class DdsSubscribe final : public kestrel::Node {
   };
 
   // Cyclone DDS's listeners: on its receive thread (or, for a writer in this process, on the
-  // writer's), never on the node's. They touch only the inbox, the atomic timer and what
-  // configure() set before the reader existed.
+  // writer's). They touch only the inbox, the atomic timer and what configure() set before
+  // the reader existed, so the node's thread may call receive() too.
   static void on_data_available(dds_entity_t reader, void* self) {
     static_cast<DdsSubscribe*>(self)->receive(reader);
   }

@@ -13,10 +13,10 @@
 #     Also printed: `ddsperf ping 100Hz size S` / `pong`, whose figures are already half the
 #     round trip (ddsperf divides by 2 before it prints), for reference.
 #     Latency on this VM moves by half from one minute to the next, so ROUNDS rounds (default
-#     3) alternate Kestrel and ddsperf, and the ratio is the median of the rounds' ratios.
+#     5) alternate Kestrel and ddsperf, and the ratio is the median of the rounds' ratios.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
-# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 4 minutes.
+# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 5 minutes.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
@@ -28,7 +28,7 @@ work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 domain=42
 secs=8
-rounds=${ROUNDS:-3}
+rounds=${ROUNDS:-5}
 
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'

@@ -74,6 +74,25 @@ TEST(DdsInbox, BuffersGoRoundBetweenTheConsumerAndTheSlots) {
   EXPECT_EQ(again.seq, 2u);
 }
 
+// Under policy latest (capacity 1): while a new frame is being copied in, the one waiting can
+// still be taken, and nothing counts as dropped until the new one is committed.
+TEST(DdsInbox, AValueBeingFilledDropsNothingYet) {
+  Inbox<Value> inbox(1);
+  put(inbox, 0, 1);
+  Value* filling = inbox.begin();
+  EXPECT_EQ(inbox.waiting(), 1u);
+  EXPECT_EQ(inbox.dropped(), 0u);
+  Value got;
+  ASSERT_TRUE(inbox.take(got));
+  EXPECT_EQ(got.seq, 1u);
+  filling->seq = 2;
+  inbox.commit(filling);
+  put(inbox, 0, 3);  // replaces 2, which nobody took
+  ASSERT_TRUE(inbox.take(got));
+  EXPECT_EQ(got.seq, 3u);
+  EXPECT_EQ(inbox.dropped(), 1u);
+}
+
 TEST(DdsInbox, AnAbandonedSlotIsUsedAgain) {
   Inbox<Value> inbox(1);
   Value* first = inbox.begin();

@@ -295,7 +295,9 @@ TEST(DdsNodes, ASlowSubscriberGetsTheNewestQueueAndCountsTheRestDropped) {
     pub.input("image", frame);
     pub.process();
   }
-  pub.stop();  // waits for the reader's acknowledgements: every sample has been delivered
+  // A reader in the writer's process gets each sample inside dds_write, on the writer's
+  // thread (Cyclone DDS 0.10's local delivery): all five are in the inbox before the tick.
+  pub.stop();
   // The last sample put is never the one dropped, so the stream ends on seq 5.
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
   while ((sub.packets("image").empty() || sub.packets("image").back().header.seq != 5) &&
@@ -313,7 +315,7 @@ TEST(DdsNodes, ASlowSubscriberGetsTheNewestQueueAndCountsTheRestDropped) {
   EXPECT_EQ(m["samples"].get<int>() + m["dropped"].get<int>(), 5);
   EXPECT_EQ(m["dropped"], 3);  // none was emitted before all five had come: 4 and 5 are kept
   EXPECT_EQ(packets.front().header.seq, 4u);
-  EXPECT_GE(m["receive_thread_s"].get<double>(), 0.0);
+  EXPECT_GT(m["receive_thread_s"].get<double>(), 0.0);  // five conversions took some time
 }
 
 TEST(DdsNodes, TwistAndDetectionsTravelField_by_field) {

@@ -18,9 +18,8 @@ namespace kestrel::dds {
 /// to take oldest first. A value is filled in place, outside the lock, so a large image's copy
 /// holds up nobody, and is taken by swapping it with the consumer's: buffers go round between
 /// the slots and the consumer (a cv::Mat keeps its block when create() asks the same size),
-/// so in steady state nothing is allocated. When every slot is full the oldest value is
-/// dropped for the new one and counted: the node keeps the newest, as a keep-last reader
-/// would.
+/// so in steady state nothing is allocated. When `capacity` values wait, the oldest is dropped
+/// for a new one and counted: the node keeps the newest, as a keep-last reader would.
 ///
 /// Every change of state is made under one mutex, which orders a producer's writes to a slot
 /// before the consumer's reads of it, and the consumer's before the next producer's (what
@@ -40,9 +39,10 @@ class Inbox {
   Inbox(const Inbox&) = delete;
   Inbox& operator=(const Inbox&) = delete;
 
-  /// A slot for a producer to fill; commit() it once filled, or abandon() it. A free slot
-  /// if one is left; else, with `capacity` values waiting, the oldest, dropped; else (more
-  /// producers filling at once than there are slots) a new one.
+  /// A slot for a producer to fill; commit() it once filled, or abandon() it. A free slot if
+  /// one is left, else a new one: nothing waiting is dropped before a newer value is ready to
+  /// take its place. One producer at a time (Cyclone DDS calls a reader's listener so) makes
+  /// at most capacity + 1 slots.
   T* begin() {
     std::lock_guard lock(mutex_);
     if (!free_.empty()) {
@@ -50,15 +50,11 @@ class Inbox {
       free_.pop_back();
       return s;
     }
-    if (count_ >= capacity_) {
-      ++dropped_;
-      return pop_oldest();
-    }
     owned_.push_back(std::make_unique<T>());
     return owned_.back().get();
   }
-  /// Queues a filled slot from begin() and wakes the consumer. The oldest waiting value is
-  /// dropped first if `capacity` are waiting already (another producer filled one meanwhile).
+  /// Queues a filled slot from begin() and wakes the consumer. With `capacity` values waiting
+  /// already, the oldest is dropped (its slot goes back to the free ones) and counted.
   void commit(T* slot) {
     {
       std::lock_guard lock(mutex_);
