@@ -4,7 +4,9 @@
      nodes use it, compiled in, unless a node's `config` or CYCLONEDDS_URI names another.
      Loopback carries datagrams of 64 kB, so a sample of up to 62 kB goes whole: Cyclone DDS's
      defaults (fragments of 1344 bytes, messages of 14720) cut a 25 kB image into 19 fragments
-     for the reader to put back together; one datagram took 15-65% less time one way here. -->
+     for the reader to put back together (README, "Drone and ground over DDS", has both
+     configurations' figures). Not for a real network: there a 64 kB datagram is cut into IP
+     fragments, and one lost fragment loses all of it. -->
 <CycloneDDS xmlns="https://cdds.io/config">
   <Domain Id="any">
     <General>

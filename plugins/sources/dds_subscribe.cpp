@@ -6,6 +6,7 @@
 #include <chrono>
 #include <memory>
 #include <optional>
+#include <thread>
 
 namespace {
 
@@ -38,8 +39,9 @@ class DdsSubscribe final : public kestrel::Node {
         "(sequence numbers that never came, and samples the middleware reports lost),\n"
         "dropped (taken, then replaced by newer ones before a tick emitted them; after the\n"
         "first one emitted, a Kestrel publisher's also count in lost), receive_thread_s\n"
-        "(seconds spent taking and converting on Cyclone DDS's threads, outside the node's\n"
-        "CPU time: its receive thread, or a publisher's node thread in the same process),\n"
+        "(seconds spent taking and converting, almost all on Cyclone DDS's threads, outside\n"
+        "the node's CPU time: its receive thread, or a publisher's node thread in the same\n"
+        "process),\n"
         "first_seq (the first sample's number: what a Kestrel publisher wrote before this\n"
         "reader had matched it never comes, as DDS's volatile durability has it),\n"
         "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
@@ -103,7 +105,12 @@ class DdsSubscribe final : public kestrel::Node {
         // One that came between the take and the status: in the inbox, or still in the
         // reader's history with its listener call waiting behind the status's (Cyclone DDS
         // calls a reader's listeners one at a time), so take what the history holds here.
+        // With the listener and this call both producing, two samples can reach the inbox
+        // out of order here, once, at the stream's end.
         receive(reader_);
+        // A listener call may have taken the last one from the history just before, and be
+        // converting it still: wait for it (microseconds) so that it is not lost uncounted.
+        while (receiving_.load(std::memory_order_acquire) > 0) std::this_thread::yield();
         if (take(ctx)) break;
         ctx.log().info("the last publisher of '" + link_.topic + "' is gone: the stream ends");
         ctx.end_of_stream();
@@ -163,6 +170,7 @@ class DdsSubscribe final : public kestrel::Node {
     static_cast<DdsSubscribe*>(self)->inbox_->poke();
   }
   void receive(dds_entity_t reader) {
+    receiving_.fetch_add(1, std::memory_order_acq_rel);
     const std::int64_t began = kestrel::now_ns();
     for (;;) {
       void* buf[1] = {nullptr};
@@ -177,6 +185,7 @@ class DdsSubscribe final : public kestrel::Node {
       dds_return_loan(reader, buf, n);
     }
     received_ns_.fetch_add(kestrel::now_ns() - began, std::memory_order_relaxed);
+    receiving_.fetch_sub(1, std::memory_order_release);
   }
   void convert(const void* sample, Received& r) const {
     r.header = {0, kestrel::now_ns()};
@@ -375,6 +384,7 @@ class DdsSubscribe final : public kestrel::Node {
   std::unique_ptr<dds::Inbox<Received>> inbox_;  // from the listener to the node's thread
   Received got_;  // the sample being emitted; its old buffers go back to the inbox
   std::atomic<std::int64_t> received_ns_{0};  // time in receive(), on Cyclone DDS's threads
+  std::atomic<int> receiving_{0};             // receive() calls under way
   std::uint64_t next_seq_ = 0, last_seq_ = 0;
   std::uint64_t samples_ = 0, bytes_ = 0, bad_ = 0, lost_seq_ = 0, gaps_ = 0;
   std::uint32_t publishers_ = 0, inconsistent_ = 0, incompatible_ = 0;

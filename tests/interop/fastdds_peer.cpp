@@ -4,7 +4,7 @@
 // each as a JSON line; with `--twists 1` it writes geometry_msgs/msg/Twist samples to rt/<twist
 // topic> every 10 ms once a reader has matched (the k-th: linear (k + 0.5, -2k, 0.25k),
 // angular (0, 0, 0.1k - 1)) until that reader has gone. UDPv4 on 127.0.0.1 only, discovery by
-// unicast to participant ids 0-7, as Kestrel's loopback configuration does.
+// unicast to participant ids 0-7 (Kestrel's loopback configuration reaches 0-31; a test has few).
 //   fastdds_peer --domain D --image-topic T --images N --twist-topic U --twists M
 #include <atomic>
 #include <chrono>

@@ -41,8 +41,7 @@ class Inbox {
 
   /// A slot for a producer to fill; commit() it once filled, or abandon() it. A free slot if
   /// one is left, else a new one: nothing waiting is dropped before a newer value is ready to
-  /// take its place. One producer at a time (Cyclone DDS calls a reader's listener so) makes
-  /// at most capacity + 1 slots.
+  /// take its place. At most capacity + one slot per producer filling at once are made.
   T* begin() {
     std::lock_guard lock(mutex_);
     if (!free_.empty()) {
