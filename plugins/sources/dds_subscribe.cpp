@@ -79,8 +79,9 @@ class DdsSubscribe final : public kestrel::Node {
     received_ns_.store(0, std::memory_order_relaxed);
     inbox_ = std::make_unique<dds::Inbox<Received>>(link_.qos.reliable ? link_.qos.queue : 1);
     // Samples are taken on the thread that delivers them, as ddsperf takes them: a wait on
-    // a waitset from the node's thread cost about 60 µs a sample more on this machine (the
-    // wake, then a take that reads the sample from another core's cache).
+    // a waitset from the node's thread cost tens of µs a 25 kB sample more on the 2-core
+    // development VM (likely the wake, then a take that reads the sample from the other
+    // core's cache; not measured apart).
     dds_listener_t* listener = dds_create_listener(this);
     dds_lset_data_available(listener, &DdsSubscribe::on_data_available);
     dds_lset_subscription_matched(listener, &DdsSubscribe::on_subscription_matched);
