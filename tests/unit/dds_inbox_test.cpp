@@ -93,14 +93,6 @@ TEST(DdsInbox, AValueBeingFilledDropsNothingYet) {
   EXPECT_EQ(inbox.dropped(), 1u);
 }
 
-TEST(DdsInbox, AnAbandonedSlotIsUsedAgain) {
-  Inbox<Value> inbox(1);
-  Value* first = inbox.begin();
-  inbox.abandon(first);
-  EXPECT_EQ(inbox.begin(), first);
-  EXPECT_EQ(inbox.waiting(), 0u);
-}
-
 TEST(DdsInbox, WaitReturnsForAValueOrAPokeAndOtherwiseAtItsDeadline) {
   Inbox<Value> inbox(2);
   // Nothing: the deadline passes.

@@ -39,7 +39,7 @@ class Inbox {
   Inbox(const Inbox&) = delete;
   Inbox& operator=(const Inbox&) = delete;
 
-  /// A slot for a producer to fill; commit() it once filled, or abandon() it. A free slot if
+  /// A slot for a producer to fill; commit() it once filled. A free slot if
   /// one is left, else a new one: nothing waiting is dropped before a newer value is ready to
   /// take its place. At most capacity + one slot per producer filling at once are made.
   T* begin() {
@@ -65,11 +65,6 @@ class Inbox {
       ++count_;
     }
     wake_.notify_one();
-  }
-  /// Gives back a slot from begin() unfilled (a sample that carried no data).
-  void abandon(T* slot) {
-    std::lock_guard lock(mutex_);
-    free_.push_back(slot);
   }
   /// Swaps the oldest waiting value into `out` (and `out`'s old content into the slot, for a
   /// producer to reuse); false when none waits.
