@@ -1,6 +1,8 @@
 // Executor-side access to a Context: fill inputs, collect what a node emitted.
 #pragma once
 
+#include <algorithm>
+#include <cstdint>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -29,7 +31,10 @@ struct ContextAccess {
   static const std::shared_ptr<NodeLog>& log(const Context& c) { return c.log_; }
   static Packet& input(Context& c, std::size_t i) { return c.inputs_[i].packet; }
   static std::vector<std::pair<std::uint32_t, Packet>>& emitted(Context& c) { return c.emitted_; }
-  static void begin(Context& c, const PacketHeader& h) { c.header_ = h; }
+  static void begin(Context& c, const PacketHeader& h, std::size_t queued = 0) {
+    c.header_ = h;
+    c.queued_ = static_cast<std::uint32_t>(std::min<std::size_t>(queued, UINT32_MAX));
+  }
   static const std::string& input_name(const Context& c, std::size_t i) {
     return c.inputs_[i].name;
   }

@@ -108,6 +108,8 @@ class EdgeQueue {
   std::uint64_t discarded() const { return discarded_; }
   std::uint64_t left() const { return tail_.load() - head_.load(); }
   std::uint64_t max_depth() const { return max_depth_; }
+  // Consumer side: what its last pop knew was still queued behind the packet it took.
+  std::uint64_t known_left() const { return known_left_; }
 
   Doorbell* producer = nullptr;
   Doorbell* consumer = nullptr;
@@ -124,7 +126,7 @@ class EdgeQueue {
     }
     out = std::move(slots_[h & mask_].p);
     head_.store(h + 1, std::memory_order_seq_cst);
-    left = tail_seen_ - (h + 1);
+    left = known_left_ = tail_seen_ - (h + 1);
     return true;
   }
   // The consumer's (under `latest`, either side's under the lock).
@@ -144,7 +146,7 @@ class EdgeQueue {
   alignas(64) std::atomic<std::uint64_t> head_{0};
   alignas(64) std::atomic<std::uint64_t> tail_{0};
   alignas(64) std::uint64_t head_seen_ = 0, discarded_ = 0;  // producer-only
-  alignas(64) std::uint64_t tail_seen_ = 0, max_depth_ = 0;  // consumer-only
+  alignas(64) std::uint64_t tail_seen_ = 0, max_depth_ = 0, known_left_ = 0;  // consumer-only
   alignas(64) std::atomic<bool> closed_{false}, consumer_gone_{false};
   std::atomic<std::uint64_t> overwritten_{0};
   std::mutex mu_;
@@ -167,6 +169,7 @@ struct PipelinedQueues {
     return true;
   }
   bool finished(std::size_t e) const { return q[e]->closed() && q[e]->empty(); }
+  std::size_t queued(std::size_t e) const { return q[e]->known_left(); }
 };
 
 RunResult run_pipelined(RtGraph& g, RunControl& control, const RunOptions& options) {

@@ -116,6 +116,7 @@ class Pool final : public Executor {
       return true;
     }
     bool finished(std::size_t e) const { return p.edges_[e].closed && p.edges_[e].q.size() == 0; }
+    std::size_t queued(std::size_t e) const { return p.edges_[e].q.size(); }
   };
 
   enum class Verdict { kRun, kBlocked, kNo };

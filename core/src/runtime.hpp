@@ -441,7 +441,8 @@ enum class SetState { kReady, kWaiting, kExhausted };
 /// Forms the next input set of `n` from its queues: inputs of `sync: match` must agree on
 /// the source sequence number (older packets are dropped and counted), `latest` inputs take
 /// their newest value. The set goes into `ctx`: the node's context, or under the pool one of
-/// a reentrant node's sibling contexts. `q` provides pop(edge, Packet&) and finished(edge).
+/// a reentrant node's sibling contexts. `q` provides pop(edge, Packet&), finished(edge) and
+/// queued(edge): what is known to wait on the edge after a pop, for Context::queued().
 template <class Queues>
 SetState form_set(RtNode& n, Context& ctx, std::vector<Packet>& staged, std::vector<Packet>& latest,
                   Queues& q) {
@@ -451,7 +452,7 @@ SetState form_set(RtNode& n, Context& ctx, std::vector<Packet>& staged, std::vec
     if (!q.pop(in.edge, slot))
       return q.finished(in.edge) ? SetState::kExhausted : SetState::kWaiting;
     ++in.stats->received;
-    ContextAccess::begin(ctx, slot.header);
+    ContextAccess::begin(ctx, slot.header, q.queued(in.edge));
     return SetState::kReady;
   }
   for (;;) {
@@ -491,7 +492,13 @@ SetState form_set(RtNode& n, Context& ctx, std::vector<Packet>& staged, std::vec
       }
     }
     if (dropped) continue;
-    ContextAccess::begin(ctx, staged[n.match_inputs.front()].header);
+    // Complete sets behind this one: unknown with several matched inputs (the packets queued
+    // on each may not pair up), so none are claimed; one input's queue otherwise.
+    const std::size_t queued =
+        n.match_inputs.size() == 1
+            ? q.queued(static_cast<std::size_t>(n.input_edge[n.match_inputs.front()]))
+            : 0;
+    ContextAccess::begin(ctx, staged[n.match_inputs.front()].header, queued);
     for (std::size_t i : n.match_inputs) ContextAccess::input(ctx, i) = std::move(staged[i]);
     for (std::size_t i : n.latest_inputs) {
       auto e = static_cast<std::size_t>(n.input_edge[i]);

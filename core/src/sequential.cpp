@@ -44,6 +44,7 @@ struct SequentialQueues {
   // kFull while `full` is not empty; kAbort, set by the run's abort hook (another thread).
   std::atomic<unsigned> attention{0};
   bool pop(std::size_t i, Packet& p) { return e[i].q.pop(p); }
+  std::size_t queued(std::size_t i) const { return e[i].q.size(); }
   bool finished(std::size_t i) const { return e[i].closed && e[i].q.size() == 0; }
   [[gnu::always_inline]] void push(std::size_t i, Packet&& p) {
     Pushed r = e[i].q.push(std::move(p));

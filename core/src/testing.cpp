@@ -16,6 +16,7 @@ struct Harness::Impl {
   std::shared_ptr<Node> node;
   std::unique_ptr<Context> ctx;
   std::map<std::string, std::vector<Packet>> emitted;
+  std::size_t queued = 0;  // the next call's Context::queued()
   PacketHeader next{};
   bool started = false;
 };
@@ -74,6 +75,8 @@ void Harness::stage(const std::string& port, std::shared_ptr<const void> payload
 
 void Harness::set_header(PacketHeader h) { impl_->next = h; }
 
+void Harness::set_queued(std::size_t n) { impl_->queued = n; }
+
 void Harness::process() {
   Impl& im = *impl_;
   if (!im.started) {
@@ -82,7 +85,8 @@ void Harness::process() {
     im.started = true;
   }
   if (im.next.capture_ns == 0) im.next.capture_ns = now_ns();
-  detail::ContextAccess::begin(*im.ctx, im.next);
+  detail::ContextAccess::begin(*im.ctx, im.next, im.queued);
+  im.queued = 0;
   try {
     im.node->process(*im.ctx);
   } catch (...) {

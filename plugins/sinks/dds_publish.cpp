@@ -23,10 +23,15 @@ class DdsPublish final : public kestrel::Node {
         "the latency spans processes (Twist has no header: they are lost). Wire the input the\n"
         "message names. QoS: policy block is reliable and keep-all (past Cyclone's WhcHigh\n"
         "bytes unacknowledged a write waits up to max_block_s, then the sample is dropped\n"
-        "and counted); latest is best effort, keep-last 1. wait_readers holds the first write until that many subscribers\n"
-        "match (up to wait_readers_s), so a closed loop does not run ahead of its far end.\n"
-        "Metrics: samples, bytes (XCDR1), dropped, readers, deadline_missed,\n"
-        "incompatible_qos.\n"
+        "and counted); latest is best effort, keep-last 1. wait_readers holds the first write\n"
+        "until that many subscribers match (up to wait_readers_s), so a closed loop does not\n"
+        "run ahead of its far end. batch packs the samples of packets that wait in the input\n"
+        "queue into one message (Cyclone DDS's write batching, set per writer here): a sample\n"
+        "goes out at once when no packet waits behind it, else with the write of the one that\n"
+        "waits (or at once, if that call fails). So only a node that falls behind (under the\n"
+        "pipelined or pool executor) sends several per datagram.\n"
+        "Metrics: samples, bytes (XCDR1), dropped, batched (samples written and held for the\n"
+        "next one's message), readers, deadline_missed, incompatible_qos.\n"
         "  {\"id\": \"out\", \"type\": \"dds_publish\", \"inputs\": {\"image\": \"slice.mask\"},\n"
         "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
     s.input<kestrel::Image>("image").optional().doc("for sensor_msgs/msg/Image");
@@ -43,10 +48,12 @@ class DdsPublish final : public kestrel::Node {
     s.param<double>("wait_readers_s", 30.0, "longest wait for them").range(0, 86400);
     s.param<double>("max_block_s", 10.0, "longest a write waits for room (policy block)")
         .range(0, 3600);
+    s.param<bool>("batch", true, "pack samples of queued packets into one message");
   }
   void configure(const kestrel::Params& p) override {
     link_ = dds::read_link(p);
     link_.qos.max_block_s = p.get<double>("max_block_s");
+    link_.qos.batch = p.get<bool>("batch");
     frame_ = p.get<std::string>("frame_id");
     wait_readers_ = p.get<int>("wait_readers");
     wait_readers_s_ = p.get<double>("wait_readers_s");
@@ -59,44 +66,21 @@ class DdsPublish final : public kestrel::Node {
   }
   void process(kestrel::Context& ctx) override {
     if (!waited_) wait_for_readers();
-    dds_return_t rc = DDS_RETCODE_OK;
     std::size_t bytes = 0;
-    switch (link_.message) {
-      case dds::Message::kImage: {
-        auto in = need<kestrel::Image>(ctx);
-        sensor_msgs_msg_dds__Image_ m{};
-        dds::write_header(ctx.header(), frame_, frame_id_, m.header);
-        dds::to_ros(*in, m, scratch_);
-        bytes = dds::wire_size(m);
-        rc = dds_write(writer_, &m);
-        break;
-      }
-      case dds::Message::kTwist: {
-        auto in = need<kestrel::VelocitySetpoint>(ctx);
-        geometry_msgs_msg_dds__Twist_ m{};
-        dds::to_ros(*in, m);
-        bytes = dds::wire_size(m);
-        rc = dds_write(writer_, &m);
-        break;
-      }
-      case dds::Message::kTwistStamped: {
-        auto in = need<kestrel::VelocitySetpoint>(ctx);
-        geometry_msgs_msg_dds__TwistStamped_ m{};
-        dds::write_header(ctx.header(), frame_, frame_id_, m.header);
-        dds::to_ros(*in, m.twist);
-        bytes = dds::wire_size(m);
-        rc = dds_write(writer_, &m);
-        break;
-      }
-      case dds::Message::kDetections: {
-        auto in = need<kestrel::Detections>(ctx);
-        vision_msgs_msg_dds__Detection2DArray_ m{};
-        std_msgs_msg_dds__Header_ h{};
-        dds::write_header(ctx.header(), frame_, frame_id_, h);
-        dds::to_ros(*in, h, detections_, m);
-        bytes = dds::wire_size(m);
-        rc = dds_write(writer_, &m);
-        break;
+    dds_return_t rc = DDS_RETCODE_OK;
+    try {
+      rc = write(ctx, bytes);
+    } catch (...) {
+      if (link_.qos.batch) dds_write_flush(writer_);  // what earlier calls held goes now
+      throw;
+    }
+    // A batching writer holds the sample while packets wait behind it: the next ones join
+    // it in the message. The last one sends what the message holds.
+    if (link_.qos.batch) {
+      if (rc == DDS_RETCODE_OK && ctx.queued() > 0) {
+        ++batched_;
+      } else {
+        dds_write_flush(writer_);
       }
     }
     if (rc == DDS_RETCODE_OK) {
@@ -120,6 +104,7 @@ class DdsPublish final : public kestrel::Node {
     // End of stream drains: what a reliable reader has not acknowledged yet (a sample the
     // link lost, waiting for its repair) goes before the writer, whose end tells the far
     // side to drop what it still waits for.
+    if (writer_ > 0) dds_write_flush(writer_);  // a batch held for packets an abort dropped
     if (writer_ > 0 && link_.qos.reliable) {
       dds_return_t rc = dds_wait_for_acks(writer_, DDS_SECS(kDrainS));
       if (rc != DDS_RETCODE_OK) {
@@ -135,6 +120,44 @@ class DdsPublish final : public kestrel::Node {
   }
 
  private:
+  // Converts the input and writes it; the XCDR1 size in `bytes`.
+  dds_return_t write(kestrel::Context& ctx, std::size_t& bytes) {
+    switch (link_.message) {
+      case dds::Message::kImage: {
+        auto in = need<kestrel::Image>(ctx);
+        sensor_msgs_msg_dds__Image_ m{};
+        dds::write_header(ctx.header(), frame_, frame_id_, m.header);
+        dds::to_ros(*in, m, scratch_);
+        bytes = dds::wire_size(m);
+        return dds_write(writer_, &m);
+      }
+      case dds::Message::kTwist: {
+        auto in = need<kestrel::VelocitySetpoint>(ctx);
+        geometry_msgs_msg_dds__Twist_ m{};
+        dds::to_ros(*in, m);
+        bytes = dds::wire_size(m);
+        return dds_write(writer_, &m);
+      }
+      case dds::Message::kTwistStamped: {
+        auto in = need<kestrel::VelocitySetpoint>(ctx);
+        geometry_msgs_msg_dds__TwistStamped_ m{};
+        dds::write_header(ctx.header(), frame_, frame_id_, m.header);
+        dds::to_ros(*in, m.twist);
+        bytes = dds::wire_size(m);
+        return dds_write(writer_, &m);
+      }
+      case dds::Message::kDetections: {
+        auto in = need<kestrel::Detections>(ctx);
+        vision_msgs_msg_dds__Detection2DArray_ m{};
+        std_msgs_msg_dds__Header_ h{};
+        dds::write_header(ctx.header(), frame_, frame_id_, h);
+        dds::to_ros(*in, h, detections_, m);
+        bytes = dds::wire_size(m);
+        return dds_write(writer_, &m);
+      }
+    }
+    return DDS_RETCODE_BAD_PARAMETER;  // not reached: every message is handled above
+  }
   template <class T>
   std::shared_ptr<const T> need(kestrel::Context& ctx) {
     auto in = ctx.input<T>(dds::port_of(link_.message));
@@ -185,6 +208,7 @@ class DdsPublish final : public kestrel::Node {
     ctx.metric("samples", samples_);
     ctx.metric("bytes", bytes_);
     ctx.metric("dropped", dropped_);
+    ctx.metric("batched", batched_);
     ctx.metric("readers", m.current_count);
     ctx.metric("deadline_missed", deadline_missed_);
     ctx.metric("incompatible_qos", incompatible_);
@@ -201,7 +225,7 @@ class DdsPublish final : public kestrel::Node {
   dds_entity_t writer_ = 0;
   cv::Mat scratch_;
   dds::DetectionsStorage detections_;
-  std::uint64_t samples_ = 0, bytes_ = 0, dropped_ = 0, deadline_missed_ = 0;
+  std::uint64_t samples_ = 0, bytes_ = 0, dropped_ = 0, deadline_missed_ = 0, batched_ = 0;
   std::uint32_t incompatible_ = 0;
 };
 

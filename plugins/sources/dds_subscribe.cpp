@@ -77,6 +77,7 @@ class DdsSubscribe final : public kestrel::Node {
   void start() override {
     topic_.emplace(link_);
     received_ns_.store(0, std::memory_order_relaxed);
+    status_changed_.store(true, std::memory_order_relaxed);
     inbox_ = std::make_unique<dds::Inbox<Received>>(link_.qos.reliable ? link_.qos.queue : 1);
     // Samples are taken on the thread that delivers them, as ddsperf takes them: a wait on
     // a waitset from the node's thread cost tens of µs a 25 kB sample more on the 2-core
@@ -101,7 +102,9 @@ class DdsSubscribe final : public kestrel::Node {
     const std::int64_t deadline = kestrel::now_ns() + wait_ns_;
     for (;;) {
       if (take(ctx)) break;
-      poll_status();  // publishers matter only while there is nothing to take
+      // Publishers matter only while there is nothing to take, and only once a status
+      // listener said they changed: two status reads a sample less at a high rate.
+      if (status_changed_.exchange(false, std::memory_order_acq_rel)) poll_status();
       if (lost_ && end_on_lost_ && ever_matched_) {
         // One that came between the take and the status: in the inbox, or still in the
         // reader's history with its listener call waiting behind the status's (Cyclone DDS
@@ -164,10 +167,12 @@ class DdsSubscribe final : public kestrel::Node {
   }
   static void on_subscription_matched(dds_entity_t, const dds_subscription_matched_status_t,
                                       void* self) {
+    static_cast<DdsSubscribe*>(self)->status_changed_.store(true, std::memory_order_release);
     static_cast<DdsSubscribe*>(self)->inbox_->poke();
   }
   static void on_liveliness_changed(dds_entity_t, const dds_liveliness_changed_status_t,
                                     void* self) {
+    static_cast<DdsSubscribe*>(self)->status_changed_.store(true, std::memory_order_release);
     static_cast<DdsSubscribe*>(self)->inbox_->poke();
   }
   void receive(dds_entity_t reader) {
@@ -386,6 +391,7 @@ class DdsSubscribe final : public kestrel::Node {
   Received got_;  // the sample being emitted; its old buffers go back to the inbox
   std::atomic<std::int64_t> received_ns_{0};  // time in receive(), on Cyclone DDS's threads
   std::atomic<int> receiving_{0};             // receive() calls under way
+  std::atomic<bool> status_changed_{true};  // a matched or liveliness listener ran
   std::uint64_t next_seq_ = 0, last_seq_ = 0;
   std::uint64_t samples_ = 0, bytes_ = 0, bad_ = 0, lost_seq_ = 0, gaps_ = 0;
   std::uint32_t publishers_ = 0, inconsistent_ = 0, incompatible_ = 0;

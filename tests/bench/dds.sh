@@ -3,9 +3,11 @@
 # machine, two processes each, the same network configuration (graphs/dds/loopback.xml through
 # CYCLONEDDS_URI) and the same sample size:
 #   throughput: a still test_pattern frame as fast as it goes through dds_publish (reliable,
-#     keep-all, queue samples) to dds_subscribe, each graph sequential (one thread: the
-#     pipelined executor's hand-off from source to publisher costs more than the write here), against `ddsperf pub size S` / `ddsperf sub`
-#     (reliable, keep-all); samples per second and CPU (both processes) per sample;
+#     keep-all, queue samples) to dds_subscribe (sequential), against `ddsperf pub size S` /
+#     `ddsperf sub` (reliable, keep-all; ddsperf batches its writes); samples per second and
+#     CPU (both processes) per sample. The publisher's graph runs sequential (one thread) and
+#     pipelined (a thread per node: the publisher falls behind its source, so its queue
+#     fills and it batches), each with queue 8 and 32; the best of the four is printed;
 #   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
 #     its source nothing, so this is publish -> subscriber's node end), against ddsperf's own
 #     one-way latency: `ddsperf pub 100Hz size S` to `ddsperf -l sub`, which takes each sample
@@ -35,11 +37,11 @@ cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/t
 jq_() { python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
 
 # The pair of Kestrel graphs: a still frame out, samples in.
-graphs() {  # width height encoding count max_fps (0: unpaced) queue
+graphs() {  # width height encoding count max_fps (0: unpaced) queue [publisher's executor]
   local pace=""
   [[ $5 == 0 ]] || pace="\"max_fps\": $5,"
   cat > "$work/pub.json" <<EOF
-{"name": "bench_pub", "executor": {"kind": "sequential"}, "nodes": [
+{"name": "bench_pub", "executor": {"kind": "${7:-sequential}"}, "nodes": [
   {"id": "frame", "type": "test_pattern", $pace
    "params": {"width": $1, "height": $2, "encoding": "$3", "pattern": "still", "count": $4}},
   {"id": "pub", "type": "dds_publish", "inputs": {"image": "frame.image"},
@@ -53,12 +55,12 @@ EOF
 EOF
 }
 
-kestrel_pair() {  # -> $work/sub_report.json, $work/{pub,sub}.time
+kestrel_pair() {  # -> $work/{sub,pub}_report.json, $work/{pub,sub}.time
   /usr/bin/time -f '%U %S' -o "$work/sub.time" "$kestrel" run "$work/sub.json" --log-level warn \
     --report "$work/sub_report.json" >/dev/null &
   local sub=$!
   /usr/bin/time -f '%U %S' -o "$work/pub.time" "$kestrel" run "$work/pub.json" --log-level warn \
-    >/dev/null
+    --report "$work/pub_report.json" >/dev/null
   wait $sub
 }
 
@@ -109,20 +111,25 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   # plus the pixels).
   size=$((w * h * ch + 56))
   count=$([[ $enc == bgr8 ]] && echo 6000 || echo 150000)
-  best_rate=0 best_cpu=0 best_q=0
-  for q in 8 32; do
-    graphs "$w" "$h" "$enc" "$count" 0 "$q"
-    kestrel_pair
-    rate=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
-    cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
-    if python3 -c "import sys; sys.exit(0 if $rate > $best_rate else 1)"; then
-      best_rate=$rate best_cpu=$cpu best_q=$q
-    fi
+  best_rate=0 best_cpu=0 best_q=0 best_ex=""
+  for ex in sequential pipelined; do
+    for q in 8 32; do
+      graphs "$w" "$h" "$enc" "$count" 0 "$q" "$ex"
+      kestrel_pair
+      rate=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
+      cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
+      batched=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['batched']")
+      printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s, %s%% batched)\n' \
+        "  ${w}x${h} try" "$rate" "" "" "$cpu" "" "$ex" "$q" "$((100 * batched / count))"
+      if python3 -c "import sys; sys.exit(0 if $rate > $best_rate else 1)"; then
+        best_rate=$rate best_cpu=$cpu best_q=$q best_ex=$ex
+      fi
+    done
   done
   read -r drate dcpu <<< "$(ddsperf_throughput $size)"
-  printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (queue %s; target >= 0.8x)\n' \
+  printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; target >= 0.8x)\n' \
     "${w}x${h} $enc" "$best_rate" "$drate" "$(python3 -c "print($best_rate / $drate)")" \
-    "$best_cpu" "$dcpu" "$best_q"
+    "$best_cpu" "$dcpu" "$best_ex" "$best_q"
   ratios=""
   for r in $(seq "$rounds"); do
     graphs "$w" "$h" "$enc" 600 100 8

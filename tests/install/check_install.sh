@@ -13,7 +13,7 @@ for f in bin/kestrel include/kestrel/plugin.hpp lib/cmake/Kestrel/KestrelConfig.
   [[ -e "$prefix/$f" ]] || { echo "FAIL: $f was not installed"; exit 1; }
 done
 ls "$prefix"/lib/libkestrel.so* >/dev/null
-"$prefix/bin/kestrel" --version | grep -q "kestrel 0.1.0 (plugin ABI 5)"
+"$prefix/bin/kestrel" --version | grep -q "kestrel 0.1.0 (plugin ABI 6)"
 # The test nodes are not installed, so validating a test graph needs their folder.
 if "$prefix/bin/kestrel" validate "$root/tests/graphs/chain.json" 2>/dev/null; then
   echo "FAIL: the installed runner found test nodes it should not have"; exit 1

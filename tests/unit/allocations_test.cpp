@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "../../core/src/context_access.hpp"
 #include "test_util.hpp"
 
 namespace fs = std::filesystem;
@@ -41,6 +42,9 @@ std::unique_ptr<kestrel::Pipeline> cap_tracker(int frames) {
 // and 200 features, a handful of detections within the vectors' reserve), so each reuses
 // its pooled payloads and its work buffers and allocates nothing once warm.
 TEST(Allocations, CapTrackerNodesAllocateNothingPerFrame) {
+  // Asked first: under a sanitizer the run would take 18 s for nothing.
+  if (!kestrel::detail::AllocationCount::active())
+    GTEST_SKIP() << "allocations are not attributed in this build";
   auto p = cap_tracker(400);
   auto r = run_cap_tracker(*p);
   ASSERT_TRUE(r.ok) << r.error;

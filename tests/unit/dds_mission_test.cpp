@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 #include <string>
 
 #include "test_util.hpp"
@@ -138,6 +139,118 @@ TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
                 ground_first ? "ground" : "drone", score["in_view_fraction"].get<double>(),
                 score["center_error_mean_px"].get<double>(), mask_ms, ground_ms, trip_ms);
   }
+}
+
+// A network namespace of its own with only its loopback up: the UDP datagrams a run in it
+// sends are counted apart from everything else on the machine (/proc/net/snmp).
+class LoopbackNamespace {
+ public:
+  explicit LoopbackNamespace(const std::string& name) : name_(name) {
+    for (const std::string step :
+         {"ip netns add " + name_, "ip netns exec " + name_ + " ip link set lo up"}) {
+      auto c = kestrel::test::run_command(step);
+      if (c.status != 0) {
+        why_ = "'" + step + "' failed: " + c.out;
+        return;
+      }
+    }
+    ok_ = true;
+  }
+  ~LoopbackNamespace() { kestrel::test::run_command("ip netns del " + name_); }
+  bool ok() const { return ok_; }
+  const std::string& why() const { return why_; }
+  std::string exec() const { return ok_ ? "ip netns exec " + name_ : ""; }
+  // Udp OutDatagrams so far; -1 if it cannot be read.
+  long udp_out() const {
+    auto c = kestrel::test::run_command(exec() + " cat /proc/net/snmp");
+    std::istringstream in(c.out);
+    std::string names, values;
+    while (std::getline(in, names)) {
+      if (names.rfind("Udp: ", 0) != 0 || !std::getline(in, values)) continue;
+      std::istringstream n(names), v(values);
+      std::string name, value;
+      while (n >> name && v >> value) {
+        if (name == "OutDatagrams") return std::stol(value);
+      }
+    }
+    return -1;
+  }
+
+ private:
+  std::string name_, why_;
+  bool ok_ = false;
+};
+
+// A publisher that falls behind packs what waits in its queue into shared messages: here its
+// first write waits for the far reader to match while the source fills the 16-packet queue
+// (pipelined executor). Every image still reaches the other process, in order, and (in a
+// namespace of their own, where the datagrams can be counted) the 4.8 kB images go about a
+// dozen to a datagram (of up to 65 500 bytes) where each had one of its own with batch off.
+TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
+  LoopbackNamespace ns("kb" + std::to_string(getpid() % 100000));
+  const fs::path dir = kestrel::test::scratch_dir("dds_batch_" + std::to_string(getpid()));
+  const int frames = 300;
+  long datagrams[2] = {-1, -1};
+  for (bool batch : {true, false}) {
+    SCOPED_TRACE(batch ? "batch" : "no batch");
+    auto link = [](json more) {
+      more.update({{"topic", "test/batch"}, {"domain", 73}});
+      return more;
+    };
+    json pub = {{"name", "batch_pub"},
+                {"executor", {{"kind", "pipelined"}}},
+                {"nodes",
+                 {{{"id", "frame"},
+                   {"type", "test_pattern"},
+                   {"params", {{"width", 80}, {"height", 60}, {"encoding", "mono8"},
+                               {"pattern", "still"}, {"count", frames}}}},
+                  {{"id", "pub"},
+                   {"type", "dds_publish"},
+                   {"inputs", {{"image", "frame.image"}}},
+                   {"params", link({{"wait_readers", 1}, {"batch", batch}})}}}}};
+    json sub = {{"name", "batch_sub"},
+                {"nodes",
+                 {{{"id", "sub"},
+                   {"type", "dds_subscribe"},
+                   {"params", link({{"count", frames}, {"queue", frames}})}}}}};
+    std::ofstream(dir / "pub.json") << pub.dump();
+    std::ofstream(dir / "sub.json") << sub.dump();
+    const long before = ns.ok() ? ns.udp_out() : -1;
+    const std::string run = ns.exec() + " " + kBounded + kRunner + " run ";
+    auto c = kestrel::test::run_command(
+        "sh -c '" + run + (dir / "sub.json").string() + " --report " +
+        (dir / "sub_report.json").string() + " > " + (dir / "sub.log").string() +
+        " 2>&1 & p=$!; " + run + (dir / "pub.json").string() + " --report " +
+        (dir / "pub_report.json").string() + " > " + (dir / "pub.log").string() +
+        " 2>&1 && wait $p'");
+    auto text = [&](const char* f) {
+      std::ifstream in(dir / f);
+      return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+    };
+    ASSERT_EQ(c.status, 0) << c.out << text("pub.log") << text("sub.log");
+    if (ns.ok() && before >= 0) datagrams[batch ? 0 : 1] = ns.udp_out() - before;
+    std::ifstream pin(dir / "pub_report.json"), sin(dir / "sub_report.json");
+    const json pm = json::parse(pin)["nodes"]["pub"]["metrics"];
+    const json sm = json::parse(sin)["nodes"]["sub"]["metrics"];
+    EXPECT_EQ(pm["samples"], frames);
+    if (batch) {
+      EXPECT_GE(pm["batched"].get<int>(), 1);
+    } else {
+      EXPECT_EQ(pm["batched"], 0);
+    }
+    EXPECT_EQ(sm["samples"], frames);
+    EXPECT_EQ(sm["first_seq"], 0);  // the first write waited for this reader
+    EXPECT_EQ(sm["lost"], 0);
+    EXPECT_EQ(sm["dropped"], 0);
+    EXPECT_EQ(sm["bad"], 0);
+  }
+  if (!ns.ok()) GTEST_SKIP() << "datagrams not counted: no network namespace here: " << ns.why();
+  std::printf("UDP datagrams sent for %d images of 4.8 kB (both processes): %ld batched, %ld not\n",
+              frames, datagrams[0], datagrams[1]);
+  // Discovery, heartbeats and acknowledgements come on top of the data: a few hundred in
+  // either run, from one run to the next.
+  EXPECT_GT(datagrams[0], frames / 20);
+  EXPECT_LT(datagrams[0] + frames / 2, datagrams[1]);
 }
 
 // A drone that dies mid-run (SIGKILL: no goodbye on the wire): the ground notices by the

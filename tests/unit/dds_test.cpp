@@ -282,6 +282,36 @@ TEST(DdsNodes, AnImageArrivesWithItsPixelsSequenceNumberAndCaptureTime) {
   EXPECT_EQ(sm["publishers"], 1);
 }
 
+// A batching publisher holds a sample while packets wait behind it (Context::queued() > 0) and
+// sends what it holds with the write of the last: each sample still arrives, in order. With
+// batch off, nothing is held. The node's decisions only: a reader in the writer's process
+// gets each sample inside dds_write, batch or not (DdsBatching, in dds_mission_test, counts
+// the datagrams between two processes).
+TEST(DdsNodes, ABatchingPublisherHoldsSamplesOnlyWhilePacketsWaitBehindThem) {
+  for (bool batch : {true, false}) {
+    SCOPED_TRACE(batch ? "batch" : "no batch");
+    auto params = link_params(batch ? 68 : 69, "test/batch", "sensor_msgs/msg/Image");
+    Harness sub("dds_subscribe", with(params, {{"wait_s", 0.05}}));
+    sub.process();
+    Harness pub("dds_publish", with(params, {{"wait_readers", 1}, {"batch", batch}}));
+    kestrel::Image frame{pattern(24, 32, CV_8UC1), "mono8"};
+    for (std::uint64_t seq = 1; seq <= 4; ++seq) {
+      pub.set_header({seq, kestrel::now_ns()});
+      pub.set_queued(seq == 2 || seq == 3 ? 4 - seq : 0);  // packets wait behind 2 and 3
+      pub.input("image", frame);
+      pub.process();
+    }
+    ASSERT_EQ(tick_until(sub, "image", 4), 4u);
+    auto packets = sub.packets("image");
+    for (std::size_t i = 0; i < packets.size(); ++i) EXPECT_EQ(packets[i].header.seq, i + 1);
+    sub.stop();
+    pub.stop();
+    auto m = pub.metrics();
+    EXPECT_EQ(m["samples"], 4);
+    EXPECT_EQ(m["batched"], batch ? 2 : 0);
+  }
+}
+
 // Samples are taken as they arrive and wait for the node's tick: a node slower than its
 // publisher gets the newest `queue` of them, and the rest count as dropped.
 TEST(DdsNodes, ASlowSubscriberGetsTheNewestQueueAndCountsTheRestDropped) {

@@ -173,6 +173,26 @@ TEST_P(Executors, BlockingQueueFillsToCapacityAndLosesNothing) {
   EXPECT_EQ(seen.seqs().size(), 30u);
 }
 
+// Context::queued(): the sets known to wait behind a call. Nothing waits under the sequential
+// executor; under the others a slow consumer's queue fills (up to its capacity, less the set
+// it took), and the last set of the stream has nothing behind it.
+TEST_P(Executors, QueuedCountsTheSetsWaitingBehindTheCall) {
+  auto p = load(R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 30}},
+    {"id": "slow", "type": "test_slow", "params": {"micros": 1000},
+     "inputs": {"image": {"from": "src.image", "queue": 4}}}]})");
+  auto r = p->run(opts());
+  ASSERT_TRUE(r.ok) << r.error;
+  const auto& m = r.find("slow")->metrics;
+  EXPECT_EQ(m.at("queued_last"), 0);
+  if (GetParam() == "sequential") {
+    EXPECT_EQ(m.at("queued_max"), 0);
+  } else {
+    EXPECT_GE(m.at("queued_max").get<int>(), 1);
+    EXPECT_LE(m.at("queued_max").get<int>(), 3);
+  }
+}
+
 TEST_P(Executors, LatestPolicyDropsOldestUnderASlowConsumer) {
   auto p = load(R"({"nodes": [
     {"id": "src", "type": "test_counter", "params": {"count": 40}},

@@ -137,6 +137,14 @@ class KESTREL_API Context {
 
   /// Header of the packet being processed: for a source, the tick's; otherwise the input set's.
   const PacketHeader& header() const { return header_; }
+  /// Input sets known to wait for this node behind the one being processed: at least that
+  /// many are queued (more may have come since the executor looked). 0 for a source, and
+  /// for a node of several matched inputs (whose queued packets may not pair up). Under the
+  /// sequential executor it is 0 but within a tick (a call upstream that emitted several
+  /// packets). A node that can do its work for several packets at once (pack them into one
+  /// datagram, say) may hold back while this is above 0, and must finish when it is 0 or
+  /// when its call fails. Calls of a reentrant node may take those sets side by side.
+  std::size_t queued() const { return queued_; }
   /// Sources only: overrides the tick's capture time (a camera's own timestamp, say).
   void set_capture_ns(std::int64_t ns) { header_.capture_ns = ns; }
   /// Sources only: overrides the tick's sequence number (a remote source's own, so that
@@ -252,6 +260,7 @@ class KESTREL_API Context {
   std::string node_id_;
   PacketHeader header_;
   bool end_of_stream_ = false;
+  std::uint32_t queued_ = 0;  // beside the flag, in its padding: the hot members stay put
   std::vector<InputSlot> inputs_;
   std::vector<OutputSlot> outputs_;
   std::vector<std::pair<std::uint32_t, Packet>> emitted_;

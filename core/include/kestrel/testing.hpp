@@ -47,6 +47,8 @@ class KESTREL_API Harness {
   void process();
   /// The header of the next call.
   void set_header(PacketHeader h);
+  /// Context::queued() of the next call: as if `n` input sets waited behind it (0 otherwise).
+  void set_queued(std::size_t n);
   /// Marks output `port` as read by nobody (Context::connected() false), as in a graph that
   /// leaves it unwired; every output is connected otherwise. Call before the first process().
   void unwire(const std::string& port);

@@ -269,8 +269,23 @@ Topic::Topic(const Link& link)
 
 dds_entity_t Topic::endpoint(const LinkQos& qos, End end, const dds_listener_t* listener) const {
   dds_qos_t* q = make_qos(qos, end);
-  dds_entity_t e = end == End::kWriter ? dds_create_writer(participant(), topic_, q, listener)
-                                       : dds_create_reader(participant(), topic_, q, listener);
+  dds_entity_t e = 0;
+  if (end == End::kWriter) {
+    // Cyclone DDS 0.10 has no batching QoS (0.11 has dds_qset_writer_batching): a writer
+    // copies its domain's setting when it is made, and dds_write_set_batch() sets that for
+    // every domain of the process; a writer already made keeps its copy (seen here: turned
+    // on after a writer was made, it did not batch that writer's writes). So it is set as
+    // this writer wants while the writer is made, and off again after, under a lock that
+    // every Kestrel writer takes. A writer that another library of the process made in that
+    // moment would take the setting too, and with batching on would have to flush.
+    static std::mutex batch_mutex;
+    std::lock_guard lock(batch_mutex);
+    dds_write_set_batch(qos.batch);
+    e = dds_create_writer(participant(), topic_, q, listener);
+    dds_write_set_batch(false);
+  } else {
+    e = dds_create_reader(participant(), topic_, q, listener);
+  }
   dds_delete_qos(q);
   if (e < 0) {
     throw Error(ErrorCode::kNode, std::string("cannot make a DDS ") +

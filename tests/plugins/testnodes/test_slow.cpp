@@ -1,5 +1,6 @@
 #include <time.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -17,7 +18,8 @@ class TestSlow final : public kestrel::Node {
         "`start_micros` in start(), `stop_micros` in stop(). Busy means that much CPU time\n"
         "(so that a loaded machine does not change the CPU time the node uses); parallel\n"
         "burns it in `stripes` stripes of one cv::parallel_for_, each allocating and\n"
-        "freeing `stripe_bytes`.\n"
+        "freeing `stripe_bytes`. Metrics (at stop): queued_max and queued_last, the most\n"
+        "and the last Context::queued() its calls saw.\n"
         "  {\"id\": \"slow\", \"type\": \"test_slow\", \"inputs\": {\"image\": \"src.image\"},\n"
         "   \"params\": {\"micros\": 1000}}");
     s.input<kestrel::Image>("image");
@@ -50,10 +52,16 @@ class TestSlow final : public kestrel::Node {
   }
   void start() override { burn(start_); }
   void process(kestrel::Context& ctx) override {
+    queued_max_ = std::max(queued_max_, ctx.queued());
+    queued_last_ = ctx.queued();
     burn(micros_);
     ctx.forward("image", "image");
   }
-  void stop() override { spend(stop_, true); }
+  void stop() override {
+    spend(stop_, true);
+    context().metric("queued_max", queued_max_);
+    context().metric("queued_last", queued_last_);
+  }
 
  private:
   void burn(std::chrono::microseconds t) const {
@@ -100,6 +108,7 @@ class TestSlow final : public kestrel::Node {
   bool busy_ = false, parallel_ = false;
   int stripes_ = 8;
   std::size_t stripe_bytes_ = 0;
+  std::size_t queued_max_ = 0, queued_last_ = 0;
 };
 
 }  // namespace

@@ -74,6 +74,10 @@ struct LinkQos {
   int queue = 8;
   double max_fps = 0;
   double max_block_s = 10;  ///< longest a reliable write waits for room
+  /// A writer's samples gather in one RTPS message until dds_write_flush() or until the next
+  /// does not fit (Cyclone DDS's write batching), so that several share a datagram; without
+  /// it each write sends its sample (Cyclone's Internal/WriteBatch is overridden either way).
+  bool batch = false;
 };
 /// Which end of a link a QoS is for.
 enum class End { kWriter, kReader };
@@ -105,7 +109,8 @@ class KESTREL_API Topic {
   const Participant& domain() const { return *participant_; }
   /// A writer or reader on the topic with the link's QoS; throws Error(kNode) naming the
   /// topic when Cyclone DDS refuses it. The caller deletes it before the Topic goes.
-  /// `listener`, if given, is set at creation, so that it misses no sample.
+  /// `listener`, if given, is set at creation, so that it misses no sample. A writer with
+  /// qos.batch holds its samples until dds_write_flush().
   dds_entity_t endpoint(const LinkQos& qos, End end,
                         const dds_listener_t* listener = nullptr) const;
 
