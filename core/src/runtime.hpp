@@ -452,7 +452,8 @@ SetState form_set(RtNode& n, Context& ctx, std::vector<Packet>& staged, std::vec
     if (!q.pop(in.edge, slot))
       return q.finished(in.edge) ? SetState::kExhausted : SetState::kWaiting;
     ++in.stats->received;
-    ContextAccess::begin(ctx, slot.header, q.queued(in.edge));
+    // A reentrant node's calls may take the waiting sets side by side: none is promised.
+    ContextAccess::begin(ctx, slot.header, n.reentrant ? 0 : q.queued(in.edge));
     return SetState::kReady;
   }
   for (;;) {
@@ -493,9 +494,10 @@ SetState form_set(RtNode& n, Context& ctx, std::vector<Packet>& staged, std::vec
     }
     if (dropped) continue;
     // Complete sets behind this one: unknown with several matched inputs (the packets queued
-    // on each may not pair up), so none are claimed; one input's queue otherwise.
+    // on each may not pair up) or for a reentrant node, so none are claimed; one input's
+    // queue otherwise.
     const std::size_t queued =
-        n.match_inputs.size() == 1
+        n.match_inputs.size() == 1 && !n.reentrant
             ? q.queued(static_cast<std::size_t>(n.input_edge[n.match_inputs.front()]))
             : 0;
     ContextAccess::begin(ctx, staged[n.match_inputs.front()].header, queued);

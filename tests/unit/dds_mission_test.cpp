@@ -186,19 +186,32 @@ class LoopbackNamespace {
 // (pipelined executor). Every image still reaches the other process, in order, and (in a
 // namespace of their own, where the datagrams can be counted) the 4.8 kB images go about a
 // dozen to a datagram (of up to 65 500 bytes) where each had one of its own with batch off.
+// A sequential publisher, whose queue is empty whenever it runs, sends each at once with
+// batch on too: what it writes is never held for a sample that is not queued.
 TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
   LoopbackNamespace ns("kb" + std::to_string(getpid() % 100000));
   const fs::path dir = kestrel::test::scratch_dir("dds_batch_" + std::to_string(getpid()));
   const int frames = 300;
-  long datagrams[2] = {-1, -1};
-  for (bool batch : {true, false}) {
-    SCOPED_TRACE(batch ? "batch" : "no batch");
+  // Each pair of processes is bounded apart, so that all three end within ctest's limit.
+  const std::string bounded = "timeout -k 5 50 ";
+  struct Case {
+    const char* name;
+    const char* executor;
+    bool batch;
+    long datagrams = -1;
+  };
+  Case cases[] = {{"pipelined, batch", "pipelined", true},
+                  {"pipelined, no batch", "pipelined", false},
+                  {"sequential, batch", "sequential", true}};
+  for (Case& k : cases) {
+    SCOPED_TRACE(k.name);
+    const bool batch = k.batch;
     auto link = [](json more) {
       more.update({{"topic", "test/batch"}, {"domain", 73}});
       return more;
     };
     json pub = {{"name", "batch_pub"},
-                {"executor", {{"kind", "pipelined"}}},
+                {"executor", {{"kind", k.executor}}},
                 {"nodes",
                  {{{"id", "frame"},
                    {"type", "test_pattern"},
@@ -216,24 +229,24 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
     std::ofstream(dir / "pub.json") << pub.dump();
     std::ofstream(dir / "sub.json") << sub.dump();
     const long before = ns.ok() ? ns.udp_out() : -1;
-    const std::string run = ns.exec() + " " + kBounded + kRunner + " run ";
+    const std::string run = ns.exec() + " " + bounded + kRunner + " run ";
     auto c = kestrel::test::run_command(
         "sh -c '" + run + (dir / "sub.json").string() + " --report " +
         (dir / "sub_report.json").string() + " > " + (dir / "sub.log").string() +
         " 2>&1 & p=$!; " + run + (dir / "pub.json").string() + " --report " +
         (dir / "pub_report.json").string() + " > " + (dir / "pub.log").string() +
-        " 2>&1 && wait $p'");
+        " 2>&1; s=$?; wait $p || s=1; exit $s'");
     auto text = [&](const char* f) {
       std::ifstream in(dir / f);
       return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
     };
     ASSERT_EQ(c.status, 0) << c.out << text("pub.log") << text("sub.log");
-    if (ns.ok() && before >= 0) datagrams[batch ? 0 : 1] = ns.udp_out() - before;
+    if (ns.ok() && before >= 0) k.datagrams = ns.udp_out() - before;
     std::ifstream pin(dir / "pub_report.json"), sin(dir / "sub_report.json");
     const json pm = json::parse(pin)["nodes"]["pub"]["metrics"];
     const json sm = json::parse(sin)["nodes"]["sub"]["metrics"];
     EXPECT_EQ(pm["samples"], frames);
-    if (batch) {
+    if (batch && std::string(k.executor) == "pipelined") {
       EXPECT_GE(pm["batched"].get<int>(), 1);
     } else {
       EXPECT_EQ(pm["batched"], 0);
@@ -244,13 +257,18 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
     EXPECT_EQ(sm["dropped"], 0);
     EXPECT_EQ(sm["bad"], 0);
   }
-  if (!ns.ok()) GTEST_SKIP() << "datagrams not counted: no network namespace here: " << ns.why();
-  std::printf("UDP datagrams sent for %d images of 4.8 kB (both processes): %ld batched, %ld not\n",
-              frames, datagrams[0], datagrams[1]);
+  if (!ns.ok()) {  // the delivery was checked all the same, on this machine's loopback
+    std::printf("UDP datagrams not counted: no network namespace here: %s\n", ns.why().c_str());
+    return;
+  }
+  std::printf("UDP datagrams sent for %d images of 4.8 kB (both processes): pipelined %ld with "
+              "batching, %ld without; sequential with batching %ld\n",
+              frames, cases[0].datagrams, cases[1].datagrams, cases[2].datagrams);
   // Discovery, heartbeats and acknowledgements come on top of the data: a few hundred in
-  // either run, from one run to the next.
-  EXPECT_GT(datagrams[0], frames / 20);
-  EXPECT_LT(datagrams[0] + frames / 2, datagrams[1]);
+  // any run, from one run to the next.
+  EXPECT_GT(cases[0].datagrams, frames / 20);
+  EXPECT_LT(cases[0].datagrams + frames / 2, cases[1].datagrams);
+  EXPECT_LT(cases[0].datagrams + frames / 2, cases[2].datagrams);
 }
 
 // A drone that dies mid-run (SIGKILL: no goodbye on the wire): the ground notices by the

@@ -138,12 +138,12 @@ class KESTREL_API Context {
   /// Header of the packet being processed: for a source, the tick's; otherwise the input set's.
   const PacketHeader& header() const { return header_; }
   /// Input sets known to wait for this node behind the one being processed: at least that
-  /// many are queued (more may have come since the executor looked). 0 for a source, and
-  /// for a node of several matched inputs (whose queued packets may not pair up). Under the
-  /// sequential executor it is 0 but within a tick (a call upstream that emitted several
-  /// packets). A node that can do its work for several packets at once (pack them into one
-  /// datagram, say) may hold back while this is above 0, and must finish when it is 0 or
-  /// when its call fails. Calls of a reentrant node may take those sets side by side.
+  /// many are queued (more may have come since the executor looked). 0 for a source, for a
+  /// node of several matched inputs (whose queued packets may not pair up) and for a
+  /// reentrant one (whose calls may take them side by side). Under the sequential executor
+  /// it is 0 but within a tick (a call upstream that emitted several packets). A node that
+  /// can do its work for several packets at once (pack them into one datagram, say) may hold
+  /// back while this is above 0, and must finish when it is 0 or when its call fails.
   std::size_t queued() const { return queued_; }
   /// Sources only: overrides the tick's capture time (a camera's own timestamp, say).
   void set_capture_ns(std::int64_t ns) { header_.capture_ns = ns; }
