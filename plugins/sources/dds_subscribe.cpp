@@ -28,7 +28,11 @@ class DdsSubscribe final : public kestrel::Node {
         "converted as they arrive, on the thread Cyclone DDS delivers them on (as its ddsperf\n"
         "takes them), and wait for the node's tick: the newest queue of them (1 under policy\n"
         "latest), older ones dropped. Each tick waits up to wait_s for a sample and emits\n"
-        "nothing if none comes. Before the first publisher matches it\n"
+        "nothing if none comes. While samples come less than coalesce_us apart, the node's\n"
+        "thread is woken for several at once (as many as come within coalesce_us, at most\n"
+        "half the queue and 16), or coalesce_us after it began to wait: a sample then waits\n"
+        "up to that much longer, and the thread sleeps and wakes once a batch rather than once\n"
+        "a sample; 0 wakes it for each. Before the first publisher matches it\n"
         "waits without end; when the last one goes (ends, or its liveliness lapses) on_lost\n"
         "`end` ends the stream once what came is taken, `wait` waits for another, and each such\n"
         "gap is counted. idle_end_s ends the stream that long after the last sample.\n"
@@ -42,6 +46,7 @@ class DdsSubscribe final : public kestrel::Node {
         "(seconds spent taking and converting, almost all on Cyclone DDS's threads, outside\n"
         "the node's CPU time: its receive thread, or a publisher's node thread in the same\n"
         "process),\n"
+        "wakes (the times the node's thread slept for a sample and was woken),\n"
         "first_seq (the first sample's number: what a Kestrel publisher wrote before this\n"
         "reader had matched it never comes, as DDS's volatile durability has it),\n"
         "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
@@ -55,6 +60,10 @@ class DdsSubscribe final : public kestrel::Node {
     s.param<double>("wait_s", 0.5, "longest wait for a sample in one tick").range(0, 60);
     s.param<std::string>("on_lost", "end", "when the last publisher goes: end or wait")
         .choices({"end", "wait"});
+    s.param<double>("coalesce_us", 100.0,
+                    "while samples come faster, one wake of the node's thread serves several; "
+                    "the longest a sample waits for others to share it, µs; 0: a wake each")
+        .range(0, 1e6);
     s.param<double>("idle_end_s", 0.0,
                     "end the stream this long after the last sample; 0: never")
         .range(0, 86400);
@@ -70,6 +79,7 @@ class DdsSubscribe final : public kestrel::Node {
     wait_ns_ = static_cast<std::int64_t>(p.get<double>("wait_s") * 1e9);
     end_on_lost_ = p.get<std::string>("on_lost") == "end";
     idle_end_ns_ = static_cast<std::int64_t>(p.get<double>("idle_end_s") * 1e9);
+    coalesce_ns_ = static_cast<std::int64_t>(p.get<double>("coalesce_us") * 1e3);
     count_ = p.get<int>("count");
     max_bytes_ = static_cast<std::size_t>(p.get<double>("max_bytes"));
     frame_size_ = {p.get<int>("frame_width"), p.get<int>("frame_height")};
@@ -78,7 +88,9 @@ class DdsSubscribe final : public kestrel::Node {
     topic_.emplace(link_);
     received_ns_.store(0, std::memory_order_relaxed);
     status_changed_.store(true, std::memory_order_relaxed);
-    inbox_ = std::make_unique<dds::Inbox<Received>>(link_.qos.reliable ? link_.qos.queue : 1);
+    inbox_ = std::make_unique<dds::Inbox<Received>>(link_.qos.reliable ? link_.qos.queue : 1,
+                                                    kMaxBatch,
+                                                    std::chrono::nanoseconds(coalesce_ns_));
     // Samples are taken on the thread that delivers them, as ddsperf takes them: a wait on
     // a waitset from the node's thread cost tens of µs a 25 kB sample more on the 2-core
     // development VM (likely the wake, then a take that reads the sample from the other
@@ -366,6 +378,7 @@ class DdsSubscribe final : public kestrel::Node {
     ctx.metric("bad", bad_);
     ctx.metric("lost", lost_seq_ + sl.total_count);
     ctx.metric("dropped", inbox_ ? inbox_->dropped() : 0);
+    ctx.metric("wakes", inbox_ ? inbox_->sleeps() : 0);
     ctx.metric("receive_thread_s", received_ns_.load(std::memory_order_relaxed) * 1e-9);
     ctx.metric("first_seq", first_seq_);
     ctx.metric("publishers", publishers_);
@@ -376,8 +389,11 @@ class DdsSubscribe final : public kestrel::Node {
     ctx.metric("incompatible_qos", incompatible_);
   }
 
+  // The most samples one wake of the node's thread waits for.
+  static constexpr std::size_t kMaxBatch = 16;
+
   dds::Link link_;
-  std::int64_t published_ns_ = 0;
+  std::int64_t published_ns_ = 0, coalesce_ns_ = 0;
   std::int64_t wait_ns_ = 0, idle_end_ns_ = 0, last_sample_ns_ = 0, lost_at_ns_ = 0;
   std::int64_t first_sample_ns_ = 0;
   std::int64_t first_seq_ = -1;  // of the first numbered sample taken; -1: none yet

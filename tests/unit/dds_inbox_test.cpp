@@ -3,8 +3,10 @@
 // their own (run under TSan with the executor tests).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cstdio>
 #include <cstdint>
 #include <kestrel/dds/inbox.hpp>
 #include <thread>
@@ -114,6 +116,104 @@ TEST(DdsInbox, WaitReturnsForAValueOrAPokeAndOtherwiseAtItsDeadline) {
   put(inbox, 1, 8);
   EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
   EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+}
+
+// While values come far apart, each wakes the consumer at once: a wait that would share a
+// wake must not hold a value back when no other is expected.
+TEST(DdsInbox, ValuesFarApartWakeTheConsumerEachAtOnce) {
+  Inbox<Value> inbox(8, 4, std::chrono::microseconds(500));
+  for (std::uint64_t s = 1; s <= 3; ++s) {
+    put(inbox, 0, s);  // before the consumer waits: the wait returns at once
+    Value got;
+    EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+    ASSERT_TRUE(inbox.take(got));
+    EXPECT_EQ(got.seq, s);
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // 40 holds apart
+  }
+  // A value from another thread, 20 ms after the last: the wait ends once it is there, and
+  // it is taken alone.
+  std::thread producer([&] {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    put(inbox, 1, 4);
+  });
+  EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
+  EXPECT_EQ(inbox.waiting(), 1u);
+  producer.join();
+  EXPECT_EQ(inbox.sleeps(), 1u);  // the three before found their value waiting
+}
+
+// A producer that puts values 20 µs apart: a wait shares its wake among several (about as
+// many as come within the hold, at most the batch). Without a hold each value may wake the
+// consumer. Timing-free checks only: with the hold the consumer sleeps far less often than
+// once a value, takes batches of the batch size, and loses nothing it was not too late for.
+TEST(DdsInbox, ValuesCloseTogetherShareAWake) {
+  constexpr std::uint64_t kValues = 4000;
+  std::uint64_t sleeps[2] = {0, 0};
+  for (const bool coalesce : {true, false}) {
+    Inbox<Value> inbox(1024, 8,
+                       coalesce ? std::chrono::microseconds(2000) : std::chrono::microseconds(0));
+    std::thread producer([&] {
+      auto next = Clock::now();
+      for (std::uint64_t s = 1; s <= kValues; ++s) {
+        next += std::chrono::microseconds(20);
+        while (Clock::now() < next) {
+        }
+        put(inbox, 0, s);
+      }
+    });
+    std::uint64_t taken = 0, last = 0, most = 0;
+    bool ordered = true;
+    Value got;
+    while (last < kValues) {
+      std::uint64_t batch = 0;
+      while (inbox.take(got)) {
+        ordered = ordered && got.seq > last;
+        last = got.seq;
+        ++taken;
+        ++batch;
+      }
+      most = std::max(most, batch);
+      if (last < kValues) inbox.wait_until(Clock::now() + std::chrono::seconds(60));
+    }
+    producer.join();
+    sleeps[coalesce] = inbox.sleeps();
+    EXPECT_TRUE(ordered) << "coalesce " << coalesce;
+    EXPECT_EQ(taken + inbox.dropped(), kValues);
+    if (coalesce) {
+      // A loaded machine may wake the consumer late and find more, never fewer before the
+      // hold's end.
+      EXPECT_LT(inbox.sleeps(), kValues / 3);
+      EXPECT_GE(most, 8u);
+    }
+  }
+  std::printf("sleeps for %llu values 20 us apart: %llu with a 2 ms hold, %llu without\n",
+              static_cast<unsigned long long>(kValues),
+              static_cast<unsigned long long>(sleeps[1]),
+              static_cast<unsigned long long>(sleeps[0]));
+}
+
+// A burst that stops short of the batch is held for the hold, not for the wait's deadline.
+TEST(DdsInbox, AShortBurstIsHeldUntilTheHoldEnds) {
+  Inbox<Value> inbox(32, 16, std::chrono::milliseconds(50));
+  // Eight values 1 ms apart make the mean gap short: 16 expected within the hold.
+  for (std::uint64_t s = 1; s <= 8; ++s) {
+    put(inbox, 0, s);
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  Value got;
+  while (inbox.take(got)) {
+  }
+  std::thread producer([&] { put(inbox, 1, 9); });  // one more, then nothing
+  const auto before = Clock::now();
+  EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
+  const auto waited = Clock::now() - before;
+  producer.join();
+  ASSERT_TRUE(inbox.take(got));
+  EXPECT_EQ(got.seq, 9u);
+  // It waited for more until the hold's end, then gave up with the one: well before the
+  // deadline of 60 s.
+  EXPECT_LT(waited, std::chrono::seconds(30));
+  EXPECT_GE(waited, std::chrono::milliseconds(45));
 }
 
 // Two producers fill at once while the consumer takes: every value is taken whole, each

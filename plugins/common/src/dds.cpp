@@ -420,8 +420,12 @@ std::string from_ros(const sensor_msgs_msg_dds__Image_& in, std::size_t max_byte
   }
   if (in.is_bigendian && CV_ELEM_SIZE1(type) > 1) return "big-endian pixels are not taken";
   out.mat.create(static_cast<int>(in.height), static_cast<int>(in.width), type);
-  for (int y = 0; y < out.mat.rows; ++y)
-    std::memcpy(out.mat.ptr(y), in.data._buffer + std::size_t(y) * in.step, row);
+  if (in.step == row && out.mat.isContinuous()) {
+    std::memcpy(out.mat.data, in.data._buffer, need);  // rows without padding: one copy
+  } else {
+    for (int y = 0; y < out.mat.rows; ++y)
+      std::memcpy(out.mat.ptr(y), in.data._buffer + std::size_t(y) * in.step, row);
+  }
   return "";
 }
 

@@ -2,6 +2,7 @@
 // has converted, waiting for the node's next tick.
 #pragma once
 
+#include <algorithm>
 #include <chrono>
 #include <condition_variable>
 #include <cstddef>
@@ -21,6 +22,13 @@ namespace kestrel::dds {
 /// so in steady state nothing is allocated. When `capacity` values wait, the oldest is dropped
 /// for a new one and counted: the node keeps the newest, as a keep-last reader would.
 ///
+/// A waiting consumer is woken for each value while values come seldom. While two or more
+/// come within `hold` (a constructor argument; the mean gap of the last few says), a wake is
+/// shared, as a network card moderates its interrupts: the consumer sleeps until as many
+/// values wait as are expected within `hold` (at most `batch`), or until `hold` has passed
+/// with one at least, so none waits more than `hold` longer than it would have. On a small
+/// board a wake and a sleep cost more than the copy of a small sample.
+///
 /// Every change of state is made under one mutex, which orders a producer's writes to a slot
 /// before the consumer's reads of it, and the consumer's before the next producer's (what
 /// TSan checks in dds_inbox_test).
@@ -34,8 +42,18 @@ namespace kestrel::dds {
 template <class T>
 class Inbox {
  public:
-  explicit Inbox(std::size_t capacity)
-      : capacity_(capacity < 1 ? 1 : capacity), ready_(capacity_, nullptr) {}
+  using Clock = std::chrono::steady_clock;
+
+  /// Keeps the newest `capacity` values. `batch` of 2 or more with a `hold` above zero lets
+  /// a wake be shared by up to `batch` values (at most half the capacity, so that producers
+  /// still have room while the consumer wakes) that come less than `hold` apart; otherwise
+  /// every value wakes a waiting consumer.
+  explicit Inbox(std::size_t capacity, std::size_t batch = 0,
+                 std::chrono::nanoseconds hold = std::chrono::nanoseconds(0))
+      : capacity_(capacity < 1 ? 1 : capacity),
+        batch_(hold.count() > 0 ? std::min(batch, capacity_ / 2) : 0),
+        hold_(hold),
+        ready_(capacity_, nullptr) {}
   Inbox(const Inbox&) = delete;
   Inbox& operator=(const Inbox&) = delete;
 
@@ -52,19 +70,32 @@ class Inbox {
     owned_.push_back(std::make_unique<T>());
     return owned_.back().get();
   }
-  /// Queues a filled slot from begin() and wakes the consumer. With `capacity` values waiting
+  /// Queues a filled slot from begin() and wakes a sleeping consumer once as many values wait
+  /// as it sleeps for (one, or a shared wake's count). With `capacity` values waiting
   /// already, the oldest is dropped (its slot goes back to the free ones) and counted.
   void commit(T* slot) {
+    const Clock::time_point now = batch_ > 1 ? Clock::now() : Clock::time_point{};
+    bool wake = false;
     {
       std::lock_guard lock(mutex_);
+      if (batch_ > 1) {
+        // The mean gap between values, an average of the last eight or so (two producers'
+        // clocks, read before the lock, may come in out of order: 0 then).
+        const Clock::duration gap =
+            std::clamp<Clock::duration>(now - last_arrival_, Clock::duration::zero(), kLongGap);
+        gap_ += (gap - gap_) / 8;
+        last_arrival_ = std::max(last_arrival_, now);
+      }
       if (count_ >= capacity_) {
         free_.push_back(pop_oldest());
         ++dropped_;
       }
       ready_[(head_ + count_) % capacity_] = slot;
       ++count_;
+      wake = wanted_ > 0 && count_ >= wanted_;
+      if (wake) wanted_ = 0;  // one wake is enough
     }
-    wake_.notify_one();
+    if (wake) wake_.notify_one();
   }
   /// Swaps the oldest waiting value into `out` (and `out`'s old content into the slot, for a
   /// producer to reuse); false when none waits.
@@ -86,14 +117,43 @@ class Inbox {
     }
     wake_.notify_one();
   }
-  /// Waits until a value waits, poke() was called since the last wait, or `deadline`
-  /// passes; true unless the deadline passed with neither.
-  bool wait_until(std::chrono::steady_clock::time_point deadline) {
+  /// Waits until a value waits (while values come fast, until the values expected within the
+  /// hold wait, or the hold has passed with one at least), poke() was called since the last
+  /// wait, or `deadline` passes; true unless the deadline passed with neither.
+  bool wait_until(Clock::time_point deadline) {
     std::unique_lock lock(mutex_);
-    const bool woken =
-        wake_.wait_until(lock, deadline, [this] { return count_ > 0 || poked_; });
+    if (count_ > 0 || poked_) {
+      poked_ = false;
+      return true;
+    }
+    ++sleeps_;
+    std::size_t want = 1;
+    Clock::time_point hold_end = deadline;
+    if (batch_ > 1 && gap_.count() > 0) {
+      const Clock::time_point now = Clock::now();
+      const auto expected = static_cast<std::size_t>(hold_ / gap_);  // within the hold
+      if (expected >= 2 && now - last_arrival_ < hold_) {
+        want = std::min(expected, batch_);
+        hold_end = std::min(deadline, now + hold_);
+      }
+    }
+    wanted_ = want;
+    bool woken = wake_.wait_until(lock, hold_end, [&] { return count_ >= want || poked_; });
+    if (!woken && count_ == 0 && hold_end < deadline) {
+      // The hold passed with nothing: the values stopped; the next one wakes at once.
+      wanted_ = 1;
+      woken = wake_.wait_until(lock, deadline, [this] { return count_ > 0 || poked_; });
+    }
+    woken = count_ > 0 || poked_;
+    wanted_ = 0;
     poked_ = false;
     return woken;
+  }
+  /// The waits that found nothing waiting and slept: each costs the consumer's thread a
+  /// wake (and a producer its signal).
+  std::uint64_t sleeps() const {
+    std::lock_guard lock(mutex_);
+    return sleeps_;
   }
   /// Values dropped for newer ones since the inbox was made.
   std::uint64_t dropped() const {
@@ -114,15 +174,24 @@ class Inbox {
     return s;
   }
 
+  // A gap this long or longer counts as this long in the mean: one pause of the stream does
+  // not keep the mean high for long after it starts again.
+  static constexpr Clock::duration kLongGap = std::chrono::milliseconds(10);
+
   const std::size_t capacity_;
+  const std::size_t batch_;  // 0: every value wakes
+  const Clock::duration hold_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::vector<std::unique_ptr<T>> owned_;  // every slot ever made
   std::vector<T*> free_;
   std::vector<T*> ready_;  // a ring: count_ values from head_, oldest first
   std::size_t head_ = 0, count_ = 0;
-  std::uint64_t dropped_ = 0;
+  std::uint64_t dropped_ = 0, sleeps_ = 0;
   bool poked_ = false;
+  std::size_t wanted_ = 0;  // a sleeping consumer wakes once this many wait; 0: none sleeps
+  Clock::time_point last_arrival_{};
+  Clock::duration gap_{kLongGap};  // the mean gap between values
 };
 
 }  // namespace kestrel::dds
