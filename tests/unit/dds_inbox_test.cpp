@@ -119,27 +119,32 @@ TEST(DdsInbox, WaitReturnsForAValueOrAPokeAndOtherwiseAtItsDeadline) {
 }
 
 // While values come far apart, each wakes the consumer at once: a wait that would share a
-// wake must not hold a value back when no other is expected.
+// wake must not hold a value back when no other is expected. The hold is 3 s; the mean gap
+// starts at the hold, and three values 20 ms apart leave it above 2 s, so fewer than two are
+// expected within the hold.
 TEST(DdsInbox, ValuesFarApartWakeTheConsumerEachAtOnce) {
-  Inbox<Value> inbox(8, 4, std::chrono::microseconds(500));
+  Inbox<Value> inbox(32, 8, std::chrono::seconds(3));
   for (std::uint64_t s = 1; s <= 3; ++s) {
     put(inbox, 0, s);  // before the consumer waits: the wait returns at once
     Value got;
     EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
     ASSERT_TRUE(inbox.take(got));
     EXPECT_EQ(got.seq, s);
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // 40 holds apart
-  }
-  // A value from another thread, 20 ms after the last: the wait ends once it is there, and
-  // it is taken alone.
-  std::thread producer([&] {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_EQ(inbox.sleeps(), 0u);  // each found its value waiting
+  // A value from another thread once the consumer sleeps: the wait ends once it is there.
+  std::thread producer([&] {
+    while (inbox.sleeps() == 0) std::this_thread::yield();
     put(inbox, 1, 4);
   });
-  EXPECT_TRUE(inbox.wait_until(Clock::now() + std::chrono::seconds(60)));
-  EXPECT_EQ(inbox.waiting(), 1u);
+  const auto before = Clock::now();
+  EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
+  const auto waited = Clock::now() - before;
   producer.join();
-  EXPECT_EQ(inbox.sleeps(), 1u);  // the three before found their value waiting
+  EXPECT_EQ(inbox.waiting(), 1u);
+  EXPECT_EQ(inbox.sleeps(), 1u);
+  EXPECT_LT(waited, std::chrono::milliseconds(1500));  // held, it would have waited 3 s
 }
 
 // A producer that puts values 20 µs apart: a wait shares its wake among several (about as
@@ -194,26 +199,31 @@ TEST(DdsInbox, ValuesCloseTogetherShareAWake) {
 
 // A burst that stops short of the batch is held for the hold, not for the wait's deadline.
 TEST(DdsInbox, AShortBurstIsHeldUntilTheHoldEnds) {
-  Inbox<Value> inbox(32, 16, std::chrono::milliseconds(50));
-  // Eight values 1 ms apart make the mean gap short: 16 expected within the hold.
-  for (std::uint64_t s = 1; s <= 8; ++s) {
+  Inbox<Value> inbox(64, 16, std::chrono::milliseconds(200));
+  // Sixteen values about 1 ms apart bring the mean gap (it starts at the hold) to some 25 ms:
+  // several are expected within the hold.
+  for (std::uint64_t s = 1; s <= 16; ++s) {
     put(inbox, 0, s);
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
   }
   Value got;
   while (inbox.take(got)) {
   }
-  std::thread producer([&] { put(inbox, 1, 9); });  // one more, then nothing
+  std::thread producer([&] {  // one more once the consumer sleeps, then nothing
+    while (inbox.sleeps() == 0) std::this_thread::yield();
+    put(inbox, 1, 17);
+  });
   const auto before = Clock::now();
   EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
   const auto waited = Clock::now() - before;
   producer.join();
   ASSERT_TRUE(inbox.take(got));
-  EXPECT_EQ(got.seq, 9u);
+  EXPECT_EQ(got.seq, 17u);
   // It waited for more until the hold's end, then gave up with the one: well before the
   // deadline of 60 s.
+  EXPECT_GE(waited, std::chrono::milliseconds(190));
   EXPECT_LT(waited, std::chrono::seconds(30));
-  EXPECT_GE(waited, std::chrono::milliseconds(45));
+  EXPECT_EQ(inbox.sleeps(), 1u);
 }
 
 // Two producers fill at once while the consumer takes: every value is taken whole, each

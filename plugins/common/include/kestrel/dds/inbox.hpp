@@ -45,14 +45,15 @@ class Inbox {
   using Clock = std::chrono::steady_clock;
 
   /// Keeps the newest `capacity` values. `batch` of 2 or more with a `hold` above zero lets
-  /// a wake be shared by up to `batch` values (at most half the capacity, so that producers
-  /// still have room while the consumer wakes) that come less than `hold` apart; otherwise
-  /// every value wakes a waiting consumer.
+  /// a wake be shared by up to `batch` values (at most a quarter of the capacity, so that
+  /// producers still have three quarters of it while the consumer wakes and drains) that
+  /// come less than `hold` apart; otherwise every value wakes a waiting consumer.
   explicit Inbox(std::size_t capacity, std::size_t batch = 0,
                  std::chrono::nanoseconds hold = std::chrono::nanoseconds(0))
       : capacity_(capacity < 1 ? 1 : capacity),
-        batch_(hold.count() > 0 ? std::min(batch, capacity_ / 2) : 0),
+        batch_(hold.count() > 0 ? std::min(batch, capacity_ / 4) : 0),
         hold_(hold),
+        long_gap_(std::max<Clock::duration>(kLongGap, hold)),
         ready_(capacity_, nullptr) {}
   Inbox(const Inbox&) = delete;
   Inbox& operator=(const Inbox&) = delete;
@@ -82,7 +83,7 @@ class Inbox {
         // The mean gap between values, an average of the last eight or so (two producers'
         // clocks, read before the lock, may come in out of order: 0 then).
         const Clock::duration gap =
-            std::clamp<Clock::duration>(now - last_arrival_, Clock::duration::zero(), kLongGap);
+            std::clamp<Clock::duration>(now - last_arrival_, Clock::duration::zero(), long_gap_);
         gap_ += (gap - gap_) / 8;
         last_arrival_ = std::max(last_arrival_, now);
       }
@@ -141,6 +142,7 @@ class Inbox {
     bool woken = wake_.wait_until(lock, hold_end, [&] { return count_ >= want || poked_; });
     if (!woken && count_ == 0 && hold_end < deadline) {
       // The hold passed with nothing: the values stopped; the next one wakes at once.
+      ++sleeps_;
       wanted_ = 1;
       woken = wake_.wait_until(lock, deadline, [this] { return count_ > 0 || poked_; });
     }
@@ -149,8 +151,8 @@ class Inbox {
     poked_ = false;
     return woken;
   }
-  /// The waits that found nothing waiting and slept: each costs the consumer's thread a
-  /// wake (and a producer its signal).
+  /// The times a wait found nothing to return and slept (a wait whose hold passed with
+  /// nothing sleeps twice): each costs the consumer's thread a sleep and a wake.
   std::uint64_t sleeps() const {
     std::lock_guard lock(mutex_);
     return sleeps_;
@@ -174,13 +176,15 @@ class Inbox {
     return s;
   }
 
-  // A gap this long or longer counts as this long in the mean: one pause of the stream does
-  // not keep the mean high for long after it starts again.
+  // A gap this long or longer (or as long as the hold, if that is longer) counts as this long
+  // in the mean: one pause of the stream does not keep the mean high for long after it
+  // starts again, and a stream of one value a hold or slower is never held.
   static constexpr Clock::duration kLongGap = std::chrono::milliseconds(10);
 
   const std::size_t capacity_;
   const std::size_t batch_;  // 0: every value wakes
   const Clock::duration hold_;
+  const Clock::duration long_gap_;  // the longest gap the mean counts
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::vector<std::unique_ptr<T>> owned_;  // every slot ever made
@@ -191,7 +195,7 @@ class Inbox {
   bool poked_ = false;
   std::size_t wanted_ = 0;  // a sleeping consumer wakes once this many wait; 0: none sleeps
   Clock::time_point last_arrival_{};
-  Clock::duration gap_{kLongGap};  // the mean gap between values
+  Clock::duration gap_{long_gap_};  // the mean gap between values
 };
 
 }  // namespace kestrel::dds
