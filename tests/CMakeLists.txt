@@ -114,6 +114,9 @@ kestrel_unit_test(live_params_test executor)
 # executor tests without Cyclone DDS or the plugins.
 kestrel_unit_test(dds_inbox_test executor)
 target_include_directories(dds_inbox_test PRIVATE ${PROJECT_SOURCE_DIR}/plugins/common/include)
+# The DDS publisher's bounded batching: header-only too, its thread under TSan.
+kestrel_unit_test(dds_linger_test executor)
+target_include_directories(dds_linger_test PRIVATE ${PROJECT_SOURCE_DIR}/plugins/common/include)
 kestrel_unit_test(harness_test unit)
 kestrel_unit_test(preprocessors_test unit)
 kestrel_unit_test(saliency_test unit)

@@ -1,6 +1,8 @@
 #include <kestrel/clock.hpp>
 #include <kestrel/dds/dds.hpp>
+#include <kestrel/dds/linger.hpp>
 #include <kestrel/plugin.hpp>
+#include <memory>
 #include <optional>
 
 namespace {
@@ -30,9 +32,16 @@ class DdsPublish final : public kestrel::Node {
         "goes out at once when no packet waits behind it, else with the write of the one that\n"
         "waits (or at once, if that call fails). So only a node that falls behind (under the\n"
         "pipelined or pool executor, or behind a node that emits several packets a call)\n"
-        "sends several per datagram.\n"
+        "sends several per datagram that way. With nothing queued, linger_us bounds a wait\n"
+        "instead: while writes come less than half of it apart (a stream faster than 2 kHz\n"
+        "at the default 1000), a sample may wait up to linger_us for the next ones to share\n"
+        "its message: a later write sends it (the message is full, or the hold is that old),\n"
+        "or once the writes stop, a thread of the node's own, asleep while they go on (its\n"
+        "CPU is not in the node's). A slower stream sends each sample at once. 0 holds\n"
+        "nothing that is not queued.\n"
         "Metrics: samples, bytes (XCDR1), dropped, batched (samples written and held for the\n"
-        "next one's message), readers, deadline_missed, incompatible_qos.\n"
+        "next one's message, a queued one), lingered (held for the linger), linger_flushes\n"
+        "(sends at a linger period's end), readers, deadline_missed, incompatible_qos.\n"
         "  {\"id\": \"out\", \"type\": \"dds_publish\", \"inputs\": {\"image\": \"slice.mask\"},\n"
         "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
     s.input<kestrel::Image>("image").optional().doc("for sensor_msgs/msg/Image");
@@ -50,11 +59,16 @@ class DdsPublish final : public kestrel::Node {
     s.param<double>("max_block_s", 10.0, "longest a write waits for room (policy block)")
         .range(0, 3600);
     s.param<bool>("batch", true, "pack samples of queued packets into one message");
+    s.param<double>("linger_us", 1000.0,
+                    "with batch, while writes come faster than every linger_us / 2, hold a "
+                    "sample up to this long for the next ones to share its message; 0: never")
+        .range(0, 1e6);
   }
   void configure(const kestrel::Params& p) override {
     link_ = dds::read_link(p);
     link_.qos.max_block_s = p.get<double>("max_block_s");
     link_.qos.batch = p.get<bool>("batch");
+    linger_ns_ = static_cast<std::int64_t>(p.get<double>("linger_us") * 1e3);
     frame_ = p.get<std::string>("frame_id");
     wait_readers_ = p.get<int>("wait_readers");
     wait_readers_s_ = p.get<double>("wait_readers_s");
@@ -64,6 +78,10 @@ class DdsPublish final : public kestrel::Node {
     topic_.emplace(link_);
     writer_ = topic_->endpoint(link_.qos, dds::End::kWriter);
     waited_ = wait_readers_ == 0;
+    if (link_.qos.batch && linger_ns_ > 0) {
+      linger_ = std::make_unique<dds::Linger>(std::chrono::nanoseconds(linger_ns_),
+                                              [w = writer_] { dds_write_flush(w); });
+    }
   }
   void process(kestrel::Context& ctx) override {
     if (!waited_) wait_for_readers();
@@ -76,10 +94,14 @@ class DdsPublish final : public kestrel::Node {
       throw;
     }
     // A batching writer holds the sample while packets wait behind it: the next ones join
-    // it in the message. The last one sends what the message holds.
+    // it in the message. The last one sends what the message holds, unless writes come so
+    // fast that the next is expected within the linger, whose thread then sends it.
     if (link_.qos.batch) {
       if (rc == DDS_RETCODE_OK && ctx.queued() > 0) {
         ++batched_;
+      } else if (rc == DDS_RETCODE_OK && linger_ &&
+                 linger_->hold(dds::Linger::Clock::now())) {
+        ++lingered_;
       } else {
         dds_write_flush(writer_);
       }
@@ -105,6 +127,8 @@ class DdsPublish final : public kestrel::Node {
     // End of stream drains: what a reliable reader has not acknowledged yet (a sample the
     // link lost, waiting for its repair) goes before the writer, whose end tells the far
     // side to drop what it still waits for.
+    if (linger_) linger_flushes_ = linger_->flushes();
+    linger_.reset();  // its thread flushes no more
     if (writer_ > 0) dds_write_flush(writer_);  // a batch held for packets an abort dropped
     if (writer_ > 0 && link_.qos.reliable) {
       dds_return_t rc = dds_wait_for_acks(writer_, DDS_SECS(kDrainS));
@@ -210,6 +234,8 @@ class DdsPublish final : public kestrel::Node {
     ctx.metric("bytes", bytes_);
     ctx.metric("dropped", dropped_);
     ctx.metric("batched", batched_);
+    ctx.metric("lingered", lingered_);
+    ctx.metric("linger_flushes", linger_ ? linger_->flushes() : linger_flushes_);
     ctx.metric("readers", m.current_count);
     ctx.metric("deadline_missed", deadline_missed_);
     ctx.metric("incompatible_qos", incompatible_);
@@ -226,7 +252,10 @@ class DdsPublish final : public kestrel::Node {
   dds_entity_t writer_ = 0;
   cv::Mat scratch_;
   dds::DetectionsStorage detections_;
+  std::int64_t linger_ns_ = 0;
+  std::unique_ptr<dds::Linger> linger_;  // made in start() when batch and linger_us > 0
   std::uint64_t samples_ = 0, bytes_ = 0, dropped_ = 0, deadline_missed_ = 0, batched_ = 0;
+  std::uint64_t lingered_ = 0, linger_flushes_ = 0;
   std::uint32_t incompatible_ = 0;
 };
 

@@ -5,9 +5,11 @@
 #   throughput: a still test_pattern frame as fast as it goes through dds_publish (reliable,
 #     keep-all, queue samples) to dds_subscribe (sequential), against `ddsperf pub size S` /
 #     `ddsperf sub` (reliable, keep-all; ddsperf batches its writes); samples per second and
-#     CPU (both processes) per sample. The publisher's graph runs sequential (one thread) and
-#     pipelined (a thread per node: the publisher falls behind its source, so its queue
-#     fills and it batches), each with queue 8 and 32; the best of the four is printed;
+#     CPU (both processes) per sample. The publisher's graph runs sequential (one thread: its
+#     writes come faster than one in 0.5 ms, so the default linger_us holds them for the
+#     next) and pipelined (a thread per node: the publisher falls behind its source, so its
+#     queue fills and it batches), each with queue 8 and 32; the best of the four is printed,
+#     with the share of samples held for a queued one (batched) and for the linger;
 #   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
 #     its source nothing, so this is publish -> subscriber's node end), against ddsperf's own
 #     one-way latency: `ddsperf pub 100Hz size S` to `ddsperf -l sub`, which takes each sample
@@ -119,8 +121,10 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
       rate=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
       cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
       batched=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['batched']")
-      printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s, %s%% batched)\n' \
-        "  ${w}x${h} try" "$rate" "" "" "$cpu" "" "$ex" "$q" "$((100 * batched / count))"
+      lingered=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['lingered']")
+      printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s, %s%% batched, %s%% lingered)\n' \
+        "  ${w}x${h} try" "$rate" "" "" "$cpu" "" "$ex" "$q" "$((100 * batched / count))" \
+        "$((100 * lingered / count))"
       if python3 -c "import sys; sys.exit(0 if $rate > $best_rate else 1)"; then
         best_rate=$rate best_cpu=$cpu best_q=$q best_ex=$ex
       fi

@@ -146,7 +146,7 @@ TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
 class LoopbackNamespace {
  public:
   explicit LoopbackNamespace(const std::string& name) : name_(name) {
-    for (const std::string step :
+    for (const std::string& step :
          {"ip netns add " + name_, "ip netns exec " + name_ + " ip link set lo up"}) {
       auto c = kestrel::test::run_command(step);
       if (c.status != 0) {
@@ -187,22 +187,28 @@ class LoopbackNamespace {
 // namespace of their own, where the datagrams can be counted) the 4.8 kB images go about a
 // dozen to a datagram (of up to 65 500 bytes) where each had one of its own with batch off.
 // A sequential publisher, whose queue is empty whenever it runs, sends each at once with
-// batch on too: what it writes is never held for a sample that is not queued.
+// batch on and no linger: what it writes is never held for a sample that is not queued. With
+// a linger (1 ms, the default), its writes, which come faster than one in 0.5 ms, share
+// datagrams again.
 TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
   LoopbackNamespace ns("kb" + std::to_string(getpid() % 100000));
   const fs::path dir = kestrel::test::scratch_dir("dds_batch_" + std::to_string(getpid()));
   const int frames = 300;
-  // Each pair of processes is bounded apart, so that all three end within ctest's limit.
+  // Each pair of processes is bounded apart, so that all four end within ctest's limit.
   const std::string bounded = "timeout -k 5 50 ";
   struct Case {
     const char* name;
     const char* executor;
     bool batch;
+    double linger_us;
     long datagrams = -1;
   };
-  Case cases[] = {{"pipelined, batch", "pipelined", true},
-                  {"pipelined, no batch", "pipelined", false},
-                  {"sequential, batch", "sequential", true}};
+  // Without a linger, only a publisher behind its queue batches; with one, a sequential
+  // publisher whose writes come fast does too.
+  Case cases[] = {{"pipelined, batch", "pipelined", true, 0},
+                  {"pipelined, no batch", "pipelined", false, 0},
+                  {"sequential, batch", "sequential", true, 0},
+                  {"sequential, batch, linger", "sequential", true, 1000}};
   for (Case& k : cases) {
     SCOPED_TRACE(k.name);
     const bool batch = k.batch;
@@ -220,7 +226,9 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
                   {{"id", "pub"},
                    {"type", "dds_publish"},
                    {"inputs", {{"image", "frame.image"}}},
-                   {"params", link({{"wait_readers", 1}, {"batch", batch}})}}}}};
+                   {"params", link({{"wait_readers", 1},
+                                    {"batch", batch},
+                                    {"linger_us", k.linger_us}})}}}}};
     json sub = {{"name", "batch_sub"},
                 {"nodes",
                  {{{"id", "sub"},
@@ -251,6 +259,11 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
     } else {
       EXPECT_EQ(pm["batched"], 0);
     }
+    if (k.linger_us > 0) {
+      EXPECT_GE(pm["lingered"].get<int>(), frames / 2);
+    } else {
+      EXPECT_EQ(pm["lingered"], 0);
+    }
     EXPECT_EQ(sm["samples"], frames);
     EXPECT_EQ(sm["first_seq"], 0);  // the first write waited for this reader
     EXPECT_EQ(sm["lost"], 0);
@@ -262,13 +275,15 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
     return;
   }
   std::printf("UDP datagrams sent for %d images of 4.8 kB (both processes): pipelined %ld with "
-              "batching, %ld without; sequential with batching %ld\n",
-              frames, cases[0].datagrams, cases[1].datagrams, cases[2].datagrams);
+              "batching, %ld without; sequential with batching %ld, with a linger too %ld\n",
+              frames, cases[0].datagrams, cases[1].datagrams, cases[2].datagrams,
+              cases[3].datagrams);
   // Discovery, heartbeats and acknowledgements come on top of the data: a few hundred in
   // any run, from one run to the next.
   EXPECT_GT(cases[0].datagrams, frames / 20);
   EXPECT_LT(cases[0].datagrams + frames / 2, cases[1].datagrams);
   EXPECT_LT(cases[0].datagrams + frames / 2, cases[2].datagrams);
+  EXPECT_LT(cases[3].datagrams + frames / 2, cases[2].datagrams);
 }
 
 // A drone that dies mid-run (SIGKILL: no goodbye on the wire): the ground notices by the

@@ -312,6 +312,41 @@ TEST(DdsNodes, ABatchingPublisherHoldsSamplesOnlyWhilePacketsWaitBehindThem) {
   }
 }
 
+// Writes back to back, nothing queued: once their mean gap is under half the linger they are
+// held for the next ones, and every one still arrives, in order (a reader in the writer's
+// own process gets each inside dds_write; DdsBatching counts the datagrams between two).
+// Without a linger none is held.
+TEST(DdsNodes, ABatchingPublisherWhoseWritesComeFastLingers) {
+  for (double linger_us : {50000.0, 0.0}) {
+    SCOPED_TRACE(linger_us);
+    auto params = link_params(linger_us > 0 ? 58 : 59, "test/linger", "sensor_msgs/msg/Image");
+    Harness sub("dds_subscribe", with(params, {{"wait_s", 0.05}, {"queue", 64}}));
+    sub.process();
+    Harness pub("dds_publish", with(params, {{"wait_readers", 1}, {"linger_us", linger_us}}));
+    kestrel::Image frame{pattern(24, 32, CV_8UC1), "mono8"};
+    constexpr std::uint64_t kFrames = 40;
+    for (std::uint64_t seq = 1; seq <= kFrames; ++seq) {
+      pub.set_header({seq, kestrel::now_ns()});
+      pub.input("image", frame);
+      pub.process();
+    }
+    ASSERT_EQ(tick_until(sub, "image", kFrames), kFrames);
+    auto packets = sub.packets("image");
+    for (std::size_t i = 0; i < packets.size(); ++i) EXPECT_EQ(packets[i].header.seq, i + 1);
+    sub.stop();
+    pub.stop();
+    auto m = pub.metrics();
+    EXPECT_EQ(m["samples"], kFrames);
+    EXPECT_EQ(m["batched"], 0);
+    // The mean gap starts at the linger (50 ms) and falls below half of it by the seventh.
+    if (linger_us > 0) {
+      EXPECT_GE(m["lingered"].get<int>(), 30);
+    } else {
+      EXPECT_EQ(m["lingered"], 0);
+    }
+  }
+}
+
 // Samples are taken as they arrive and wait for the node's tick: a node slower than its
 // publisher gets the newest `queue` of them, and the rest count as dropped.
 TEST(DdsNodes, ASlowSubscriberGetsTheNewestQueueAndCountsTheRestDropped) {

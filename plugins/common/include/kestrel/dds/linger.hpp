@@ -1,0 +1,130 @@
+// A bounded wait before a batching writer sends what it holds: while writes come fast, a
+// sample may wait up to a period for the next ones to share its datagram; a thread of the
+// writer's own sends what is left once the writes stop.
+#pragma once
+
+#include <sys/timerfd.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cerrno>
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <system_error>
+#include <thread>
+#include <utility>
+
+namespace kestrel::dds {
+
+/// Decides, write by write, whether a batching writer may hold its sample for others to join
+/// it (hold()), and bounds the hold by `period` (the "linger" of a network sender).
+/// - A sample is held only while the mean gap between the last writes (about eight) says two
+///   or more come within the period; a slower stream flushes each write at once.
+/// - While writes go on, the middleware sends a message as soon as the next sample does not
+///   fit in it, and hold() tells the caller to flush once a sample has been held for a
+///   period (small samples fill a message slowly).
+/// - Once they stop, a thread of the linger's own flushes within the period. It sleeps in a
+///   kernel timer (timerfd) that hold() pushes back at most twice a period, so while the
+///   stream runs the thread is never woken: a wake on a small board costs more than the
+///   timer's system call.
+///
+/// hold() is called from one thread (the node's); `flush` runs on the linger's thread, so it
+/// must be safe beside the writer's own calls (a Cyclone DDS writer locks itself for both).
+/// @code
+/// Linger linger(std::chrono::microseconds(200), [w] { dds_write_flush(w); });
+/// dds_write(w, &sample);
+/// if (!linger.hold(Linger::Clock::now())) dds_write_flush(w);
+/// @endcode
+class Linger {
+ public:
+  using Clock = std::chrono::steady_clock;  // CLOCK_MONOTONIC, as the timer's
+
+  /// Throws std::system_error when the kernel gives no timer.
+  Linger(std::chrono::nanoseconds period, std::function<void()> flush)
+      : period_(std::max<Clock::duration>(period, std::chrono::microseconds(1))),
+        long_gap_(std::max<Clock::duration>(std::chrono::milliseconds(10), period_)),
+        flush_(std::move(flush)),
+        timer_(timerfd_create(CLOCK_MONOTONIC, TFD_CLOEXEC)) {
+    if (timer_ < 0) throw std::system_error(errno, std::generic_category(), "timerfd_create");
+    thread_ = std::thread([this] { run(); });
+  }
+  Linger(const Linger&) = delete;
+  Linger& operator=(const Linger&) = delete;
+  /// Stops the thread; what is held is the caller's to flush.
+  ~Linger() {
+    stop_.store(true, std::memory_order_release);
+    arm(std::chrono::nanoseconds(1));  // the thread wakes, sees stop_ and ends
+    thread_.join();
+    close(timer_);
+  }
+
+  /// Called after each write made at `now`: true when the sample may be held (it goes with
+  /// a later write, or the thread flushes it within the period), false when the caller should
+  /// flush now.
+  bool hold(Clock::time_point now) {
+    const Clock::duration gap =
+        std::clamp<Clock::duration>(now - last_write_, Clock::duration::zero(), long_gap_);
+    last_write_ = now;
+    gap_ += (gap - gap_) / 8;
+    if (gap_ * 2 > period_ || (held_ && now - held_since_ >= period_)) {
+      held_ = false;
+      return false;
+    }
+    if (!held_) {
+      held_ = true;
+      held_since_ = now;
+    }
+    // The timer fires a period after the last push: never while writes come, and at most a
+    // period after the last one. Pushed at most every half period.
+    if (now - armed_at_ >= period_ / 2) {
+      arm(period_);
+      armed_at_ = now;
+    }
+    pending_.store(true, std::memory_order_release);
+    return true;
+  }
+  /// The flushes the thread has made.
+  std::uint64_t flushes() const { return flushes_.load(std::memory_order_relaxed); }
+
+ private:
+  void arm(Clock::duration after) {
+    const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(after).count();
+    itimerspec spec{};
+    spec.it_value.tv_sec = static_cast<time_t>(ns / 1'000'000'000);
+    spec.it_value.tv_nsec = static_cast<long>(ns % 1'000'000'000);
+    timerfd_settime(timer_, 0, &spec, nullptr);
+  }
+  void run() {
+    for (;;) {
+      std::uint64_t expirations = 0;
+      const ssize_t got = read(timer_, &expirations, sizeof expirations);
+      if (stop_.load(std::memory_order_acquire)) return;
+      if (got != static_cast<ssize_t>(sizeof expirations)) {
+        if (errno == EINTR) continue;
+        return;  // not reached for a timerfd; without it, hold() still bounds the hold
+      }
+      if (pending_.exchange(false, std::memory_order_acq_rel)) {
+        flush_();
+        flushes_.fetch_add(1, std::memory_order_relaxed);
+      }
+    }
+  }
+
+  const Clock::duration period_;
+  const Clock::duration long_gap_;  // a longer gap counts as this long in the mean
+  const std::function<void()> flush_;
+  const int timer_;
+  // hold()'s own, on the caller's thread.
+  Clock::time_point last_write_{}, held_since_{}, armed_at_{};
+  Clock::duration gap_{long_gap_};
+  bool held_ = false;  // a sample is held since held_since_, as far as hold() knows
+  // Shared with the thread: a sample is held and the thread has not flushed since.
+  std::atomic<bool> pending_{false};
+  std::atomic<bool> stop_{false};
+  std::atomic<std::uint64_t> flushes_{0};
+  std::thread thread_;
+};
+
+}  // namespace kestrel::dds
