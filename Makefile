@@ -53,7 +53,7 @@ test-tsan: deps
 	cmake -S . -B build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DKESTREL_SANITIZE=thread \
 	  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1 -DNDEBUG" $(FAST_BUILD)
 	cmake --build build-tsan -j$(JOBS) --target executor_test pool_test buffer_pool_test accounting_test \
-	  live_params_test log_test dds_inbox_test
+	  live_params_test log_test dds_inbox_test dds_linger_test
 	cd build-tsan && TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1 \
 	  ctest --output-on-failure --timeout 600 -L 'executor|accounting'
 

@@ -34,7 +34,8 @@ TEST(DdsLinger, WritesFarApartAreFlushedEachAtOnce) {
 
 TEST(DdsLinger, WritesCloseTogetherAreHeldOnceTheMeanGapFalls) {
   Linger linger(kHour, [] {});
-  // The mean starts at the longest gap it counts (the period, here): each write 10 µs after
+  // The first write counts as the longest gap the mean takes (the period, here): each write
+  // 10 µs after
   // the one before brings it down by an eighth of the difference, and a write is held once
   // the mean is under half the period: 7/8 to the 6th is 0.45, so from the seventh on.
   Clock::time_point t = Clock::now();
@@ -47,12 +48,12 @@ TEST(DdsLinger, WritesCloseTogetherAreHeldOnceTheMeanGapFalls) {
 }
 
 // A stream of small samples fills a message slowly: the writer itself flushes once the
-// oldest hold is a period old, then holds again.
+// oldest hold is half a period old, then holds again.
 TEST(DdsLinger, AHoldIsBoundedByThePeriodOnTheWritingThread) {
   const auto period = milliseconds(100);
   Linger linger(period, [] {});
   // Writes 1 ms apart: once the mean gap is short they are held, from the first held one
-  // until the first write a period after it, which the writer flushes itself.
+  // until the first write half a period after it, which the writer flushes itself.
   Clock::time_point t = Clock::now(), held_since{};
   bool holding = false;
   int held = 0;
@@ -64,8 +65,8 @@ TEST(DdsLinger, AHoldIsBoundedByThePeriodOnTheWritingThread) {
       held_since = t;
     }
     if (holding && !hold) {
-      EXPECT_EQ(t - held_since, period) << "write " << i;
-      EXPECT_EQ(held, 100);  // every write of that period was held
+      EXPECT_EQ(t - held_since, period / 2) << "write " << i;
+      EXPECT_EQ(held, 50);  // every write of that half period was held
       EXPECT_TRUE(linger.hold(t += milliseconds(1)));  // and a new hold begins
       return;
     }
@@ -74,8 +75,9 @@ TEST(DdsLinger, AHoldIsBoundedByThePeriodOnTheWritingThread) {
   ADD_FAILURE() << "no write was flushed: holding " << holding << ", held " << held;
 }
 
-// The writes stop: the thread flushes what is held, not before half a period after the last
-// write (it fires a period after the timer's last push, which is at most half a period old).
+// The writes stop: the thread flushes what is held, not before a quarter period after the
+// last write (it fires half a period after the timer's last push, which is less than a
+// quarter period older than the last write).
 TEST(DdsLinger, ItsThreadFlushesOnceTheWritesStop) {
   const auto period = milliseconds(100);
   std::atomic<std::int64_t> flushed_ns{0};
@@ -92,15 +94,15 @@ TEST(DdsLinger, ItsThreadFlushesOnceTheWritesStop) {
   ASSERT_NE(flushed_ns.load(), 0) << "no flush within a minute";
   EXPECT_EQ(linger.flushes(), 1u);
   const Clock::time_point at{Clock::duration(flushed_ns.load())};
-  EXPECT_GE(at - last, period / 2);
+  EXPECT_GE(at - last, period / 4);
 }
 
 // While writes go on, the thread is not woken and takes nothing from them: its timer is
 // pushed back by the writes. The period is long beside the gaps, so only a writer stalled
-// for most of it (a machine loaded beyond reason) would let it fire.
+// for a quarter of it (a machine loaded beyond reason) would let it fire.
 TEST(DdsLinger, ItsThreadStaysAsleepWhileTheWritesGoOn) {
   std::atomic<int> flushes{0};
-  Linger linger(milliseconds(200), [&] { ++flushes; });
+  Linger linger(std::chrono::seconds(1), [&] { ++flushes; });
   const Clock::time_point end = Clock::now() + milliseconds(600);
   int held = 0, writes = 0;
   while (Clock::now() < end) {

@@ -188,8 +188,8 @@ class LoopbackNamespace {
 // dozen to a datagram (of up to 65 500 bytes) where each had one of its own with batch off.
 // A sequential publisher, whose queue is empty whenever it runs, sends each at once with
 // batch on and no linger: what it writes is never held for a sample that is not queued. With
-// a linger (1 ms, the default), its writes, which come faster than one in 0.5 ms, share
-// datagrams again.
+// a linger (20 ms here, so that a slow sanitizer build's writes, faster than one in 10 ms,
+// count as fast too), they share datagrams again.
 TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
   LoopbackNamespace ns("kb" + std::to_string(getpid() % 100000));
   const fs::path dir = kestrel::test::scratch_dir("dds_batch_" + std::to_string(getpid()));
@@ -208,7 +208,7 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
   Case cases[] = {{"pipelined, batch", "pipelined", true, 0},
                   {"pipelined, no batch", "pipelined", false, 0},
                   {"sequential, batch", "sequential", true, 0},
-                  {"sequential, batch, linger", "sequential", true, 1000}};
+                  {"sequential, batch, linger", "sequential", true, 20000}};
   for (Case& k : cases) {
     SCOPED_TRACE(k.name);
     const bool batch = k.batch;

@@ -317,7 +317,7 @@ TEST(DdsNodes, ABatchingPublisherHoldsSamplesOnlyWhilePacketsWaitBehindThem) {
 // own process gets each inside dds_write; DdsBatching counts the datagrams between two).
 // Without a linger none is held.
 TEST(DdsNodes, ABatchingPublisherWhoseWritesComeFastLingers) {
-  for (double linger_us : {50000.0, 0.0}) {
+  for (double linger_us : {1e6, 0.0}) {
     SCOPED_TRACE(linger_us);
     auto params = link_params(linger_us > 0 ? 58 : 59, "test/linger", "sensor_msgs/msg/Image");
     Harness sub("dds_subscribe", with(params, {{"wait_s", 0.05}, {"queue", 64}}));
@@ -338,7 +338,8 @@ TEST(DdsNodes, ABatchingPublisherWhoseWritesComeFastLingers) {
     auto m = pub.metrics();
     EXPECT_EQ(m["samples"], kFrames);
     EXPECT_EQ(m["batched"], 0);
-    // The mean gap starts at the linger (50 ms) and falls below half of it by the seventh.
+    // The mean gap starts at the linger (1 s) and falls below half of it by the seventh
+    // write, so 34 are held (a hold half a period old, 0.5 s, would be flushed).
     if (linger_us > 0) {
       EXPECT_GE(m["lingered"].get<int>(), 30);
     } else {

@@ -83,7 +83,10 @@ class Inbox {
         // The mean gap between values, an average of the last eight or so (two producers'
         // clocks, read before the lock, may come in out of order: 0 then).
         const Clock::duration gap =
-            std::clamp<Clock::duration>(now - last_arrival_, Clock::duration::zero(), long_gap_);
+            last_arrival_ == Clock::time_point{}
+                ? long_gap_  // the first value has no gap before it
+                : std::clamp<Clock::duration>(now - last_arrival_, Clock::duration::zero(),
+                                              long_gap_);
         gap_ += (gap - gap_) / 8;
         last_arrival_ = std::max(last_arrival_, now);
       }

@@ -23,12 +23,14 @@ namespace kestrel::dds {
 /// - A sample is held only while the mean gap between the last writes (about eight) says two
 ///   or more come within the period; a slower stream flushes each write at once.
 /// - While writes go on, the middleware sends a message as soon as the next sample does not
-///   fit in it, and hold() tells the caller to flush once a sample has been held for a
-///   period (small samples fill a message slowly).
-/// - Once they stop, a thread of the linger's own flushes within the period. It sleeps in a
-///   kernel timer (timerfd) that hold() pushes back at most twice a period, so while the
-///   stream runs the thread is never woken: a wake on a small board costs more than the
-///   timer's system call.
+///   fit in it, and hold() tells the caller to flush once the oldest held sample is half a
+///   period old (small samples fill a message slowly).
+/// - Once they stop, a thread of the linger's own flushes. It sleeps in a kernel timer
+///   (timerfd) set half a period ahead, which hold() pushes back at most every quarter
+///   period, so while the stream runs the thread is never woken (a wake on a small board
+///   costs more than the timer's system call), and it fires within half a period of the
+///   last write, itself less than half a period after the oldest held sample.
+/// So no sample is held longer than `period` (and the scheduling of the thread).
 ///
 /// hold() is called from one thread (the node's); `flush` runs on the linger's thread, so it
 /// must be safe beside the writer's own calls (a Cyclone DDS writer locks itself for both).
@@ -48,7 +50,12 @@ class Linger {
         flush_(std::move(flush)),
         timer_(timerfd_create(CLOCK_MONOTONIC, TFD_CLOEXEC)) {
     if (timer_ < 0) throw std::system_error(errno, std::generic_category(), "timerfd_create");
-    thread_ = std::thread([this] { run(); });
+    try {
+      thread_ = std::thread([this] { run(); });
+    } catch (...) {
+      close(timer_);
+      throw;
+    }
   }
   Linger(const Linger&) = delete;
   Linger& operator=(const Linger&) = delete;
@@ -64,22 +71,27 @@ class Linger {
   /// a later write, or the thread flushes it within the period), false when the caller should
   /// flush now.
   bool hold(Clock::time_point now) {
+    // The first write has no gap before it: it counts as the longest.
     const Clock::duration gap =
-        std::clamp<Clock::duration>(now - last_write_, Clock::duration::zero(), long_gap_);
+        first_ ? long_gap_
+               : std::clamp<Clock::duration>(now - last_write_, Clock::duration::zero(),
+                                             long_gap_);
+    first_ = false;
     last_write_ = now;
     gap_ += (gap - gap_) / 8;
-    if (gap_ * 2 > period_ || (held_ && now - held_since_ >= period_)) {
+    if (gap_ * 2 > period_ || (held_ && now - held_since_ >= period_ / 2)) {
       held_ = false;
+      pending_.store(false, std::memory_order_release);  // the caller flushes: nothing is left
       return false;
     }
     if (!held_) {
       held_ = true;
       held_since_ = now;
     }
-    // The timer fires a period after the last push: never while writes come, and at most a
-    // period after the last one. Pushed at most every half period.
-    if (now - armed_at_ >= period_ / 2) {
-      arm(period_);
+    // The timer fires half a period after its last push: never while writes come, and
+    // within half a period of the last one. Pushed at most every quarter period.
+    if (now - armed_at_ >= period_ / 4) {
+      arm(period_ / 2);
       armed_at_ = now;
     }
     pending_.store(true, std::memory_order_release);
@@ -120,6 +132,7 @@ class Linger {
   Clock::time_point last_write_{}, held_since_{}, armed_at_{};
   Clock::duration gap_{long_gap_};
   bool held_ = false;  // a sample is held since held_since_, as far as hold() knows
+  bool first_ = true;  // no write yet
   // Shared with the thread: a sample is held and the thread has not flushed since.
   std::atomic<bool> pending_{false};
   std::atomic<bool> stop_{false};
