@@ -31,6 +31,21 @@ void put(Inbox<Value>& inbox, int producer, std::uint64_t seq, std::size_t bytes
   inbox.commit(v);
 }
 
+// Puts one value from a thread of its own once the consumer sleeps (sleeps() counts a wait
+// as it begins, under the lock that the wait then releases), while this thread waits for
+// it; how long that wait took.
+Clock::duration wait_for_one_put_asleep(Inbox<Value>& inbox, std::uint64_t seq) {
+  std::thread producer([&inbox, seq] {
+    while (inbox.sleeps() == 0) std::this_thread::yield();
+    put(inbox, 1, seq);
+  });
+  const auto before = Clock::now();
+  EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
+  const auto waited = Clock::now() - before;
+  producer.join();
+  return waited;
+}
+
 TEST(DdsInbox, TakesOldestFirstAndKeepsTheNewestWhenFull) {
   Inbox<Value> inbox(3);
   for (std::uint64_t s = 1; s <= 5; ++s) put(inbox, 0, s);
@@ -134,14 +149,7 @@ TEST(DdsInbox, ValuesFarApartWakeTheConsumerEachAtOnce) {
   }
   EXPECT_EQ(inbox.sleeps(), 0u);  // each found its value waiting
   // A value from another thread once the consumer sleeps: the wait ends once it is there.
-  std::thread producer([&] {
-    while (inbox.sleeps() == 0) std::this_thread::yield();
-    put(inbox, 1, 4);
-  });
-  const auto before = Clock::now();
-  EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
-  const auto waited = Clock::now() - before;
-  producer.join();
+  const auto waited = wait_for_one_put_asleep(inbox, 4);
   EXPECT_EQ(inbox.waiting(), 1u);
   EXPECT_EQ(inbox.sleeps(), 1u);
   EXPECT_LT(waited, std::chrono::milliseconds(1500));  // held, it would have waited 3 s
@@ -209,14 +217,7 @@ TEST(DdsInbox, AShortBurstIsHeldUntilTheHoldEnds) {
   Value got;
   while (inbox.take(got)) {
   }
-  std::thread producer([&] {  // one more once the consumer sleeps, then nothing
-    while (inbox.sleeps() == 0) std::this_thread::yield();
-    put(inbox, 1, 17);
-  });
-  const auto before = Clock::now();
-  EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
-  const auto waited = Clock::now() - before;
-  producer.join();
+  const auto waited = wait_for_one_put_asleep(inbox, 17);  // one more, then nothing
   ASSERT_TRUE(inbox.take(got));
   EXPECT_EQ(got.seq, 17u);
   // It waited for more until the hold's end, then gave up with the one: well before the

@@ -12,6 +12,8 @@
 #include <utility>
 #include <vector>
 
+#include "kestrel/dds/mean_gap.hpp"
+
 namespace kestrel::dds {
 
 /// The newest `capacity` values that producers (Cyclone DDS's receive thread, or a writer's
@@ -53,8 +55,8 @@ class Inbox {
       : capacity_(capacity < 1 ? 1 : capacity),
         batch_(hold.count() > 0 ? std::min(batch, capacity_ / 4) : 0),
         hold_(hold),
-        long_gap_(std::max<Clock::duration>(kLongGap, hold)),
-        ready_(capacity_, nullptr) {}
+        ready_(capacity_, nullptr),
+        gap_(std::max<Clock::duration>(kLongGap, hold)) {}
   Inbox(const Inbox&) = delete;
   Inbox& operator=(const Inbox&) = delete;
 
@@ -79,17 +81,7 @@ class Inbox {
     bool wake = false;
     {
       std::lock_guard lock(mutex_);
-      if (batch_ > 1) {
-        // The mean gap between values, an average of the last eight or so (two producers'
-        // clocks, read before the lock, may come in out of order: 0 then).
-        const Clock::duration gap =
-            last_arrival_ == Clock::time_point{}
-                ? long_gap_  // the first value has no gap before it
-                : std::clamp<Clock::duration>(now - last_arrival_, Clock::duration::zero(),
-                                              long_gap_);
-        gap_ += (gap - gap_) / 8;
-        last_arrival_ = std::max(last_arrival_, now);
-      }
+      if (batch_ > 1) gap_.add(now);
       if (count_ >= capacity_) {
         free_.push_back(pop_oldest());
         ++dropped_;
@@ -133,10 +125,10 @@ class Inbox {
     ++sleeps_;
     std::size_t want = 1;
     Clock::time_point hold_end = deadline;
-    if (batch_ > 1 && gap_.count() > 0) {
+    if (batch_ > 1) {
       const Clock::time_point now = Clock::now();
-      const auto expected = static_cast<std::size_t>(hold_ / gap_);  // within the hold
-      if (expected >= 2 && now - last_arrival_ < hold_) {
+      const std::size_t expected = gap_.expected_within(hold_);
+      if (expected >= 2 && now - gap_.last() < hold_) {
         want = std::min(expected, batch_);
         hold_end = std::min(deadline, now + hold_);
       }
@@ -179,15 +171,13 @@ class Inbox {
     return s;
   }
 
-  // A gap this long or longer (or as long as the hold, if that is longer) counts as this long
-  // in the mean: one pause of the stream does not keep the mean high for long after it
-  // starts again, and a stream of one value a hold or slower is never held.
+  // The longest gap the mean counts (or the hold, if that is longer): a stream of one value
+  // a hold or slower is never held.
   static constexpr Clock::duration kLongGap = std::chrono::milliseconds(10);
 
   const std::size_t capacity_;
   const std::size_t batch_;  // 0: every value wakes
   const Clock::duration hold_;
-  const Clock::duration long_gap_;  // the longest gap the mean counts
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::vector<std::unique_ptr<T>> owned_;  // every slot ever made
@@ -197,8 +187,7 @@ class Inbox {
   std::uint64_t dropped_ = 0, sleeps_ = 0;
   bool poked_ = false;
   std::size_t wanted_ = 0;  // a sleeping consumer wakes once this many wait; 0: none sleeps
-  Clock::time_point last_arrival_{};
-  Clock::duration gap_{long_gap_};  // the mean gap between values
+  MeanGap gap_;             // between the values committed
 };
 
 }  // namespace kestrel::dds

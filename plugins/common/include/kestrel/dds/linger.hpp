@@ -16,6 +16,8 @@
 #include <thread>
 #include <utility>
 
+#include "kestrel/dds/mean_gap.hpp"
+
 namespace kestrel::dds {
 
 /// Decides, write by write, whether a batching writer may hold its sample for others to join
@@ -46,7 +48,6 @@ class Linger {
   /// Throws std::system_error when the kernel gives no timer.
   Linger(std::chrono::nanoseconds period, std::function<void()> flush)
       : period_(std::max<Clock::duration>(period, std::chrono::microseconds(1))),
-        long_gap_(std::max<Clock::duration>(std::chrono::milliseconds(10), period_)),
         flush_(std::move(flush)),
         timer_(timerfd_create(CLOCK_MONOTONIC, TFD_CLOEXEC)) {
     if (timer_ < 0) throw std::system_error(errno, std::generic_category(), "timerfd_create");
@@ -71,15 +72,8 @@ class Linger {
   /// a later write, or the thread flushes it within the period), false when the caller should
   /// flush now.
   bool hold(Clock::time_point now) {
-    // The first write has no gap before it: it counts as the longest.
-    const Clock::duration gap =
-        first_ ? long_gap_
-               : std::clamp<Clock::duration>(now - last_write_, Clock::duration::zero(),
-                                             long_gap_);
-    first_ = false;
-    last_write_ = now;
-    gap_ += (gap - gap_) / 8;
-    if (gap_ * 2 > period_ || (held_ && now - held_since_ >= period_ / 2)) {
+    gap_.add(now);
+    if (gap_.expected_within(period_) < 2 || (held_ && now - held_since_ >= period_ / 2)) {
       held_ = false;
       pending_.store(false, std::memory_order_release);  // the caller flushes: nothing is left
       return false;
@@ -125,14 +119,13 @@ class Linger {
   }
 
   const Clock::duration period_;
-  const Clock::duration long_gap_;  // a longer gap counts as this long in the mean
   const std::function<void()> flush_;
   const int timer_;
-  // hold()'s own, on the caller's thread.
-  Clock::time_point last_write_{}, held_since_{}, armed_at_{};
-  Clock::duration gap_{long_gap_};
+  // hold()'s own, on the caller's thread: the gaps between writes (a gap of 10 ms, or of
+  // the period if that is longer, counts as no longer), and the oldest hold's time.
+  MeanGap gap_{std::max<Clock::duration>(std::chrono::milliseconds(10), period_)};
+  Clock::time_point held_since_{}, armed_at_{};
   bool held_ = false;  // a sample is held since held_since_, as far as hold() knows
-  bool first_ = true;  // no write yet
   // Shared with the thread: a sample is held and the thread has not flushed since.
   std::atomic<bool> pending_{false};
   std::atomic<bool> stop_{false};
