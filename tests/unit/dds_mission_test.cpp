@@ -296,7 +296,8 @@ TEST(DdsSplitMission, TheGroundEndsCleanlyWhenTheDroneIsKilledMidRun) {
       "sh -c '(" + kBounded + kRunner + " run " + kGraphs + "cap_ground.json" +
       domain_sets(domain, {"mask", "truth", "cmd_out"}) + " --report " +
       (dir / "ground.json").string() + " > " + (dir / "ground.log").string() +
-      " 2>&1; echo $? > " + ground_status + ") > /dev/null 2>&1 & " + kRunner + " run " + kGraphs +
+      " 2>&1; echo $? > " + ground_status + ".part; mv " + ground_status + ".part " +
+      ground_status + ") > /dev/null 2>&1 & " + kRunner + " run " + kGraphs +
       "cap_drone.json" + domain_sets(domain, {"mask_out", "truth_out", "commands"}) + " > " +
       (dir / "drone.log").string() + " 2>&1 & echo $! > " + (dir / "drone.pid").string() + "'");
   ASSERT_EQ(started.status, 0) << started.out;
@@ -312,6 +313,7 @@ TEST(DdsSplitMission, TheGroundEndsCleanlyWhenTheDroneIsKilledMidRun) {
   for (int i = 0; i < 6000 && !file_has(dir / "drone.log", "t=5.0s"); ++i) usleep(10'000);
   ASSERT_TRUE(file_has(dir / "drone.log", "t=5.0s")) << logs(dir);
   kill(drone, SIGKILL);
+  // The status is written aside and renamed: once the file is there, it is whole.
   for (int i = 0; i < 6000 && !fs::exists(ground_status); ++i) usleep(10'000);
   int status = -1;
   std::ifstream(ground_status) >> status;
