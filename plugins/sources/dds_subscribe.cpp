@@ -28,11 +28,11 @@ class DdsSubscribe final : public kestrel::Node {
         "converted as they arrive, on the thread Cyclone DDS delivers them on (as its ddsperf\n"
         "takes them), and wait for the node's tick: the newest queue of them (1 under policy\n"
         "latest), older ones dropped. Each tick waits up to wait_s for a sample and emits\n"
-        "nothing if none comes. While samples come less than coalesce_us apart, the node's\n"
-        "thread is woken for several at once (as many as come within coalesce_us, at most\n"
-        "a quarter of the queue and 16), or coalesce_us after it began to wait: a sample then waits\n"
-        "up to that much longer, and the thread sleeps and wakes once a batch rather than once\n"
-        "a sample; 0 wakes it for each. Before the first publisher matches it\n"
+        "nothing if none comes. While samples come less than half of coalesce_us apart, the\n"
+        "node's thread is woken for several at once (as many as come within coalesce_us, at\n"
+        "most a quarter of the queue and 16), or coalesce_us after it began to wait: a sample\n"
+        "then waits up to that much longer, and the thread sleeps and wakes once a batch\n"
+        "rather than once a sample; 0 wakes it for each. Before the first publisher matches it\n"
         "waits without end; when the last one goes (ends, or its liveliness lapses) on_lost\n"
         "`end` ends the stream once what came is taken, `wait` waits for another, and each such\n"
         "gap is counted. idle_end_s ends the stream that long after the last sample.\n"
@@ -61,7 +61,8 @@ class DdsSubscribe final : public kestrel::Node {
     s.param<std::string>("on_lost", "end", "when the last publisher goes: end or wait")
         .choices({"end", "wait"});
     s.param<double>("coalesce_us", 100.0,
-                    "while samples come faster, one wake of the node's thread serves several; "
+                    "while samples come faster than every coalesce_us / 2, one wake of the "
+                    "node's thread serves several; "
                     "the longest a sample waits for others to share it, µs; 0: a wake each")
         .range(0, 1e6);
     s.param<double>("idle_end_s", 0.0,
