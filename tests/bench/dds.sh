@@ -3,12 +3,17 @@
 # machine, two processes each, the same network configuration (graphs/dds/loopback.xml through
 # CYCLONEDDS_URI) and the same sample size:
 #   throughput: a still test_pattern frame as fast as it goes through dds_publish (reliable,
-#     keep-all, queue samples) to dds_subscribe (sequential), against `ddsperf pub size S` /
-#     `ddsperf sub` (reliable, keep-all; ddsperf batches its writes); samples per second and
-#     CPU (both processes) per sample. The publisher's graph runs sequential (one thread: its
-#     writes come faster than one in 0.5 ms, so the default linger_us holds them for the
-#     next) and pipelined (a thread per node: the publisher falls behind its source, so its
-#     queue fills and it batches), each with queue 8 and 32; the best of the four is printed,
+#     keep-all, queue samples) to dds_subscribe (sequential) for 8 s (secs), against
+#     `ddsperf pub size S` / `ddsperf sub` (reliable, keep-all; ddsperf batches its writes)
+#     for as long; samples per second and CPU (both processes, start-up included) per sample.
+#     Both rates are counted alike, as ddsperf counts its own: the samples the subscriber took
+#     in each second, the median of the seconds from the third on (Kestrel's from its run
+#     report's one-second series, counted from the second its first sample came in), so that
+#     neither start-up nor discovery is in either; Kestrel's whole-run mean is printed too.
+#     The publisher's graph runs sequential (one thread: its writes come faster than one in
+#     0.5 ms, so the default linger_us holds them for the next) and pipelined (a thread per
+#     node: the publisher falls behind its source, so its queue fills and it batches), each
+#     with queue 8 and 32; the best of the four is printed,
 #     with the share of samples held for a queued one (batched) and for the linger;
 #   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
 #     its source nothing, so this is publish -> subscriber's node end), against ddsperf's own
@@ -39,7 +44,7 @@ cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/t
 jq_() { python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
 
 # The pair of Kestrel graphs: a still frame out, samples in.
-graphs() {  # width height encoding count max_fps (0: unpaced) queue [publisher's executor]
+graphs() {  # width height encoding count (0: endless) max_fps (0: unpaced) queue [executor]
   local pace=""
   [[ $5 == 0 ]] || pace="\"max_fps\": $5,"
   cat > "$work/pub.json" <<EOF
@@ -57,13 +62,32 @@ EOF
 EOF
 }
 
-kestrel_pair() {  # -> $work/{sub,pub}_report.json, $work/{pub,sub}.time
+kestrel_pair() {  # [publisher's options] -> $work/{sub,pub}_report.json, $work/{pub,sub}.time
   /usr/bin/time -f '%U %S' -o "$work/sub.time" "$kestrel" run "$work/sub.json" --log-level warn \
-    --report "$work/sub_report.json" >/dev/null &
+    --stats-interval 1 --report "$work/sub_report.json" >/dev/null &
   local sub=$!
   /usr/bin/time -f '%U %S' -o "$work/pub.time" "$kestrel" run "$work/pub.json" --log-level warn \
-    --report "$work/pub_report.json" >/dev/null
+    --report "$work/pub_report.json" "$@" >/dev/null
   wait $sub
+}
+
+# The subscriber's samples a second, as ddsperf counts its own: the median of the one-second
+# intervals of the run report's series from the third second of samples on (the second the
+# first came in is the first), the stream's last, partial one left out.
+kestrel_rate() {  # report -> samples/s
+  python3 - "$1" <<'PY'
+import json, statistics, sys
+series = json.load(open(sys.argv[1]))["series"]
+points = [(p["t_s"], p["nodes"]["sub"]["metrics"].get("samples", 0)) for p in series]
+rates = [(n1 - n0) / (t1 - t0) for (t0, n0), (t1, n1) in zip(points, points[1:])
+         if t1 - t0 > 0.5]
+came = [i for i, (_, n) in enumerate(points) if n > 0]
+# The interval the first sample came in (-1: before the series' first point), then one more.
+first = came[0] - 1 if came else len(rates)
+last = max([i for i, r in enumerate(rates) if r > 0], default=0)  # the stream's end: partial
+steady = rates[first + 2:last]
+print(statistics.median(steady) if steady else 0)
+PY
 }
 
 ddsperf_throughput() {  # size -> "rate_per_s cpu_us_per_sample"
@@ -112,19 +136,21 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   # The sample ddsperf sends: the same bytes as the Image's CDR (header and fields, ~52 bytes,
   # plus the pixels).
   size=$((w * h * ch + 56))
-  count=$([[ $enc == bgr8 ]] && echo 6000 || echo 150000)
   best_rate=0 best_cpu=0 best_q=0 best_ex=""
   for ex in sequential pipelined; do
     for q in 8 32; do
-      graphs "$w" "$h" "$enc" "$count" 0 "$q" "$ex"
-      kestrel_pair
-      rate=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
+      graphs "$w" "$h" "$enc" 0 0 "$q" "$ex"
+      kestrel_pair --duration $secs
+      rate=$(kestrel_rate "$work/sub_report.json")
+      mean=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
+      count=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['samples']")
+      sent=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['samples']")
       cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
       batched=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['batched']")
       lingered=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['lingered']")
-      printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s, %s%% batched, %s%% lingered)\n' \
-        "  ${w}x${h} try" "$rate" "" "" "$cpu" "" "$ex" "$q" "$((100 * batched / count))" \
-        "$((100 * lingered / count))"
+      printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s; whole-run mean %.0f/s; %s%% batched, %s%% lingered)\n' \
+        "  ${w}x${h} try" "$rate" "" "" "$cpu" "" "$ex" "$q" "$mean" "$((100 * batched / sent))" \
+        "$((100 * lingered / sent))"
       if python3 -c "import sys; sys.exit(0 if $rate > $best_rate else 1)"; then
         best_rate=$rate best_cpu=$cpu best_q=$q best_ex=$ex
       fi
