@@ -79,14 +79,16 @@ kestrel_rate() {  # report -> samples/s
 import json, statistics, sys
 series = json.load(open(sys.argv[1]))["series"]
 points = [(p["t_s"], p["nodes"]["sub"]["metrics"].get("samples", 0)) for p in series]
-rates = [(n1 - n0) / (t1 - t0) for (t0, n0), (t1, n1) in zip(points, points[1:])
-         if t1 - t0 > 0.5]
+# Interval i runs from point i to i + 1; a short one (the run's last) is no second.
+rates = [(n1 - n0) / (t1 - t0) if t1 - t0 > 0.5 else None
+         for (t0, n0), (t1, n1) in zip(points, points[1:])]
 came = [i for i, (_, n) in enumerate(points) if n > 0]
 # The interval the first sample came in (-1: before the series' first point), then one more.
 first = came[0] - 1 if came else len(rates)
-last = max([i for i, r in enumerate(rates) if r > 0], default=0)  # the stream's end: partial
-steady = rates[first + 2:last]
-print(statistics.median(steady) if steady else 0)
+# The stream's last interval (partial): the last whose count grew.
+last = max([i for i, (_, n) in enumerate(points[1:]) if n > points[i][1]], default=0)
+steady = [r for r in rates[first + 2:last] if r is not None]
+print(statistics.median_low(steady) if steady else 0)  # as the shell's median() picks
 PY
 }
 
@@ -145,6 +147,10 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
       mean=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
       count=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['samples']")
       sent=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['samples']")
+      if [[ $count == 0 || $sent == 0 ]]; then
+        echo "  ${w}x${h} try: no samples (publisher $ex, queue $q; sent $sent, took $count)"
+        continue
+      fi
       cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
       batched=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['batched']")
       lingered=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['lingered']")

@@ -79,10 +79,12 @@ TEST_P(Executors, PacedDurationTicksNothingPastTheEnd) {
   o.duration_s = 0.23;
   auto r = p->run(o);
   ASSERT_TRUE(r.ok) << r.error;
+  // Ticks are due at 0, 50, 100, 150 and 200 ms, at least a period apart (a late one
+  // restarts the schedule later, never sooner): five at most fall within 230 ms, and a sixth
+  // would be one due past the end. Their captures are not bounded by the end: a tick due at
+  // 200 ms runs even where a loaded machine wakes its thread after 230 ms.
   EXPECT_GE(ticks.packets.size(), 1u);
   EXPECT_LE(ticks.packets.size(), 5u);
-  const std::int64_t first = ticks.packets.front().header.capture_ns;
-  for (const auto& pk : ticks.packets) EXPECT_LT(pk.header.capture_ns - first, 230'000'000);
 }
 
 TEST_P(Executors, MultiInputSetsMatchBySequenceNumber) {
