@@ -26,16 +26,18 @@ class DdsSubscribe final : public kestrel::Node {
         "the packet its sequence number and capture time, so latency spans processes; other\n"
         "samples are numbered here and stamped with header.stamp. Samples are taken and\n"
         "converted as they arrive, on the thread Cyclone DDS delivers them on (as its ddsperf\n"
-        "takes them), and wait for the node's tick: the newest queue of them (1 under policy\n"
-        "latest), older ones dropped. Each tick waits up to wait_s for a sample and emits\n"
-        "nothing if none comes. While samples come less than half of coalesce_us apart, the\n"
-        "node's thread is woken for several at once (as many as come within coalesce_us, at\n"
-        "most a quarter of the queue and 16), or coalesce_us after it began to wait: a sample\n"
-        "then waits up to that much longer, and the thread sleeps and wakes once a batch\n"
-        "rather than once a sample; 0 wakes it for each. Before the first publisher matches it\n"
-        "waits without end; when the last one goes (ends, or its liveliness lapses) on_lost\n"
-        "`end` ends the stream once what came is taken, `wait` waits for another, and each such\n"
-        "gap is counted. idle_end_s ends the stream that long after the last sample.\n"
+        "takes them; an image's pixels are deserialised straight into the block of the image\n"
+        "the inbox's slot held before, where it holds them), and wait for the node's tick: the\n"
+        "newest queue of them (1 under policy latest), older ones dropped. Each tick waits up\n"
+        "to wait_s for a sample and emits nothing if none comes. While samples come less than\n"
+        "half of coalesce_us apart, the node's thread is woken for several at once (as many as\n"
+        "come within coalesce_us, at most a quarter of the queue and 16), or coalesce_us after\n"
+        "it began to wait: a sample then waits up to that much longer, and the thread sleeps\n"
+        "and wakes once a batch rather than once a sample; 0 wakes it for each. Before the\n"
+        "first publisher matches it waits without end; when the last one goes (ends, or its\n"
+        "liveliness lapses) on_lost `end` ends the stream once what came is taken, `wait` waits\n"
+        "for another, and each such gap is counted. idle_end_s ends the stream that long after\n"
+        "the last sample.\n"
         "A sample that cannot be used (an image whose data is shorter or longer than height x\n"
         "step, over max_bytes, or of an encoding Kestrel has not) is dropped, counted and\n"
         "logged; a writer of another type on the topic is counted as inconsistent.\n"
@@ -192,51 +194,56 @@ class DdsSubscribe final : public kestrel::Node {
     receiving_.fetch_add(1, std::memory_order_acq_rel);
     const std::int64_t began = kestrel::now_ns();
     for (;;) {
-      void* buf[1] = {nullptr};
-      dds_sample_info_t info[1];
-      const dds_return_t n = dds_take(reader, buf, info, 1, 1);
+      // The serialized sample, deserialised here: an image's pixels straight into the slot's
+      // block, rather than into a loan and then from the loan into the slot.
+      ddsi_serdata* sd = nullptr;
+      dds_sample_info_t info;
+      const dds_return_t n = dds_takecdr(reader, &sd, 1, &info, DDS_ANY_STATE);
       if (n <= 0) break;
-      if (info[0].valid_data) {
+      if (info.valid_data) {
         Received* r = inbox_->begin();
-        convert(buf[0], *r);
+        convert(*sd, *r);
         inbox_->commit(r);
       }
-      dds_return_loan(reader, buf, n);
+      ddsi_serdata_unref(sd);
     }
     received_ns_.fetch_add(kestrel::now_ns() - began, std::memory_order_relaxed);
     receiving_.fetch_sub(1, std::memory_order_release);
   }
-  void convert(const void* sample, Received& r) const {
+  void convert(const ddsi_serdata& sd, Received& r) const {
     r.header = {0, kestrel::now_ns()};
     r.numbered = false;
     r.why.clear();
     switch (link_.message) {
       case dds::Message::kImage: {
-        const auto& m = *static_cast<const sensor_msgs_msg_dds__Image_*>(sample);
-        r.numbered = dds::read_header(m.header, r.header);
-        r.why = dds::from_ros(m, max_bytes_, r.image);
-        r.bytes = dds::wire_size(m);
+        dds::Received<sensor_msgs_msg_dds__Image_> s;
+        r.why = dds::from_serdata(sd, max_bytes_, s, r.image);
+        r.numbered = dds::read_header(s.msg.header, r.header);
+        r.bytes = dds::wire_size(s.msg);
         break;
       }
       case dds::Message::kTwist: {
-        const auto& m = *static_cast<const geometry_msgs_msg_dds__Twist_*>(sample);
-        r.velocity = dds::from_ros(m);
-        r.bytes = dds::wire_size(m);
+        dds::Received<geometry_msgs_msg_dds__Twist_> s;
+        if (!s.from(sd)) r.why = dds::kNotDeserialised;
+        r.velocity = dds::from_ros(s.msg);
+        r.bytes = dds::wire_size(s.msg);
         break;
       }
       case dds::Message::kTwistStamped: {
-        const auto& m = *static_cast<const geometry_msgs_msg_dds__TwistStamped_*>(sample);
-        r.numbered = dds::read_header(m.header, r.header);
-        r.velocity = dds::from_ros(m.twist);
-        r.bytes = dds::wire_size(m);
+        dds::Received<geometry_msgs_msg_dds__TwistStamped_> s;
+        if (!s.from(sd)) r.why = dds::kNotDeserialised;
+        r.numbered = dds::read_header(s.msg.header, r.header);
+        r.velocity = dds::from_ros(s.msg.twist);
+        r.bytes = dds::wire_size(s.msg);
         break;
       }
       case dds::Message::kDetections: {
-        const auto& m = *static_cast<const vision_msgs_msg_dds__Detection2DArray_*>(sample);
-        r.numbered = dds::read_header(m.header, r.header);
-        dds::from_ros(m, r.detections);
+        dds::Received<vision_msgs_msg_dds__Detection2DArray_> s;
+        if (!s.from(sd)) r.why = dds::kNotDeserialised;
+        r.numbered = dds::read_header(s.msg.header, r.header);
+        dds::from_ros(s.msg, r.detections);
         r.detections.heat_map.release();  // none travels
-        r.bytes = dds::wire_size(m);
+        r.bytes = dds::wire_size(s.msg);
         break;
       }
     }

@@ -178,6 +178,131 @@ TEST(DdsImage, ABadImageSaysWhatIsWrong) {
   EXPECT_EQ(dds::from_ros(m, 1 << 20, out), "big-endian pixels are not taken");
 }
 
+// Images written and taken back in their serialized form, in one participant: Cyclone DDS
+// delivers them locally, with no network.
+class SerializedImages {
+ public:
+  SerializedImages() : participant_(dds::Participant::open(80, "")) {
+    topic_ = dds_create_topic(participant_->entity(), dds::descriptor(dds::Message::kImage),
+                              "rt/test/serdata", nullptr, nullptr);
+    dds::LinkQos q;
+    q.queue = 16;
+    dds_qos_t* wq = dds::make_qos(q, dds::End::kWriter);
+    dds_qos_t* rq = dds::make_qos(q, dds::End::kReader);
+    writer_ = dds_create_writer(participant_->entity(), topic_, wq, nullptr);
+    reader_ = dds_create_reader(participant_->entity(), topic_, rq, nullptr);
+    dds_delete_qos(wq);
+    dds_delete_qos(rq);
+    waitset_ = dds_create_waitset(participant_->entity());
+    dds_waitset_attach(waitset_, dds_create_readcondition(reader_, DDS_ANY_STATE), 0);
+  }
+  ~SerializedImages() {
+    dds_delete(waitset_);
+    dds_delete(reader_);
+    dds_delete(writer_);
+    dds_delete(topic_);
+  }
+  // `rows` x `cols` pixels of `encoding` counting up from `first`, `extra` bytes past them.
+  ddsi_serdata* write_and_take(int rows, int cols, const char* encoding, int elem,
+                               std::uint8_t first, int extra = 0) {
+    std::vector<std::uint8_t> data(std::size_t(rows) * cols * elem + extra);
+    for (std::size_t i = 0; i < data.size(); ++i) data[i] = std::uint8_t(first + i);
+    sensor_msgs_msg_dds__Image_ m{};
+    char frame[] = "cam#7";
+    m.header.frame_id = frame;
+    m.encoding = const_cast<char*>(encoding);
+    m.height = static_cast<std::uint32_t>(rows);
+    m.width = static_cast<std::uint32_t>(cols);
+    m.step = static_cast<std::uint32_t>(cols * elem);
+    m.data._buffer = data.data();
+    m.data._length = m.data._maximum = static_cast<std::uint32_t>(data.size());
+    if (dds_write(writer_, &m) != DDS_RETCODE_OK) return nullptr;
+    dds_waitset_wait(waitset_, nullptr, 0, DDS_SECS(10));
+    ddsi_serdata* sd = nullptr;
+    dds_sample_info_t info;
+    return dds_takecdr(reader_, &sd, 1, &info, DDS_ANY_STATE) == 1 ? sd : nullptr;
+  }
+
+ private:
+  std::shared_ptr<dds::Participant> participant_;
+  dds_entity_t topic_ = 0, writer_ = 0, reader_ = 0, waitset_ = 0;
+};
+
+// The pixels `write_and_take` counted up from `first`, as `rows` x `cols` of `type`.
+cv::Mat counting(int rows, int cols, int type, std::uint8_t first) {
+  cv::Mat m(rows, cols, type);
+  for (std::size_t i = 0; i < m.total() * m.elemSize(); ++i) m.data[i] = std::uint8_t(first + i);
+  return m;
+}
+
+TEST(DdsImage, ASerializedSampleLandsInTheBlockOfTheFrameBefore) {
+  SerializedImages link;
+  kestrel::Image out;
+  bool landed = false;  // the last sample's pixels were deserialised into out's block
+  // Takes a sample into `out`: why it is unusable, or "".
+  auto take = [&](ddsi_serdata* sd) {
+    if (!sd) return std::string("no sample came");
+    dds::Received<sensor_msgs_msg_dds__Image_> r;
+    std::string why = dds::from_serdata(*sd, 1 << 20, r, out);
+    landed = r.borrowed_data;
+    ddsi_serdata_unref(sd);
+    return why;
+  };
+  // The first frame has no block to land in: it is copied.
+  ASSERT_EQ(take(link.write_and_take(4, 5, "mono8", 1, 0)), "");
+  EXPECT_FALSE(landed);
+  EXPECT_EQ(cv::norm(out.mat, counting(4, 5, CV_8UC1, 0), cv::NORM_INF), 0.0);
+  // The second makes the block of a row more, and lands in it; the third in the same block.
+  ASSERT_EQ(take(link.write_and_take(4, 5, "mono8", 1, 10)), "");
+  EXPECT_TRUE(landed);
+  EXPECT_EQ(cv::norm(out.mat, counting(4, 5, CV_8UC1, 10), cv::NORM_INF), 0.0);
+  const std::uint8_t* block = out.mat.datastart;
+  EXPECT_EQ(out.mat.datalimit - out.mat.datastart, 25);
+  ASSERT_EQ(take(link.write_and_take(4, 5, "mono8", 1, 20)), "");
+  EXPECT_TRUE(landed);
+  EXPECT_EQ(out.mat.datastart, block);
+  EXPECT_EQ(out.mat.size(), cv::Size(5, 4));
+  EXPECT_TRUE(out.mat.isContinuous());
+  EXPECT_EQ(out.encoding, "mono8");
+  EXPECT_EQ(cv::norm(out.mat, counting(4, 5, CV_8UC1, 20), cv::NORM_INF), 0.0);
+  // A larger frame fills the block: taken again whole, not cut short at the block's end.
+  ASSERT_EQ(take(link.write_and_take(8, 5, "mono8", 1, 30)), "");
+  EXPECT_FALSE(landed);
+  EXPECT_EQ(cv::norm(out.mat, counting(8, 5, CV_8UC1, 30), cv::NORM_INF), 0.0);
+  // A smaller one of the same width and type lands in the block, fewer rows of it.
+  ASSERT_EQ(take(link.write_and_take(8, 5, "mono8", 1, 40)), "");
+  ASSERT_EQ(take(link.write_and_take(2, 5, "mono8", 1, 50)), "");
+  EXPECT_TRUE(landed);
+  EXPECT_EQ(out.mat.size(), cv::Size(5, 2));
+  EXPECT_EQ(cv::norm(out.mat, counting(2, 5, CV_8UC1, 50), cv::NORM_INF), 0.0);
+  // Another layout that the block holds whole is copied out of it.
+  ASSERT_EQ(take(link.write_and_take(1, 2, "bgr8", 3, 60)), "");
+  EXPECT_TRUE(landed);
+  EXPECT_EQ(out.mat.type(), CV_8UC3);
+  EXPECT_EQ(out.encoding, "bgr8");
+  EXPECT_EQ(cv::norm(out.mat, counting(1, 2, CV_8UC3, 60), cv::NORM_INF), 0.0);
+  // Data longer than height x step: inside the block and past its end, both said.
+  ASSERT_EQ(take(link.write_and_take(1, 2, "bgr8", 3, 70)), "");
+  EXPECT_TRUE(landed);
+  block = out.mat.datastart;
+  EXPECT_EQ(take(link.write_and_take(1, 2, "bgr8", 3, 0, 1)),
+            "oversized: data holds 7 bytes, height x step needs 6");
+  EXPECT_EQ(take(link.write_and_take(1, 2, "bgr8", 3, 0, 100)),
+            "oversized: data holds 106 bytes, height x step needs 6");
+  // The block of the last good frame is kept for the next.
+  ASSERT_EQ(take(link.write_and_take(1, 2, "bgr8", 3, 80)), "");
+  EXPECT_TRUE(landed);
+  EXPECT_EQ(out.mat.datastart, block);
+  EXPECT_EQ(cv::norm(out.mat, counting(1, 2, CV_8UC3, 80), cv::NORM_INF), 0.0);
+  // Pixels of two bytes: the block's size is counted in bytes, as the data's is.
+  ASSERT_EQ(take(link.write_and_take(3, 4, "mono16", 2, 90)), "");
+  ASSERT_EQ(take(link.write_and_take(3, 4, "mono16", 2, 100)), "");
+  EXPECT_TRUE(landed);
+  EXPECT_EQ(out.mat.type(), CV_16UC1);
+  EXPECT_EQ(out.encoding, "mono16");
+  EXPECT_EQ(cv::norm(out.mat, counting(3, 4, CV_16UC1, 100), cv::NORM_INF), 0.0);
+}
+
 TEST(DdsTwist, UsesRos2sAxesOnTheWire) {
   geometry_msgs_msg_dds__Twist_ t{};
   dds::to_ros(kestrel::VelocitySetpoint{1.5, 0.25, -0.5, 0.3}, t);

@@ -396,19 +396,23 @@ void to_ros(const Image& in, sensor_msgs_msg_dds__Image_& out, cv::Mat& scratch)
   out.data._release = false;
 }
 
-std::string from_ros(const sensor_msgs_msg_dds__Image_& in, std::size_t max_bytes, Image& out) {
-  int type = 0;
-  if (!kestrel_encoding(in.encoding ? in.encoding : "", out.encoding, type))
+namespace {
+
+// Why `in` is unusable as an image of at most `max_bytes`, or "": then its Kestrel encoding,
+// OpenCV type, row bytes and data bytes (height x step).
+std::string check_image(const sensor_msgs_msg_dds__Image_& in, std::size_t max_bytes,
+                        std::string& encoding, int& type, std::size_t& row, std::size_t& need) {
+  if (!kestrel_encoding(in.encoding ? in.encoding : "", encoding, type))
     return "encoding '" + std::string(in.encoding ? in.encoding : "") + "' is not one Kestrel has";
   if (in.width == 0 || in.height == 0) return "the image is empty (" +
                                                 std::to_string(in.width) + "x" +
                                                 std::to_string(in.height) + ")";
-  const std::size_t row = std::size_t{in.width} * CV_ELEM_SIZE(type);
+  row = std::size_t{in.width} * CV_ELEM_SIZE(type);
   if (in.step < row) {
     return "step " + std::to_string(in.step) + " is shorter than a row of " +
            std::to_string(in.width) + " pixels (" + std::to_string(row) + " bytes)";
   }
-  const std::size_t need = std::size_t{in.height} * in.step;
+  need = std::size_t{in.height} * in.step;
   if (need > max_bytes) {
     return "height x step is " + std::to_string(need) + " bytes, over max_bytes " +
            std::to_string(max_bytes);
@@ -419,6 +423,16 @@ std::string from_ros(const sensor_msgs_msg_dds__Image_& in, std::size_t max_byte
            std::to_string(need);
   }
   if (in.is_bigendian && CV_ELEM_SIZE1(type) > 1) return "big-endian pixels are not taken";
+  return "";
+}
+
+}  // namespace
+
+std::string from_ros(const sensor_msgs_msg_dds__Image_& in, std::size_t max_bytes, Image& out) {
+  int type = 0;
+  std::size_t row = 0, need = 0;
+  std::string why = check_image(in, max_bytes, out.encoding, type, row, need);
+  if (!why.empty()) return why;
   out.mat.create(static_cast<int>(in.height), static_cast<int>(in.width), type);
   if (in.step == row && out.mat.isContinuous()) {
     std::memcpy(out.mat.data, in.data._buffer, need);  // rows without padding: one copy
@@ -427,6 +441,60 @@ std::string from_ros(const sensor_msgs_msg_dds__Image_& in, std::size_t max_byte
       std::memcpy(out.mat.ptr(y), in.data._buffer + std::size_t(y) * in.step, row);
   }
   return "";
+}
+
+std::string from_serdata(const ddsi_serdata& sd, std::size_t max_bytes,
+                         Received<sensor_msgs_msg_dds__Image_>& out, Image& image) {
+  auto& m = out.msg;
+  cv::Mat& block = image.mat;
+  // The block of the frame this Image held last, if the next is likely to be of its size and
+  // type; with a row more than that frame, so that a sample of the same size leaves room (one
+  // that fills the block may have been cut short). A view this function made of a block's
+  // first rows grows back over the block's next row.
+  const int rows = block.rows, cols = block.cols, type = block.type();
+  bool direct = block.dims == 2 && rows > 0 && cols > 0 && block.isContinuous() &&
+                (block.total() + cols) * block.elemSize() < UINT32_MAX;  // a sequence's bound
+  if (direct) {
+    block.adjustROI(0, 1, 0, 0);
+    if (block.rows < rows + 1 || !block.isContinuous()) block.create(rows + 1, cols, type);
+    m.data._buffer = block.data;
+    m.data._maximum = static_cast<std::uint32_t>(block.total() * block.elemSize());
+    m.data._length = 0;
+    m.data._release = false;
+    out.borrowed_data = true;
+  }
+  bool ok = out.from(sd);
+  if (direct && (!ok || m.data._length >= m.data._maximum)) {
+    // Cut short at the block's end, perhaps: again, into a buffer of Cyclone DDS's own.
+    m.data = {};
+    out.borrowed_data = false;
+    direct = false;
+    block = block.rowRange(0, rows);
+    ok = out.from(sd);
+  }
+  if (!ok) return kNotDeserialised;
+  if (!direct) return from_ros(m, max_bytes, image);
+  std::string encoding;
+  int got_type = 0;
+  std::size_t row = 0, need = 0;
+  std::string why = check_image(m, max_bytes, encoding, got_type, row, need);
+  if (why.empty() && got_type == type && m.width == static_cast<std::uint32_t>(cols) &&
+      m.step == row && m.height < static_cast<std::uint32_t>(block.rows)) {
+    image.encoding = encoding;
+    block = block.rowRange(0, static_cast<int>(m.height));  // the pixels are in place
+    return "";
+  }
+  if (!why.empty()) {
+    block = block.rowRange(0, rows);
+    return why;
+  }
+  // Whole in the block, but of another layout: copied out of it into a block of its own.
+  Image other;
+  why = from_ros(m, max_bytes, other);
+  image.mat = other.mat;  // the old block goes once nothing else holds it
+  image.encoding = other.encoding;
+  m.data._buffer = nullptr;  // into that block: gone
+  return why;
 }
 
 // ---------------------------------------------------------------------------------------------
