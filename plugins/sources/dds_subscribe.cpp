@@ -200,12 +200,14 @@ class DdsSubscribe final : public kestrel::Node {
       dds_sample_info_t info;
       const dds_return_t n = dds_takecdr(reader, &sd, 1, &info, DDS_ANY_STATE);
       if (n <= 0) break;
+      Received* r = nullptr;
       if (info.valid_data) {
-        Received* r = inbox_->begin();
+        r = inbox_->begin();
         convert(*sd, *r);
-        inbox_->commit(r);
       }
+      // Freed before the node's thread is woken for it, not while that thread starts.
       ddsi_serdata_unref(sd);
+      if (r) inbox_->commit(r);
     }
     received_ns_.fetch_add(kestrel::now_ns() - began, std::memory_order_relaxed);
     receiving_.fetch_sub(1, std::memory_order_release);
