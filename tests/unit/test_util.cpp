@@ -3,8 +3,12 @@
 #include <kestrel/testing.hpp>
 
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <cstdio>
+#include <cstdlib>
+#include <mutex>
+#include <vector>
 
 namespace kestrel::test {
 
@@ -55,10 +59,49 @@ Command run_command(const std::string& command_line) {
   return c;
 }
 
+namespace {
+
+// The scratch folders this test program made, removed when it exits.
+struct Scratch {
+  std::mutex mu;
+  std::vector<std::filesystem::path> dirs;
+  pid_t owner = 0;  // the process that made them
+};
+Scratch& scratch() {
+  static Scratch* s = new Scratch;  // never destroyed: the exit handler reads it last
+  return *s;
+}
+void remove_scratch() {
+  Scratch& s = scratch();
+  std::lock_guard lock(s.mu);
+  // A death test's child exits through here too: the folders are its parent's, in use.
+  if (getpid() != s.owner) return;
+  const bool keep = ::testing::UnitTest::GetInstance()->Failed() ||
+                    std::getenv("KESTREL_KEEP_SCRATCH") != nullptr;
+  for (const auto& d : s.dirs) {
+    if (keep) {
+      std::fprintf(stderr, "scratch folder kept: %s\n", d.c_str());
+      continue;
+    }
+    std::error_code ec;
+    std::filesystem::remove_all(d, ec);
+  }
+}
+
+}  // namespace
+
 std::filesystem::path scratch_dir(const std::string& name) {
   auto d = std::filesystem::temp_directory_path() / ("kestrel_test_" + name);
   std::filesystem::remove_all(d);
   std::filesystem::create_directories(d);
+  Scratch& s = scratch();
+  std::lock_guard lock(s.mu);
+  if (s.owner != getpid()) {  // the first in this process
+    s.owner = getpid();
+    s.dirs.clear();
+    std::atexit(remove_scratch);
+  }
+  s.dirs.push_back(d);
   return d;
 }
 

@@ -46,7 +46,9 @@ struct Command {
 };
 Command run_command(const std::string& command_line);
 
-/// An empty folder under the system's temporary folder, for one test's files.
+/// An empty folder under the system's temporary folder, for one test's files. The test
+/// program removes the folders it made when it exits, unless a test failed or
+/// KESTREL_KEEP_SCRATCH is set (it then prints where they are).
 std::filesystem::path scratch_dir(const std::string& name);
 
 /// Runs the shipped graph `graph` (a file name in the source tree's graphs/) with `sets`
