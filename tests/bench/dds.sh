@@ -13,8 +13,11 @@
 #     The publisher's graph runs sequential (one thread: its writes come faster than one in
 #     0.5 ms, so the default linger_us holds them for the next) and pipelined (a thread per
 #     node: the publisher falls behind its source, so its queue fills and it batches), each
-#     with queue 8 and 32; the best of the four is printed,
-#     with the share of samples held for a queued one (batched) and for the linger;
+#     with queue 8 and 32 (each printed, with the share of samples held for a queued one,
+#     batched, and for the linger). A rate moves by a fifth from one minute to the next on
+#     this VM, so the best of the four then runs against ddsperf in THROUGHPUT_ROUNDS rounds
+#     (default 3), one run of each a round, who goes first alternating; the figure is the
+#     median of the rounds' ratios (and of their rates and CPU);
 #   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
 #     its source nothing, so this is publish -> subscriber's node end), against ddsperf's own
 #     one-way latency: `ddsperf pub 100Hz size S` to `ddsperf -l sub`, which takes each sample
@@ -25,7 +28,7 @@
 #     5) alternate Kestrel and ddsperf, and the ratio is the median of the rounds' ratios.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
-# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 5 minutes.
+# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 8 minutes.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
@@ -38,6 +41,7 @@ trap 'rm -rf "$work"' EXIT
 domain=42
 secs=8
 rounds=${ROUNDS:-5}
+t_rounds=${THROUGHPUT_ROUNDS:-3}
 
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'
@@ -92,6 +96,26 @@ print(statistics.median_low(steady) if steady else 0)  # as the shell's median()
 PY
 }
 
+# One throughput try of the Kestrel pair: sets k_rate (samples/s, as kestrel_rate counts),
+# k_mean (the whole run's), k_cpu (both processes, µs a sample), k_batched and k_lingered (%
+# of the samples sent); false (and a line) when no sample went through.
+kestrel_throughput() {  # width height encoding queue executor
+  graphs "$1" "$2" "$3" 0 0 "$4" "$5"
+  kestrel_pair --duration $secs
+  local count sent
+  count=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['samples']")
+  sent=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['samples']")
+  if [[ $count == 0 || $sent == 0 ]]; then
+    echo "  ${1}x${2} try: no samples (publisher $5, queue $4; sent $sent, took $count)"
+    return 1
+  fi
+  k_rate=$(kestrel_rate "$work/sub_report.json")
+  k_mean=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
+  k_cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
+  k_batched=$((100 * $(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['batched']") / sent))
+  k_lingered=$((100 * $(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['lingered']") / sent))
+}
+
 ddsperf_throughput() {  # size -> "rate_per_s cpu_us_per_sample"
   /usr/bin/time -f '%U %S' -o "$work/dsub.time" ddsperf -i $domain -D $secs -T KS sub \
     > "$work/dsub.log" 2>&1 &
@@ -138,34 +162,43 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   # The sample ddsperf sends: the same bytes as the Image's CDR (header and fields, ~52 bytes,
   # plus the pixels).
   size=$((w * h * ch + 56))
-  best_rate=0 best_cpu=0 best_q=0 best_ex=""
+  best_rate=0 best_q=0 best_ex=""
   for ex in sequential pipelined; do
     for q in 8 32; do
-      graphs "$w" "$h" "$enc" 0 0 "$q" "$ex"
-      kestrel_pair --duration $secs
-      rate=$(kestrel_rate "$work/sub_report.json")
-      mean=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['rate_hz']")
-      count=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['samples']")
-      sent=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['samples']")
-      if [[ $count == 0 || $sent == 0 ]]; then
-        echo "  ${w}x${h} try: no samples (publisher $ex, queue $q; sent $sent, took $count)"
-        continue
-      fi
-      cpu=$(python3 -c "print(($(cpu_s "$work/pub.time") + $(cpu_s "$work/sub.time")) * 1e6 / $count)")
-      batched=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['batched']")
-      lingered=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['lingered']")
-      printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s; whole-run mean %.0f/s; %s%% batched, %s%% lingered)\n' \
-        "  ${w}x${h} try" "$rate" "" "" "$cpu" "" "$ex" "$q" "$mean" "$((100 * batched / sent))" \
-        "$((100 * lingered / sent))"
-      if python3 -c "import sys; sys.exit(0 if $rate > $best_rate else 1)"; then
-        best_rate=$rate best_cpu=$cpu best_q=$q best_ex=$ex
+      if kestrel_throughput "$w" "$h" "$enc" "$q" "$ex"; then
+        printf '%-22s %14.0f %14s %10s %12.1f %12s   (publisher %s, queue %s; whole-run mean %.0f/s; %s%% batched, %s%% lingered)\n' \
+          "  ${w}x${h} try" "$k_rate" "" "" "$k_cpu" "" "$ex" "$q" "$k_mean" "$k_batched" "$k_lingered"
+        if python3 -c "import sys; sys.exit(0 if $k_rate > $best_rate else 1)"; then
+          best_rate=$k_rate best_q=$q best_ex=$ex
+        fi
       fi
     done
   done
-  read -r drate dcpu <<< "$(ddsperf_throughput $size)"
-  printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; target >= 0.8x)\n' \
-    "${w}x${h} $enc" "$best_rate" "$drate" "$(python3 -c "print($best_rate / $drate)")" \
-    "$best_cpu" "$dcpu" "$best_ex" "$best_q"
+  if [[ -z $best_ex ]]; then
+    echo "${w}x${h} $enc: no try got a sample through; no rounds for this size"
+    continue
+  fi
+  # The best of the tries against ddsperf in the same minutes: t_rounds rounds, each one run
+  # of both, who goes first alternating; the ratio is the median of the rounds' ratios.
+  ratios="" k_rates="" d_rates="" k_cpus="" d_cpus=""
+  for r in $(seq "$t_rounds"); do
+    for who in $( ((r % 2)) && echo "kestrel ddsperf" || echo "ddsperf kestrel"); do
+      if [[ $who == ddsperf ]]; then
+        read -r drate dcpu <<< "$(ddsperf_throughput $size)"
+      elif ! kestrel_throughput "$w" "$h" "$enc" "$best_q" "$best_ex"; then
+        k_rate=0 k_cpu=0
+      fi
+    done
+    ratio=$(python3 -c "print($k_rate / $drate if $drate > 0 else 0)")
+    ratios="$ratios $ratio" k_rates="$k_rates $k_rate" d_rates="$d_rates $drate"
+    k_cpus="$k_cpus $k_cpu" d_cpus="$d_cpus $dcpu"
+    printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f\n' "  throughput, round $r" "$k_rate" \
+      "$drate" "$ratio" "$k_cpu" "$dcpu"
+  done
+  printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; medians of %s rounds; target >= 0.8x)\n' \
+    "${w}x${h} $enc" "$(printf '%s\n' $k_rates | median)" "$(printf '%s\n' $d_rates | median)" \
+    "$(printf '%s\n' $ratios | median)" "$(printf '%s\n' $k_cpus | median)" \
+    "$(printf '%s\n' $d_cpus | median)" "$best_ex" "$best_q" "$t_rounds"
   ratios=""
   for r in $(seq "$rounds"); do
     graphs "$w" "$h" "$enc" 600 100 8
