@@ -101,10 +101,16 @@ PY
 # of the samples sent); false (and a line) when no sample went through.
 kestrel_throughput() {  # width height encoding queue executor
   graphs "$1" "$2" "$3" 0 0 "$4" "$5"
-  kestrel_pair --duration $secs
+  # Called from a condition, where set -e does not act: a failed run must not leave the
+  # last try's reports to be read as its own.
+  rm -f "$work"/{sub,pub}_report.json "$work"/{sub,pub}.time
   local count sent
-  count=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['samples']")
-  sent=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['samples']")
+  if ! kestrel_pair --duration $secs ||
+     ! count=$(jq_ "$work/sub_report.json" "r['nodes']['sub']['metrics']['samples']") ||
+     ! sent=$(jq_ "$work/pub_report.json" "r['nodes']['pub']['metrics']['samples']"); then
+    echo "  ${1}x${2} try: a run failed (publisher $5, queue $4)"
+    return 1
+  fi
   if [[ $count == 0 || $sent == 0 ]]; then
     echo "  ${1}x${2} try: no samples (publisher $5, queue $4; sent $sent, took $count)"
     return 1
@@ -180,25 +186,41 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   fi
   # The best of the tries against ddsperf in the same minutes: t_rounds rounds, each one run
   # of both, who goes first alternating; the ratio is the median of the rounds' ratios.
-  ratios="" k_rates="" d_rates="" k_cpus="" d_cpus=""
+  # A round where either side got nothing through is printed and left out of the medians
+  # (the low median, as median() picks, for an even count).
+  ratios="" k_rates="" d_rates="" k_cpus="" d_cpus="" counted=0
   for r in $(seq "$t_rounds"); do
+    k_ok=1 drate=0 dcpu=0
     for who in $( ((r % 2)) && echo "kestrel ddsperf" || echo "ddsperf kestrel"); do
       if [[ $who == ddsperf ]]; then
-        read -r drate dcpu <<< "$(ddsperf_throughput $size)"
+        read -r drate dcpu <<< "$(ddsperf_throughput $size)" || true
       elif ! kestrel_throughput "$w" "$h" "$enc" "$best_q" "$best_ex"; then
-        k_rate=0 k_cpu=0
+        k_ok=0
       fi
     done
-    ratio=$(python3 -c "print($k_rate / $drate if $drate > 0 else 0)")
+    [[ ${drate:-} =~ ^[0-9.]+$ && ${dcpu:-} =~ ^[0-9.]+$ ]] || drate=0 dcpu=0
+    why=""
+    ((k_ok)) || why="Kestrel's run failed"
+    python3 -c "import sys; sys.exit(0 if $drate > 0 else 1)" || why="${why:+$why; }ddsperf got no samples"
+    if [[ -n $why ]]; then
+      echo "  throughput, round $r: $why; left out"
+      continue
+    fi
+    ratio=$(python3 -c "print($k_rate / $drate)")
     ratios="$ratios $ratio" k_rates="$k_rates $k_rate" d_rates="$d_rates $drate"
     k_cpus="$k_cpus $k_cpu" d_cpus="$d_cpus $dcpu"
+    counted=$((counted + 1))
     printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f\n' "  throughput, round $r" "$k_rate" \
       "$drate" "$ratio" "$k_cpu" "$dcpu"
   done
-  printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; medians of %s rounds; target >= 0.8x)\n' \
-    "${w}x${h} $enc" "$(printf '%s\n' $k_rates | median)" "$(printf '%s\n' $d_rates | median)" \
-    "$(printf '%s\n' $ratios | median)" "$(printf '%s\n' $k_cpus | median)" \
-    "$(printf '%s\n' $d_cpus | median)" "$best_ex" "$best_q" "$t_rounds"
+  if ((counted == 0)); then
+    echo "${w}x${h} $enc: no round counted"
+  else
+    printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; medians of %s rounds; target >= 0.8x)\n' \
+      "${w}x${h} $enc" "$(printf '%s\n' $k_rates | median)" "$(printf '%s\n' $d_rates | median)" \
+      "$(printf '%s\n' $ratios | median)" "$(printf '%s\n' $k_cpus | median)" \
+      "$(printf '%s\n' $d_cpus | median)" "$best_ex" "$best_q" "$counted"
+  fi
   ratios=""
   for r in $(seq "$rounds"); do
     graphs "$w" "$h" "$enc" 600 100 8

@@ -116,7 +116,7 @@ std::string slurp(const std::filesystem::path& file) {
 // removed when the test ends.
 struct Scratch {
   explicit Scratch(const std::string& name)
-      : dir(kestrel::test::scratch_dir(name + "_" + std::to_string(getpid()))) {}
+      : dir(kestrel::test::scratch_dir(name)) {}
   ~Scratch() {
     std::error_code ec;
     std::filesystem::remove_all(dir, ec);

@@ -46,7 +46,7 @@ std::string gradient_fnv1a(int width, int height, int n) {
 }
 
 TEST(DdsInterop, AFastDdsPeerReadsKestrelsImagesAndKestrelReadsItsTwists) {
-  fs::path dir = kestrel::test::scratch_dir("dds_interop_" + std::to_string(getpid()));
+  fs::path dir = kestrel::test::scratch_dir("dds_interop");
   const int domain = 75;  // below the ephemeral ports: see dds_test.cpp
   const int frames = 5, twists = 5;
   json graph = {

@@ -115,7 +115,7 @@ std::string logs(const fs::path& dir) {
 }
 
 TEST(DdsSplitMission, TheCapStaysInViewWithTheLoopClosedAcrossTwoProcesses) {
-  const fs::path top = kestrel::test::scratch_dir("dds_split_" + std::to_string(getpid()));
+  const fs::path top = kestrel::test::scratch_dir("dds_split");
   for (bool ground_first : {true, false}) {
     const fs::path dir = top / (ground_first ? "ground_first" : "drone_first");
     fs::create_directories(dir);
@@ -192,7 +192,7 @@ class LoopbackNamespace {
 // count as fast too), they share datagrams again.
 TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
   LoopbackNamespace ns("kb" + std::to_string(getpid() % 100000));
-  const fs::path dir = kestrel::test::scratch_dir("dds_batch_" + std::to_string(getpid()));
+  const fs::path dir = kestrel::test::scratch_dir("dds_batch");
   const int frames = 300;
   // Each pair of processes is bounded apart, so that all four end within ctest's limit.
   const std::string bounded = "timeout -k 5 50 ";
@@ -289,7 +289,7 @@ TEST(DdsBatching, APublisherBehindItsQueuePacksSamplesAndLosesNone) {
 // A drone that dies mid-run (SIGKILL: no goodbye on the wire): the ground notices by the
 // 30 fps links' liveliness lease (1 s), counts the gap, and ends its run cleanly.
 TEST(DdsSplitMission, TheGroundEndsCleanlyWhenTheDroneIsKilledMidRun) {
-  const fs::path dir = kestrel::test::scratch_dir("dds_kill_" + std::to_string(getpid()));
+  const fs::path dir = kestrel::test::scratch_dir("dds_kill");
   const int domain = 72;
   const std::string ground_status = (dir / "ground.status").string();
   auto started = kestrel::test::run_command(
@@ -396,7 +396,7 @@ std::string side_config(const std::string& own, const std::string& seen_at, int 
 TEST(DdsSplitMission, AcrossTwoNetworkNamespacesWithDelayAndLoss) {
   Namespaces ns(std::to_string(getpid() % 100000));
   if (!ns.ok()) GTEST_SKIP() << "network namespaces cannot be made here: " << ns.why();
-  fs::path dir = kestrel::test::scratch_dir("dds_netns_" + std::to_string(getpid()));
+  fs::path dir = kestrel::test::scratch_dir("dds_netns");
   // Domain 0 in namespaces of their own: discovery 7410 + 2 x index, data one above.
   const int drone_disc = 7410, ground_disc = 7412;
   std::ofstream(dir / "drone.xml")

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <mutex>
+#include <string_view>
 #include <vector>
 
 namespace kestrel::test {
@@ -76,22 +77,27 @@ void remove_scratch() {
   std::lock_guard lock(s.mu);
   // A death test's child exits through here too: the folders are its parent's, in use.
   if (getpid() != s.owner) return;
+  const char* keep_env = std::getenv("KESTREL_KEEP_SCRATCH");
   const bool keep = ::testing::UnitTest::GetInstance()->Failed() ||
-                    std::getenv("KESTREL_KEEP_SCRATCH") != nullptr;
+                    (keep_env && *keep_env && std::string_view(keep_env) != "0");
   for (const auto& d : s.dirs) {
+    std::error_code ec;
+    if (!std::filesystem::exists(d, ec)) continue;  // the test removed it itself
     if (keep) {
       std::fprintf(stderr, "scratch folder kept: %s\n", d.c_str());
-      continue;
+    } else {
+      std::filesystem::remove_all(d, ec);
     }
-    std::error_code ec;
-    std::filesystem::remove_all(d, ec);
   }
 }
 
 }  // namespace
 
 std::filesystem::path scratch_dir(const std::string& name) {
-  auto d = std::filesystem::temp_directory_path() / ("kestrel_test_" + name);
+  // The process id keeps apart the same test run twice at once (the plain and sanitizer
+  // trees side by side, or a death test's child that runs the test again).
+  auto d = std::filesystem::temp_directory_path() /
+           ("kestrel_test_" + name + "_" + std::to_string(getpid()));
   std::filesystem::remove_all(d);
   std::filesystem::create_directories(d);
   Scratch& s = scratch();

@@ -46,9 +46,10 @@ struct Command {
 };
 Command run_command(const std::string& command_line);
 
-/// An empty folder under the system's temporary folder, for one test's files. The test
-/// program removes the folders it made when it exits, unless a test failed or
-/// KESTREL_KEEP_SCRATCH is set (it then prints where they are).
+/// An empty folder under the system's temporary folder, for one test's files:
+/// kestrel_test_<name>_<process id>. The test program removes the folders it made that are
+/// still there when it exits, unless a test failed or KESTREL_KEEP_SCRATCH is set and not 0
+/// (it then prints where they are).
 std::filesystem::path scratch_dir(const std::string& name);
 
 /// Runs the shipped graph `graph` (a file name in the source tree's graphs/) with `sets`
