@@ -157,10 +157,16 @@ TEST_P(Accounting, CpuShareOfBusyAndSleepingNodes) {
   EXPECT_LT(nap.find("n")->cpu_share, 0.05);
   EXPECT_GE(nap.find("n")->run_s / nap.process.run.wall_s, 0.3);  // wall time, not CPU
   EXPECT_GE(busy.series.size(), 4u);
-  for (const auto& s : busy.series) {
-    if (s.t_s > 0.3 && s.t_s < 0.95) {
-      EXPECT_NEAR(s.nodes[1].cpu_share, expected, 0.25 * expected) << "at " << s.t_s;
-    }
+  // Each interval's share is 2 ms a call made in it. On a loaded machine the calls bunch (a
+  // preempted thread catches up in the next interval), so each interval has its own expected
+  // share; a call that straddles the interval's end is a call's worth either way.
+  for (std::size_t k = 1; k < busy.series.size(); ++k) {
+    const auto& s = busy.series[k];
+    if (s.t_s <= 0.3 || s.t_s >= 0.95) continue;
+    const double dt = s.t_s - busy.series[k - 1].t_s;
+    const double own = 0.002 * double(s.nodes[1].calls) / dt;
+    EXPECT_NEAR(s.nodes[1].cpu_share, own, 0.25 * own + 0.002 / dt)
+        << "at " << s.t_s << " s, " << s.nodes[1].calls << " calls in " << dt << " s";
   }
 }
 
