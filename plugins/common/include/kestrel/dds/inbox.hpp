@@ -26,10 +26,12 @@ namespace kestrel::dds {
 ///
 /// A waiting consumer is woken for each value while values come seldom. While two or more
 /// come within `hold` (a constructor argument; the mean gap of the last few says), a wake is
-/// shared, as a network card moderates its interrupts: the consumer sleeps until as many
-/// values wait as are expected within `hold` (at most `batch`), or until `hold` has passed
-/// with one at least, so none waits more than `hold` longer than it would have. On a small
-/// board a wake and a sleep cost more than the copy of a small sample.
+/// shared, as a network card moderates its interrupts: the consumer sleeps until `batch`
+/// values wait, or until `hold` has passed with one at least, so none waits more than `hold`
+/// longer than it would have. Short of `batch` its own timer wakes it, not a producer: a
+/// producer's wake is a system call (and an interrupt to a sleeping core) on the thread that
+/// delivers the values, once a batch. On a small board a wake and a sleep cost more than the
+/// copy of a small sample.
 ///
 /// Every change of state is made under one mutex, which orders a producer's writes to a slot
 /// before the consumer's reads of it, and the consumer's before the next producer's (what
@@ -113,9 +115,9 @@ class Inbox {
     }
     wake_.notify_one();
   }
-  /// Waits until a value waits (while values come fast, until the values expected within the
-  /// hold wait, or the hold has passed with one at least), poke() was called since the last
-  /// wait, or `deadline` passes; true unless the deadline passed with neither.
+  /// Waits until a value waits (while values come fast, until `batch` wait, or the hold has
+  /// passed with one at least), poke() was called since the last wait, or `deadline` passes;
+  /// true unless the deadline passed with neither.
   bool wait_until(Clock::time_point deadline) {
     std::unique_lock lock(mutex_);
     if (count_ > 0 || poked_) {
@@ -129,7 +131,7 @@ class Inbox {
       const Clock::time_point now = Clock::now();
       const std::size_t expected = gap_.expected_within(hold_);
       if (expected >= 2 && now - gap_.last() < hold_) {
-        want = std::min(expected, batch_);
+        want = batch_;
         hold_end = std::min(deadline, now + hold_);
       }
     }
