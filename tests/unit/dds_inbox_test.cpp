@@ -227,6 +227,34 @@ TEST(DdsInbox, AShortBurstIsHeldUntilTheHoldEnds) {
   EXPECT_EQ(inbox.sleeps(), 1u);
 }
 
+// While values come fast, a shared wake lasts until a quarter of the queue waits or the hold
+// ends: short of that the consumer's own timer wakes it, and no producer makes a wake-up call
+// for it. Values 10 ms apart with a 200 ms hold bring the mean gap to some 18 ms (about ten
+// expected within the hold); then fifteen come at once, one short of the batch of 16, and
+// the consumer wakes only at the hold's end, with all of them.
+TEST(DdsInbox, AWakeShortOfTheBatchLastsUntilTheHoldEnds) {
+  Inbox<Value> inbox(64, 16, std::chrono::milliseconds(200));
+  for (std::uint64_t s = 1; s <= 24; ++s) {
+    put(inbox, 0, s);
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  Value got;
+  while (inbox.take(got)) {
+  }
+  std::thread producer([&inbox] {
+    while (inbox.sleeps() == 0) std::this_thread::yield();
+    for (std::uint64_t s = 25; s < 40; ++s) put(inbox, 1, s);
+  });
+  const auto before = Clock::now();
+  EXPECT_TRUE(inbox.wait_until(before + std::chrono::seconds(60)));
+  const auto waited = Clock::now() - before;
+  producer.join();
+  EXPECT_EQ(inbox.waiting(), 15u);
+  EXPECT_GE(waited, std::chrono::milliseconds(190));
+  EXPECT_LT(waited, std::chrono::seconds(30));
+  EXPECT_EQ(inbox.sleeps(), 1u);
+}
+
 // Two producers fill at once while the consumer takes: every value is taken whole, each
 // producer's in its order, and taken + dropped is what was put.
 TEST(DdsInbox, ProducersOnTheirOwnThreadsAndOneConsumer) {
