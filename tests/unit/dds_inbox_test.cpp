@@ -46,6 +46,18 @@ Clock::duration wait_for_one_put_asleep(Inbox<Value>& inbox, std::uint64_t seq) 
   return waited;
 }
 
+// Puts values 1..n `gap` apart and takes them all: the inbox's mean gap is then the stream's
+// (nearly: it starts at the hold and moves an eighth of the way a value).
+void stream_and_drain(Inbox<Value>& inbox, std::uint64_t n, std::chrono::milliseconds gap) {
+  for (std::uint64_t s = 1; s <= n; ++s) {
+    put(inbox, 0, s);
+    std::this_thread::sleep_for(gap);
+  }
+  Value got;
+  while (inbox.take(got)) {
+  }
+}
+
 TEST(DdsInbox, TakesOldestFirstAndKeepsTheNewestWhenFull) {
   Inbox<Value> inbox(3);
   for (std::uint64_t s = 1; s <= 5; ++s) put(inbox, 0, s);
@@ -210,14 +222,9 @@ TEST(DdsInbox, AShortBurstIsHeldUntilTheHoldEnds) {
   Inbox<Value> inbox(64, 16, std::chrono::milliseconds(200));
   // Sixteen values about 1 ms apart bring the mean gap (it starts at the hold) to some 25 ms:
   // several are expected within the hold.
-  for (std::uint64_t s = 1; s <= 16; ++s) {
-    put(inbox, 0, s);
-    std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  }
-  Value got;
-  while (inbox.take(got)) {
-  }
+  stream_and_drain(inbox, 16, std::chrono::milliseconds(1));
   const auto waited = wait_for_one_put_asleep(inbox, 17);  // one more, then nothing
+  Value got;
   ASSERT_TRUE(inbox.take(got));
   EXPECT_EQ(got.seq, 17u);
   // It waited for more until the hold's end, then gave up with the one: well before the
@@ -234,13 +241,7 @@ TEST(DdsInbox, AShortBurstIsHeldUntilTheHoldEnds) {
 // the consumer wakes only at the hold's end, with all of them.
 TEST(DdsInbox, AWakeShortOfTheBatchLastsUntilTheHoldEnds) {
   Inbox<Value> inbox(64, 16, std::chrono::milliseconds(200));
-  for (std::uint64_t s = 1; s <= 24; ++s) {
-    put(inbox, 0, s);
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
-  Value got;
-  while (inbox.take(got)) {
-  }
+  stream_and_drain(inbox, 24, std::chrono::milliseconds(10));
   std::thread producer([&inbox] {
     while (inbox.sleeps() == 0) std::this_thread::yield();
     for (std::uint64_t s = 25; s < 40; ++s) put(inbox, 1, s);
