@@ -181,6 +181,7 @@ target_link_libraries(inspection_nodes_test PRIVATE opencv_imgcodecs)
 foreach(t vision_test sources_test mission_nodes_test cap_mission_test allocations_test)
   target_link_libraries(${t} PRIVATE kestrel_vision opencv_imgcodecs)
 endforeach()
+target_link_libraries(sources_test PRIVATE spdlog::spdlog)  # log_capture.hpp
 target_link_libraries(accounting_test PRIVATE PkgConfig::HTTPLIB)
 target_link_libraries(live_params_test PRIVATE PkgConfig::HTTPLIB)
 

@@ -1,4 +1,5 @@
 // plugins/sources on the single-node harness: synthetic_floor, image_folder, video.
+#include <dlfcn.h>
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -7,7 +8,9 @@
 #include <kestrel/types.hpp>
 #include <kestrel/vision/types.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <thread>
 
+#include "log_capture.hpp"
 #include "test_util.hpp"
 
 using kestrel::testing::Harness;
@@ -215,6 +218,43 @@ TEST(Video, AFileNoBackendOpensGivesKestrelsErrorAndNoBackendNoise) {
   } catch (const kestrel::Error& e) {
     EXPECT_THAT(e.what(), HasSubstr("missing.avi"));
   }
+  fs::remove_all(d);
+}
+
+// GStreamer's streaming threads report with GLib's g_log, from their own threads and after
+// the open that started them has returned: those lines go to the log too, not the terminal.
+TEST(Video, GlibMessagesFromAnyThreadGoToTheLogAtDebug) {
+  fs::path d = kestrel::test::scratch_dir("video_glib");
+  std::ofstream(d / "junk.avi") << std::string(2000, 'x');
+  Harness h("video", {{"file", (d / "junk.avi").string()}});
+  EXPECT_THROW(h.process(), kestrel::Error);  // an open through GStreamer: GLib is loaded
+  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW | RTLD_NOLOAD);
+  ASSERT_NE(glib, nullptr);
+  using GLog = void (*)(const char*, int, const char*, ...);
+  auto g_log = reinterpret_cast<GLog>(::dlsym(glib, "g_log"));
+  ASSERT_NE(g_log, nullptr);
+  constexpr int kCritical = 1 << 3, kWarning = 1 << 4;  // GLogLevelFlags
+  // GStreamer's own late lines, of this open or an earlier one, may land here too: the test
+  // looks for its own.
+  const std::string critical = "[debug] GStreamer-CRITICAL: test: a critical from thread 1\n";
+  const std::string warning = "[debug] GLib-WARNING: test: 3 buffers late\n";
+  for (auto level : {spdlog::level::debug, spdlog::level::info}) {
+    kestrel::test::LogCapture cap(level);
+    auto seen = printed([&] {
+      std::thread([&] {
+        g_log("GStreamer", kCritical, "test: a %s from thread %d", "critical", 1);
+        g_log(nullptr, kWarning, "test: %d buffers late", 3);
+      }).join();
+    });
+    EXPECT_EQ(seen.err, "");
+    if (level == spdlog::level::debug) {
+      EXPECT_THAT(cap.text(), HasSubstr(critical));
+      EXPECT_THAT(cap.text(), HasSubstr(warning));
+    } else {
+      EXPECT_EQ(cap.text(), "");
+    }
+  }
+  ::dlclose(glib);
   fs::remove_all(d);
 }
 

@@ -1,13 +1,17 @@
 #include "kestrel/vision/library_noise.hpp"
 
+#include <dlfcn.h>
 #include <fcntl.h>
 #include <sys/mman.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cctype>
 #include <cstdio>
 #include <iostream>
 #include <kestrel/log.hpp>
+#include <mutex>
+#include <string>
 #include <string_view>
 
 namespace kestrel::vision {
@@ -50,10 +54,60 @@ void write_all(int fd, std::string_view s) {
   }
 }
 
+// GLib's GLogLevelFlags, lowest bit first from G_LOG_LEVEL_ERROR (1 << 2); named as GLib's
+// own handler names them.
+constexpr const char* kGlibLevels[] = {"ERROR", "CRITICAL", "WARNING", "Message", "INFO",
+                                       "DEBUG"};
+
+// A GLogFunc: (domain, GLogLevelFlags, message, user data).
+void glib_message(const char* domain, int level, const char* message, void*) {
+  if (!kestrel::log_enabled(LogLevel::kDebug)) return;
+  const char* name = "DEBUG";
+  for (int bit = 0; bit < 6; ++bit) {
+    if (level & (1 << (bit + 2))) {
+      name = kGlibLevels[bit];
+      break;
+    }
+  }
+  kestrel::log(LogLevel::kDebug, std::string(domain ? domain : "GLib") + "-" + name + ": " +
+                                     (message ? message : ""));
+}
+
 }  // namespace
+
+void route_glib_messages() {
+  static std::atomic<bool> routed{false};
+  if (routed.load(std::memory_order_acquire)) return;
+  static std::mutex mu;
+  std::lock_guard lock(mu);
+  if (routed.load(std::memory_order_relaxed)) return;
+  using Handler = void (*)(const char*, int, const char*, void*);
+  using SetDefault = Handler (*)(Handler, void*);
+  // Looked up, not linked: GLib comes with OpenCV's video backends, which a process may load
+  // later (a plugin that opens videos after one that only reads images); until then it has
+  // nothing of GLib's to route, and the next capture looks again. By name, not RTLD_DEFAULT:
+  // a plugin's libraries are loaded out of the global scope.
+  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW | RTLD_NOLOAD);
+  if (glib == nullptr) return;
+  auto set = reinterpret_cast<SetDefault>(::dlsym(glib, "g_log_set_default_handler"));
+  if (set == nullptr) {
+    ::dlclose(glib);
+    return;
+  }
+  // GLib keeps the handler's address for the rest of the process: this library stays loaded
+  // that long, even once the plugins that use it are unloaded.
+  Dl_info self{};
+  if (::dladdr(reinterpret_cast<void*>(&glib_message), &self) == 0 || !self.dli_fname ||
+      ::dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE) == nullptr) {
+    return;
+  }
+  set(&glib_message, nullptr);
+  routed.store(true, std::memory_order_release);
+}
 
 LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
     : log_(log), what_(std::move(what)), lock_(capture_mutex()) {
+  route_glib_messages();
   int mem = memory_file();
   if (mem < 0 || ::ftruncate(mem, 0) != 0 || ::lseek(mem, 0, SEEK_SET) != 0) return;
   flush_streams();

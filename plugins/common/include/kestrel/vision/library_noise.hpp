@@ -17,7 +17,10 @@ namespace kestrel::vision {
 /// writes to stderr wait for the window to close to be seen.
 ///
 /// OpenCV 4.6 has no log callback and libpng's default handler prints with fprintf, so
-/// redirecting the file descriptor is the one way that catches them all.
+/// redirecting the file descriptor is the one way that catches them all. GLib's messages
+/// (GStreamer's warnings and criticals) are routed apart, by route_glib_messages(), which the
+/// first capture calls: GStreamer's streaming threads print them too, after the call that
+/// started those threads has returned and its capture has ended.
 ///
 /// @code
 /// cv::Mat m;
@@ -39,5 +42,11 @@ class LibraryNoise {
   std::unique_lock<std::mutex> lock_;
   int saved_ = -1;
 };
+
+/// From now until the process ends, GLib's default log handler writes to Kestrel's log at
+/// debug level ("GStreamer-CRITICAL: ...") instead of the standard error, from any thread.
+/// Idempotent and thread-safe; in a process that has not loaded GLib yet it does nothing, and
+/// the next call looks again.
+void route_glib_messages();
 
 }  // namespace kestrel::vision
