@@ -92,16 +92,32 @@ function(kestrel_unit_test name)
   if(ARGV1 STREQUAL "mission")
     set(timeout 900)
   endif()
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
-    PROPERTIES LABELS ${ARGV1} RUN_SERIAL ${serial} TIMEOUT ${timeout})
+  if(KESTREL_SANITIZE STREQUAL "address")
+    # Under ASan one test a program, its cases run in one process: each process start costs
+    # 0.6 s of CPU there (the loader relocating the 252 libraries the test programs link under
+    # the sanitizers, see kestrel_test_util, and LeakSanitizer's scan at exit), which over 534
+    # cases was half of the suite's time (400 s against 150 s, -j2, on the development VM).
+    # `--gtest_filter` picks cases, as `ctest -R` does in the other builds. A hang still fails
+    # in minutes: a program's timeout is that of three cases (9 minutes), or a mission case's.
+    math(EXPR program_timeout "${KESTREL_TEST_TIMEOUT} * 3")
+    if(timeout LESS program_timeout)
+      set(timeout ${program_timeout})
+    endif()
+    add_test(NAME ${name} COMMAND ${name} WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
+    set_tests_properties(${name} PROPERTIES LABELS ${ARGV1} RUN_SERIAL ${serial}
+      TIMEOUT ${timeout})
+  else()
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
+      PROPERTIES LABELS ${ARGV1} RUN_SERIAL ${serial} TIMEOUT ${timeout})
+  endif()
 endfunction()
 include(GoogleTest)
 
 kestrel_unit_test(spec_test unit)
 kestrel_unit_test(graph_test unit)
 kestrel_unit_test(log_test executor)
-# A capturing sink in the test's own default logger: spdlog's registry is libspdlog's, shared
-# with libkestrel.
+# A capturing sink in the test's own default logger (log_capture.hpp): spdlog's registry is
+# libspdlog's, shared with libkestrel.
 target_link_libraries(log_test PRIVATE spdlog::spdlog)
 kestrel_unit_test(registry_test unit)
 kestrel_unit_test(executor_test executor)
