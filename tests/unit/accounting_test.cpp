@@ -355,9 +355,15 @@ TEST_P(Accounting, OpenCvParallelWorkIsTheCallingNodes) {
   cv::setNumThreads(threads);
   const auto* n = r.find("n");
   ASSERT_EQ(n->calls, 100u);
-  // Before Kestrel ran OpenCV's regions, the caller's share of the stripes was all a node got.
-  EXPECT_NEAR(n->cpu_s, 0.4, 0.04);
-  EXPECT_NEAR(n->start.cpu_s, 0.2, 0.02);
+  // Before Kestrel ran OpenCV's regions, the caller's share of the stripes was all a node got:
+  // a third of it here. OpenCV's workers and the caller also spin a while waiting for each
+  // other before they sleep (its pool's active wait), longer on a loaded machine (0.447 s and
+  // a start of 0.285 s in runs beside other tests): that CPU is the node's too, so only a
+  // double count is too much.
+  EXPECT_GE(n->cpu_s, 0.36);
+  EXPECT_LE(n->cpu_s, 0.7);
+  EXPECT_GE(n->start.cpu_s, 0.18);
+  EXPECT_LE(n->start.cpu_s, 0.35);
   if (r.memory_attributed) {
     EXPECT_GE(n->alloc_count, 800u);
     EXPECT_GE(n->alloc_bytes, 800000u);

@@ -309,9 +309,11 @@ TEST(DdsSplitMission, TheGroundEndsCleanlyWhenTheDroneIsKilledMidRun) {
     std::string all((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
     return all.find(what) != std::string::npos;
   };
-  // The drone's 5-second summary: frames have been flowing for a while.
-  for (int i = 0; i < 6000 && !file_has(dir / "drone.log", "t=5.0s"); ++i) usleep(10'000);
-  ASSERT_TRUE(file_has(dir / "drone.log", "t=5.0s")) << logs(dir);
+  // The drone's first 5-second summary ("t=5.0s fps 30.0 ...", t=5.1s and later on a loaded
+  // machine): frames have been flowing for a while.
+  const std::string summary = "s fps ";
+  for (int i = 0; i < 6000 && !file_has(dir / "drone.log", summary); ++i) usleep(10'000);
+  ASSERT_TRUE(file_has(dir / "drone.log", summary)) << logs(dir);
   kill(drone, SIGKILL);
   // The status is written aside and renamed: once the file is there, it is whole.
   for (int i = 0; i < 6000 && !fs::exists(ground_status); ++i) usleep(10'000);
