@@ -193,21 +193,26 @@ class DdsSubscribe final : public kestrel::Node {
   void receive(dds_entity_t reader) {
     receiving_.fetch_add(1, std::memory_order_acq_rel);
     const std::int64_t began = kestrel::now_ns();
+    // The serialized samples, deserialised here: an image's pixels straight into the slot's
+    // block, rather than into a loan and then from the loan into the slot. Up to kTakeAtOnce
+    // a take, as ddsperf's listener takes them: a take that comes back short has emptied the
+    // history, so the second take that would find it empty (an entity pin and the reader's
+    // locks) is spared. Cyclone DDS calls this again for a sample stored after it.
+    ddsi_serdata* sd[kTakeAtOnce];
+    dds_sample_info_t info[kTakeAtOnce];
     for (;;) {
-      // The serialized sample, deserialised here: an image's pixels straight into the slot's
-      // block, rather than into a loan and then from the loan into the slot.
-      ddsi_serdata* sd = nullptr;
-      dds_sample_info_t info;
-      const dds_return_t n = dds_takecdr(reader, &sd, 1, &info, DDS_ANY_STATE);
-      if (n <= 0) break;
-      Received* r = nullptr;
-      if (info.valid_data) {
-        r = inbox_->begin();
-        convert(*sd, *r);
+      const dds_return_t n = dds_takecdr(reader, sd, kTakeAtOnce, info, DDS_ANY_STATE);
+      for (dds_return_t i = 0; i < n; ++i) {
+        Received* r = nullptr;
+        if (info[i].valid_data) {
+          r = inbox_->begin();
+          convert(*sd[i], *r);
+        }
+        // Freed before the node's thread is woken for it, not while that thread starts.
+        ddsi_serdata_unref(sd[i]);
+        if (r) inbox_->commit(r);
       }
-      // Freed before the node's thread is woken for it, not while that thread starts.
-      ddsi_serdata_unref(sd);
-      if (r) inbox_->commit(r);
+      if (n < static_cast<dds_return_t>(kTakeAtOnce)) break;
     }
     received_ns_.fetch_add(kestrel::now_ns() - began, std::memory_order_relaxed);
     receiving_.fetch_sub(1, std::memory_order_release);
@@ -401,6 +406,8 @@ class DdsSubscribe final : public kestrel::Node {
 
   // The most samples one wake of the node's thread waits for.
   static constexpr std::size_t kMaxBatch = 16;
+  // The most samples one take asks for.
+  static constexpr std::uint32_t kTakeAtOnce = 16;
 
   dds::Link link_;
   std::int64_t published_ns_ = 0, coalesce_ns_ = 0;
