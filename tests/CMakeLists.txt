@@ -96,7 +96,7 @@ function(kestrel_unit_test name)
     # Under ASan one test a program, its cases run in one process: each process start costs
     # 0.6 s of CPU there (the loader relocating the 252 libraries the test programs link under
     # the sanitizers, see kestrel_test_util, and LeakSanitizer's scan at exit), which over 534
-    # cases was half of the suite's time (400 s against 150 s, -j2, on the development VM).
+    # cases was half of the ASan tests' time (400 s against 205 s, -j2, on the development VM).
     # `--gtest_filter` picks cases, as `ctest -R` does in the other builds. A hang still fails
     # in minutes: a program's timeout is that of three cases (9 minutes), or a mission case's.
     math(EXPR program_timeout "${KESTREL_TEST_TIMEOUT} * 3")

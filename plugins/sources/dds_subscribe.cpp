@@ -5,8 +5,8 @@
 #include <atomic>
 #include <chrono>
 #include <memory>
+#include <mutex>
 #include <optional>
-#include <thread>
 
 namespace {
 
@@ -124,12 +124,10 @@ class DdsSubscribe final : public kestrel::Node {
         // One that came between the take and the status: in the inbox, or still in the
         // reader's history with its listener call waiting behind the status's (Cyclone DDS
         // calls a reader's listeners one at a time), so take what the history holds here.
-        // With the listener and this call both producing, two samples can reach the inbox
-        // out of order here, once, at the stream's end.
+        // A listener call that took the last ones just before and converts them still ends
+        // first (receive() is one call at a time), so none is lost uncounted and they reach
+        // the inbox in order.
         receive(reader_);
-        // A listener call may have taken the last one from the history just before, and be
-        // converting it still: wait for it (microseconds) so that it is not lost uncounted.
-        while (receiving_.load(std::memory_order_acquire) > 0) std::this_thread::yield();
         if (take(ctx)) break;
         ctx.log().info("the last publisher of '" + link_.topic + "' is gone: the stream ends");
         ctx.end_of_stream();
@@ -191,7 +189,8 @@ class DdsSubscribe final : public kestrel::Node {
     static_cast<DdsSubscribe*>(self)->inbox_->poke();
   }
   void receive(dds_entity_t reader) {
-    receiving_.fetch_add(1, std::memory_order_acq_rel);
+    // Uncontended but at the stream's end, when the node's thread takes what is left.
+    std::lock_guard lock(receive_mutex_);
     const std::int64_t began = kestrel::now_ns();
     // The serialized samples, deserialised here: an image's pixels straight into the slot's
     // block, rather than into a loan and then from the loan into the slot. Up to kTakeAtOnce
@@ -215,7 +214,6 @@ class DdsSubscribe final : public kestrel::Node {
       if (n < static_cast<dds_return_t>(kTakeAtOnce)) break;
     }
     received_ns_.fetch_add(kestrel::now_ns() - began, std::memory_order_relaxed);
-    receiving_.fetch_sub(1, std::memory_order_release);
   }
   void convert(const ddsi_serdata& sd, Received& r) const {
     r.header = {0, kestrel::now_ns()};
@@ -423,7 +421,7 @@ class DdsSubscribe final : public kestrel::Node {
   std::unique_ptr<dds::Inbox<Received>> inbox_;  // from the listener to the node's thread
   Received got_;  // the sample being emitted; its old buffers go back to the inbox
   std::atomic<std::int64_t> received_ns_{0};  // time in receive(), on Cyclone DDS's threads
-  std::atomic<int> receiving_{0};             // receive() calls under way
+  std::mutex receive_mutex_;  // one receive() at a time: the listener's, or the node's
   std::atomic<bool> status_changed_{true};  // a matched or liveliness listener ran
   std::uint64_t next_seq_ = 0, last_seq_ = 0;
   std::uint64_t samples_ = 0, bytes_ = 0, bad_ = 0, lost_seq_ = 0, gaps_ = 0;

@@ -6,6 +6,7 @@
 #include <fstream>
 #include <kestrel/testing.hpp>
 #include <kestrel/types.hpp>
+#include <kestrel/vision/library_noise.hpp>
 #include <kestrel/vision/types.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <thread>
@@ -222,20 +223,17 @@ TEST(Video, AFileNoBackendOpensGivesKestrelsErrorAndNoBackendNoise) {
 }
 
 // GStreamer's streaming threads report with GLib's g_log, from their own threads and after
-// the open that started them has returned: those lines go to the log too, not the terminal.
+// the open that started them has returned: those lines go to the log too, not the terminal;
+// on a thread inside a capture, to that node's log.
 TEST(Video, GlibMessagesFromAnyThreadGoToTheLogAtDebug) {
-  fs::path d = kestrel::test::scratch_dir("video_glib");
-  std::ofstream(d / "junk.avi") << std::string(2000, 'x');
-  Harness h("video", {{"file", (d / "junk.avi").string()}});
-  EXPECT_THROW(h.process(), kestrel::Error);  // an open through GStreamer: GLib is loaded
-  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW | RTLD_NOLOAD);
+  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW);
   ASSERT_NE(glib, nullptr);
   using GLog = void (*)(const char*, int, const char*, ...);
   auto g_log = reinterpret_cast<GLog>(::dlsym(glib, "g_log"));
   ASSERT_NE(g_log, nullptr);
+  kestrel::vision::route_glib_messages();  // what each LibraryNoise does first
   constexpr int kCritical = 1 << 3, kWarning = 1 << 4;  // GLogLevelFlags
-  // GStreamer's own late lines, of this open or an earlier one, may land here too: the test
-  // looks for its own.
+  // A GStreamer thread of an earlier open may add its own late lines: the test looks for its.
   const std::string critical = "[debug] GStreamer-CRITICAL: test: a critical from thread 1\n";
   const std::string warning = "[debug] GLib-WARNING: test: 3 buffers late\n";
   for (auto level : {spdlog::level::debug, spdlog::level::info}) {
@@ -251,11 +249,20 @@ TEST(Video, GlibMessagesFromAnyThreadGoToTheLogAtDebug) {
       EXPECT_THAT(cap.text(), HasSubstr(critical));
       EXPECT_THAT(cap.text(), HasSubstr(warning));
     } else {
-      EXPECT_EQ(cap.text(), "");
+      EXPECT_THAT(cap.text(), testing::Not(HasSubstr("test: ")));
     }
   }
+  // Inside a capture, on its thread: the capturing node's line, at the node's own level.
+  kestrel::test::LogCapture cap(spdlog::level::info);
+  kestrel::NodeLog camera("camera", "video", kestrel::LogLevel::kDebug);
+  auto seen = printed([&] {
+    kestrel::vision::LibraryNoise quiet(camera, "opening 'clip.avi'");
+    g_log("GStreamer", kWarning, "test: %s", "no decoder");
+  });
+  EXPECT_EQ(seen.err, "");
+  EXPECT_THAT(cap.text(), HasSubstr("[debug] node 'camera' (video): opening 'clip.avi': "
+                                    "GStreamer-WARNING: test: no decoder\n"));
   ::dlclose(glib);
-  fs::remove_all(d);
 }
 
 TEST(Video, ReadsBackWhatVideoWriterWrote) {

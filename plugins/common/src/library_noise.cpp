@@ -8,6 +8,7 @@
 #include <atomic>
 #include <cctype>
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
 #include <kestrel/log.hpp>
 #include <mutex>
@@ -55,23 +56,57 @@ void write_all(int fd, std::string_view s) {
 }
 
 // GLib's GLogLevelFlags, lowest bit first from G_LOG_LEVEL_ERROR (1 << 2); named as GLib's
-// own handler names them.
+// own handler names them. G_LOG_FLAG_FATAL is 1 << 1.
 constexpr const char* kGlibLevels[] = {"ERROR", "CRITICAL", "WARNING", "Message", "INFO",
                                        "DEBUG"};
+constexpr int kGlibFatal = (1 << 1) | (1 << 2);
 
-// A GLogFunc: (domain, GLogLevelFlags, message, user data).
-void glib_message(const char* domain, int level, const char* message, void*) {
-  if (!kestrel::log_enabled(LogLevel::kDebug)) return;
-  const char* name = "DEBUG";
-  for (int bit = 0; bit < 6; ++bit) {
-    if (level & (1 << (bit + 2))) {
-      name = kGlibLevels[bit];
-      break;
+// The capture this thread is in, if any: what GLib reports on the thread that opens is the
+// opening node's, in its log, as what it prints to stderr there is.
+struct Capture {
+  const NodeLog* log = nullptr;
+  const std::string* what = nullptr;
+};
+thread_local Capture t_capture;
+
+using GlibHandler = void (*)(const char*, int, const char*, void*);
+using GlibSetDefault = GlibHandler (*)(GlibHandler, void*);
+GlibSetDefault glib_set_default = nullptr;
+GlibHandler glib_previous = nullptr;
+
+// A GLogFunc: (domain, GLogLevelFlags, message, user data). GLib aborts the process once a
+// fatal message's handler returns: that one goes to the terminal as well, and as an error.
+void glib_message(const char* domain, int level, const char* message, void*) noexcept {
+  try {
+    const bool fatal = (level & kGlibFatal) != 0;
+    if (!fatal && !kestrel::log_enabled(LogLevel::kDebug) &&
+        !(t_capture.log && t_capture.log->enabled(LogLevel::kDebug))) {
+      return;
     }
+    const char* name = "DEBUG";
+    for (int bit = 0; bit < 6; ++bit) {
+      if (level & (1 << (bit + 2))) {
+        name = kGlibLevels[bit];
+        break;
+      }
+    }
+    const std::string line = std::string(domain ? domain : "GLib") + "-" + name + ": " +
+                             (message ? message : "");
+    if (fatal) {
+      write_all(2, line + "\n");
+      kestrel::log(LogLevel::kError, line);
+    } else if (t_capture.log) {
+      t_capture.log->debug(*t_capture.what + ": " + line);
+    } else {
+      kestrel::log(LogLevel::kDebug, line);
+    }
+  } catch (...) {
+    // Out of memory building the line: the message is lost, GLib's caller goes on.
   }
-  kestrel::log(LogLevel::kDebug, std::string(domain ? domain : "GLib") + "-" + name + ": " +
-                                     (message ? message : ""));
 }
+
+// At exit, before the log's own statics go, GLib's handler is what it was.
+void restore_glib_handler() { glib_set_default(glib_previous, nullptr); }
 
 }  // namespace
 
@@ -81,15 +116,13 @@ void route_glib_messages() {
   static std::mutex mu;
   std::lock_guard lock(mu);
   if (routed.load(std::memory_order_relaxed)) return;
-  using Handler = void (*)(const char*, int, const char*, void*);
-  using SetDefault = Handler (*)(Handler, void*);
   // Looked up, not linked: GLib comes with OpenCV's video backends, which a process may load
   // later (a plugin that opens videos after one that only reads images); until then it has
   // nothing of GLib's to route, and the next capture looks again. By name, not RTLD_DEFAULT:
   // a plugin's libraries are loaded out of the global scope.
   void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW | RTLD_NOLOAD);
   if (glib == nullptr) return;
-  auto set = reinterpret_cast<SetDefault>(::dlsym(glib, "g_log_set_default_handler"));
+  auto set = reinterpret_cast<GlibSetDefault>(::dlsym(glib, "g_log_set_default_handler"));
   if (set == nullptr) {
     ::dlclose(glib);
     return;
@@ -101,13 +134,20 @@ void route_glib_messages() {
       ::dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE) == nullptr) {
     return;
   }
-  set(&glib_message, nullptr);
+  glib_set_default = set;
+  glib_previous = set(&glib_message, nullptr);
+  // Registered once the log's statics are made (the level check makes them), so it runs
+  // before they are destroyed: a late message from a GStreamer thread then finds GLib's own
+  // handler, not a log that is gone. One an embedding program had set comes back too.
+  (void)kestrel::log_enabled(LogLevel::kDebug);
+  std::atexit(&restore_glib_handler);
   routed.store(true, std::memory_order_release);
 }
 
 LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
     : log_(log), what_(std::move(what)), lock_(capture_mutex()) {
   route_glib_messages();
+  t_capture = {&log_, &what_};
   int mem = memory_file();
   if (mem < 0 || ::ftruncate(mem, 0) != 0 || ::lseek(mem, 0, SEEK_SET) != 0) return;
   flush_streams();
@@ -119,6 +159,7 @@ LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
 }
 
 LibraryNoise::~LibraryNoise() {
+  t_capture = {};
   if (saved_ < 0) return;
   flush_streams();
   ::dup2(saved_, 2);

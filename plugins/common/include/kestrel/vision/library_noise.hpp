@@ -43,10 +43,12 @@ class LibraryNoise {
   int saved_ = -1;
 };
 
-/// From now until the process ends, GLib's default log handler writes to Kestrel's log at
-/// debug level ("GStreamer-CRITICAL: ...") instead of the standard error, from any thread.
-/// Idempotent and thread-safe; in a process that has not loaded GLib yet it does nothing, and
-/// the next call looks again.
+/// From now until the process exits, GLib's default log handler writes to Kestrel's log at
+/// debug level ("GStreamer-CRITICAL: ...") instead of the standard error, from any thread: on
+/// a thread inside a LibraryNoise, to that node's log with its `what`, as the capture does. A
+/// fatal message (GLib aborts after it) goes to the standard error too, and is logged as an
+/// error. The handler it replaced comes back at exit. Idempotent and thread-safe; in a process
+/// that has not loaded GLib yet it does nothing, and the next call looks again.
 void route_glib_messages();
 
 }  // namespace kestrel::vision
