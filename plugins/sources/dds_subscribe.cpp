@@ -173,8 +173,8 @@ class DdsSubscribe final : public kestrel::Node {
   };
 
   // Cyclone DDS's listeners: on its receive thread (or, for a writer in this process, on the
-  // writer's). They touch only the inbox, the atomic timer and what configure() set before
-  // the reader existed, so the node's thread may call receive() too.
+  // writer's). They touch only the inbox, the atomics, receive_mutex_ and what configure() set
+  // before the reader existed, so the node's thread may call receive() too.
   static void on_data_available(dds_entity_t reader, void* self) {
     static_cast<DdsSubscribe*>(self)->receive(reader);
   }

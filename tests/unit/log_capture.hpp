@@ -16,13 +16,16 @@ namespace kestrel::test {
 // (the runner's --log-level LEVEL).
 class LogCapture {
  public:
-  explicit LogCapture(spdlog::level::level_enum global) : previous_(spdlog::default_logger()) {
-    auto logger = std::make_shared<spdlog::logger>(
-        "test", std::make_shared<spdlog::sinks::ostream_sink_mt>(out_));
-    logger->set_level(global);
-    logger->set_pattern("[%l] %v");
-    spdlog::set_default_logger(logger);
+  explicit LogCapture(spdlog::level::level_enum global)
+      : previous_(spdlog::default_logger()),
+        logger_(std::make_shared<spdlog::logger>(
+            "test", std::make_shared<spdlog::sinks::ostream_sink_mt>(out_))) {
+    logger_->set_level(global);
+    logger_->set_pattern("[%l] %v");
+    spdlog::set_default_logger(logger_);
   }
+  // The capture's logger lives on past the restore, to the end of the destructor: a thread
+  // that took it as the default just before (a library's own, logging late) has that long.
   ~LogCapture() { spdlog::set_default_logger(previous_); }
   LogCapture(const LogCapture&) = delete;
   LogCapture& operator=(const LogCapture&) = delete;
@@ -46,7 +49,7 @@ class LogCapture {
 
  private:
   std::ostringstream out_;
-  std::shared_ptr<spdlog::logger> previous_;
+  std::shared_ptr<spdlog::logger> previous_, logger_;
 };
 
 }  // namespace kestrel::test

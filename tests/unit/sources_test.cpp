@@ -265,6 +265,25 @@ TEST(Video, GlibMessagesFromAnyThreadGoToTheLogAtDebug) {
   ::dlclose(glib);
 }
 
+// GLib aborts after a fatal message's handler returns: that line must reach the terminal
+// even from inside a capture, whose memory file is never read back then.
+TEST(VideoDeathTest, AFatalGlibMessageInsideACaptureReachesTheTerminal) {
+  GTEST_FLAG_SET(death_test_style, "threadsafe");  // a fresh child: routing starts in it
+  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW);
+  ASSERT_NE(glib, nullptr);
+  using GLog = void (*)(const char*, int, const char*, ...);
+  auto g_log = reinterpret_cast<GLog>(::dlsym(glib, "g_log"));
+  ASSERT_NE(g_log, nullptr);
+  kestrel::NodeLog camera("camera", "video");
+  EXPECT_DEATH(
+      {
+        kestrel::vision::route_glib_messages();
+        kestrel::vision::LibraryNoise quiet(camera, "opening 'clip.avi'");
+        g_log("GStreamer", 1 << 2, "test: %s", "out of memory");  // G_LOG_LEVEL_ERROR
+      },
+      "GStreamer-ERROR: test: out of memory");
+}
+
 TEST(Video, ReadsBackWhatVideoWriterWrote) {
   fs::path d = kestrel::test::scratch_dir("video");
   fs::path file = d / "clip.avi";

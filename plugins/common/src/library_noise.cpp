@@ -73,6 +73,9 @@ using GlibHandler = void (*)(const char*, int, const char*, void*);
 using GlibSetDefault = GlibHandler (*)(GlibHandler, void*);
 GlibSetDefault glib_set_default = nullptr;
 GlibHandler glib_previous = nullptr;
+// The standard error as it was when GLib's messages were routed, outside any capture: a
+// capture points fd 2 at its memory file, whose text a fatal message would not live to see.
+int glib_stderr = -1;
 
 // A GLogFunc: (domain, GLogLevelFlags, message, user data). GLib aborts the process once a
 // fatal message's handler returns: that one goes to the terminal as well, and as an error.
@@ -93,7 +96,7 @@ void glib_message(const char* domain, int level, const char* message, void*) noe
     const std::string line = std::string(domain ? domain : "GLib") + "-" + name + ": " +
                              (message ? message : "");
     if (fatal) {
-      write_all(2, line + "\n");
+      write_all(glib_stderr, line + "\n");
       kestrel::log(LogLevel::kError, line);
     } else if (t_capture.log) {
       t_capture.log->debug(*t_capture.what + ": " + line);
@@ -105,17 +108,18 @@ void glib_message(const char* domain, int level, const char* message, void*) noe
   }
 }
 
-// At exit, before the log's own statics go, GLib's handler is what it was.
-void restore_glib_handler() { glib_set_default(glib_previous, nullptr); }
+// At exit, before the log's own statics go, GLib's handler is what it was, unless someone set
+// another after ours (GLib gives back no user data: the one restored gets none).
+void restore_glib_handler() {
+  GlibHandler now = glib_set_default(glib_previous, nullptr);
+  if (now != &glib_message) glib_set_default(now, nullptr);
+}
 
-}  // namespace
+std::atomic<bool> glib_routed{false};
 
-void route_glib_messages() {
-  static std::atomic<bool> routed{false};
-  if (routed.load(std::memory_order_acquire)) return;
-  static std::mutex mu;
-  std::lock_guard lock(mu);
-  if (routed.load(std::memory_order_relaxed)) return;
+// route_glib_messages() with the capture mutex held, so that fd 2 is the real standard error.
+void route_glib_messages_locked() {
+  if (glib_routed.load(std::memory_order_relaxed)) return;
   // Looked up, not linked: GLib comes with OpenCV's video backends, which a process may load
   // later (a plugin that opens videos after one that only reads images); until then it has
   // nothing of GLib's to route, and the next capture looks again. By name, not RTLD_DEFAULT:
@@ -134,19 +138,29 @@ void route_glib_messages() {
       ::dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE) == nullptr) {
     return;
   }
+  glib_stderr = ::fcntl(2, F_DUPFD_CLOEXEC, 3);
+  if (glib_stderr < 0) glib_stderr = 2;
   glib_set_default = set;
   glib_previous = set(&glib_message, nullptr);
   // Registered once the log's statics are made (the level check makes them), so it runs
   // before they are destroyed: a late message from a GStreamer thread then finds GLib's own
-  // handler, not a log that is gone. One an embedding program had set comes back too.
+  // handler, not a log that is gone (or the one an embedding program had set).
   (void)kestrel::log_enabled(LogLevel::kDebug);
   std::atexit(&restore_glib_handler);
-  routed.store(true, std::memory_order_release);
+  glib_routed.store(true, std::memory_order_release);
+}
+
+}  // namespace
+
+void route_glib_messages() {
+  if (glib_routed.load(std::memory_order_acquire)) return;
+  std::lock_guard lock(capture_mutex());
+  route_glib_messages_locked();
 }
 
 LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
     : log_(log), what_(std::move(what)), lock_(capture_mutex()) {
-  route_glib_messages();
+  if (!glib_routed.load(std::memory_order_acquire)) route_glib_messages_locked();
   t_capture = {&log_, &what_};
   int mem = memory_file();
   if (mem < 0 || ::ftruncate(mem, 0) != 0 || ::lseek(mem, 0, SEEK_SET) != 0) return;

@@ -46,9 +46,11 @@ class LibraryNoise {
 /// From now until the process exits, GLib's default log handler writes to Kestrel's log at
 /// debug level ("GStreamer-CRITICAL: ...") instead of the standard error, from any thread: on
 /// a thread inside a LibraryNoise, to that node's log with its `what`, as the capture does. A
-/// fatal message (GLib aborts after it) goes to the standard error too, and is logged as an
-/// error. The handler it replaced comes back at exit. Idempotent and thread-safe; in a process
-/// that has not loaded GLib yet it does nothing, and the next call looks again.
+/// fatal message (GLib aborts after it) is logged as an error and also written to the
+/// standard error as it was when routing began, not to a capture's memory file. At exit the
+/// handler it replaced comes back (without its user data, which GLib does not give back),
+/// unless another was set after it. Idempotent and thread-safe; in a process that has not
+/// loaded GLib yet it does nothing, and the next call looks again.
 void route_glib_messages();
 
 }  // namespace kestrel::vision
