@@ -14,6 +14,7 @@
 #include <mutex>
 #include <string>
 #include <string_view>
+#include <thread>
 
 namespace kestrel::vision {
 
@@ -61,13 +62,14 @@ constexpr const char* kGlibLevels[] = {"ERROR", "CRITICAL", "WARNING", "Message"
                                        "DEBUG"};
 constexpr int kGlibFatal = (1 << 1) | (1 << 2);
 
-// The capture this thread is in, if any: what GLib reports on the thread that opens is the
-// opening node's, in its log, as what it prints to stderr there is.
-struct Capture {
-  const NodeLog* log = nullptr;
-  const std::string* what = nullptr;
-};
-thread_local Capture t_capture;
+// The capture under way (one at a time, under the capture mutex) and its thread: what GLib
+// reports on that thread is the capturing node's, in its log, as what it prints to stderr
+// there is. Not thread_local: a TLS block in this library, which plugins bring in by dlopen,
+// took the process past glibc's spare TLS slots, and LeakSanitizer crashed at exit reading
+// the threads' grown TLS vectors (see kestrel_test_util in tests/CMakeLists.txt).
+std::atomic<std::thread::id> capture_thread{};
+const NodeLog* capture_log = nullptr;       // written and read on capture_thread only
+const std::string* capture_what = nullptr;  // the same
 
 using GlibHandler = void (*)(const char*, int, const char*, void*);
 using GlibSetDefault = GlibHandler (*)(GlibHandler, void*);
@@ -82,8 +84,10 @@ int glib_stderr = -1;
 void glib_message(const char* domain, int level, const char* message, void*) noexcept {
   try {
     const bool fatal = (level & kGlibFatal) != 0;
+    const bool captured = capture_thread.load(std::memory_order_relaxed) ==
+                          std::this_thread::get_id();
     if (!fatal && !kestrel::log_enabled(LogLevel::kDebug) &&
-        !(t_capture.log && t_capture.log->enabled(LogLevel::kDebug))) {
+        !(captured && capture_log->enabled(LogLevel::kDebug))) {
       return;
     }
     const char* name = "DEBUG";
@@ -98,8 +102,8 @@ void glib_message(const char* domain, int level, const char* message, void*) noe
     if (fatal) {
       write_all(glib_stderr, line + "\n");
       kestrel::log(LogLevel::kError, line);
-    } else if (t_capture.log) {
-      t_capture.log->debug(*t_capture.what + ": " + line);
+    } else if (captured) {
+      capture_log->debug(*capture_what + ": " + line);
     } else {
       kestrel::log(LogLevel::kDebug, line);
     }
@@ -161,7 +165,9 @@ void route_glib_messages() {
 LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
     : log_(log), what_(std::move(what)), lock_(capture_mutex()) {
   if (!glib_routed.load(std::memory_order_acquire)) route_glib_messages_locked();
-  t_capture = {&log_, &what_};
+  capture_log = &log_;
+  capture_what = &what_;
+  capture_thread.store(std::this_thread::get_id(), std::memory_order_relaxed);
   int mem = memory_file();
   if (mem < 0 || ::ftruncate(mem, 0) != 0 || ::lseek(mem, 0, SEEK_SET) != 0) return;
   flush_streams();
@@ -173,7 +179,7 @@ LibraryNoise::LibraryNoise(const NodeLog& log, std::string what)
 }
 
 LibraryNoise::~LibraryNoise() {
-  t_capture = {};
+  capture_thread.store(std::thread::id{}, std::memory_order_relaxed);
   if (saved_ < 0) return;
   flush_streams();
   ::dup2(saved_, 2);
