@@ -222,18 +222,22 @@ TEST(Video, AFileNoBackendOpensGivesKestrelsErrorAndNoBackendNoise) {
   fs::remove_all(d);
 }
 
+// GLib's g_log, GLib loaded for it (it stays: GLib is never unloaded); null if it is missing.
+using GLog = void (*)(const char*, int, const char*, ...);
+GLog glib_log() {
+  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW);
+  return glib ? reinterpret_cast<GLog>(::dlsym(glib, "g_log")) : nullptr;
+}
+
 // GStreamer's streaming threads report with GLib's g_log, from their own threads and after
 // the open that started them has returned: those lines go to the log too, not the terminal;
 // on a thread inside a capture, to that node's log.
 TEST(Video, GlibMessagesFromAnyThreadGoToTheLogAtDebug) {
-  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW);
-  ASSERT_NE(glib, nullptr);
-  using GLog = void (*)(const char*, int, const char*, ...);
-  auto g_log = reinterpret_cast<GLog>(::dlsym(glib, "g_log"));
+  const GLog g_log = glib_log();
   ASSERT_NE(g_log, nullptr);
   kestrel::vision::route_glib_messages();  // what each LibraryNoise does first
   constexpr int kCritical = 1 << 3, kWarning = 1 << 4;  // GLogLevelFlags
-  // A GStreamer thread of an earlier open may add its own late lines: the test looks for its.
+  // A GStreamer thread of an earlier open may log late here too: the test looks for its lines.
   const std::string critical = "[debug] GStreamer-CRITICAL: test: a critical from thread 1\n";
   const std::string warning = "[debug] GLib-WARNING: test: 3 buffers late\n";
   for (auto level : {spdlog::level::debug, spdlog::level::info}) {
@@ -262,17 +266,13 @@ TEST(Video, GlibMessagesFromAnyThreadGoToTheLogAtDebug) {
   EXPECT_EQ(seen.err, "");
   EXPECT_THAT(cap.text(), HasSubstr("[debug] node 'camera' (video): opening 'clip.avi': "
                                     "GStreamer-WARNING: test: no decoder\n"));
-  ::dlclose(glib);
 }
 
 // GLib aborts after a fatal message's handler returns: that line must reach the terminal
 // even from inside a capture, whose memory file is never read back then.
 TEST(VideoDeathTest, AFatalGlibMessageInsideACaptureReachesTheTerminal) {
   GTEST_FLAG_SET(death_test_style, "threadsafe");  // a fresh child: routing starts in it
-  void* glib = ::dlopen("libglib-2.0.so.0", RTLD_NOW);
-  ASSERT_NE(glib, nullptr);
-  using GLog = void (*)(const char*, int, const char*, ...);
-  auto g_log = reinterpret_cast<GLog>(::dlsym(glib, "g_log"));
+  const GLog g_log = glib_log();
   ASSERT_NE(g_log, nullptr);
   kestrel::NodeLog camera("camera", "video");
   EXPECT_DEATH(
