@@ -1,6 +1,7 @@
 add_library(kestrel_core SHARED
   src/buffer_pool.cpp
   src/context.cpp
+  src/cpu_pin.cpp
   src/cv_parallel.cpp
   src/cycle_clock.cpp
   src/error.cpp

@@ -126,10 +126,13 @@ std::string number_from(const json& v, bool allow_zero, double& out) {
   return std::string("expected a number ") + (allow_zero ? ">= 0" : "> 0") + ", got " + show(v);
 }
 
-const std::vector<std::string> kExecutorKeys = {"kind",    "max_fps",       "on_error",
-                                                "spin_us", "anticipate_us", "threads"};
+const std::vector<std::string> kExecutorKeys = {"kind",          "max_fps", "on_error", "spin_us",
+                                                "anticipate_us", "threads", "cpus"};
 // Node keys that are not params; --set NODE.KEY sets them too.
 const std::vector<std::string> kNodeSettableKeys = {"max_fps", "on_error", "log_level"};
+
+// The highest cpu number executor.cpus takes: CPU_SETSIZE - 1 on Linux (cpu_pin.cpp checks).
+constexpr int kMaxCpu = 1023;
 
 // Sets executor key `key` (one of kExecutorKeys) from `v`.
 std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json& v) {
@@ -147,6 +150,26 @@ std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json
       return "";
     }
     return "expected an integer from 1 to 1024 (pool workers), got " + show(v);
+  }
+  if (key == "cpus") {
+    // Whether this machine has them is for the run to say (CpuPin): a graph is checked on
+    // one machine and flown on another.
+    const std::string expected = "expected a list of distinct cpu numbers from 0 to " +
+                                 std::to_string(kMaxCpu) + " (as taskset -c numbers them), got " +
+                                 show(v);
+    if (!v.is_array() || v.empty()) return expected;
+    std::vector<int> cpus;
+    for (const json& c : v) {
+      if (!c.is_number_integer() || c.get<std::int64_t>() < 0 || c.get<std::int64_t>() > kMaxCpu)
+        return expected;
+      const int cpu = static_cast<int>(c.get<std::int64_t>());
+      if (std::find(cpus.begin(), cpus.end(), cpu) != cpus.end()) {
+        return "cpu " + std::to_string(cpu) + " is listed twice, in " + show(v);
+      }
+      cpus.push_back(cpu);
+    }
+    e.cpus = std::move(cpus);
+    return "";
   }
   if (key == "on_error") return on_error_from(v, e.on_error);
   double& field = key == "max_fps" ? e.max_fps : key == "spin_us" ? e.spin_us : e.anticipate_us;

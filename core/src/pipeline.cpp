@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <map>
 
+#include "cpu_pin.hpp"
 #include "cv_parallel.hpp"
 #include "cycle_clock.hpp"
 #include "executor.hpp"
@@ -489,6 +490,13 @@ RunResult Pipeline::run(const RunOptions& options) {
   }
   detail::CycleClock::calibrate();
   auto& g = im.graph;
+  // Before any thread of the run starts, so that the executor's workers and what the nodes
+  // start (a middleware's threads) inherit it; the pool's default worker count follows it.
+  detail::CpuPin pin(g.executor.cpus, im.decl.source.where(im.decl.file, "/executor/cpus"));
+  if (!g.executor.cpus.empty()) {
+    spdlog::info("graph '{}': every thread on cpus {}", im.decl.name,
+                 detail::cpu_list(g.executor.cpus));
+  }
   g.accounting = options.accounting;
   g.trace = options.trace && options.accounting;
   // The threads the monitor samples, as the executor lays them out.

@@ -43,12 +43,14 @@ json graph_json(const GraphDecl& g) {
                        {"back_edge", in.back_edge}});
     }
   }
-  return {{"name", g.name},
-          {"file", g.file},
-          {"executor", g.executor.kind},
-          {"max_fps", g.executor.max_fps},
-          {"nodes", nodes},
-          {"edges", edges}};
+  json out = {{"name", g.name},
+              {"file", g.file},
+              {"executor", g.executor.kind},
+              {"max_fps", g.executor.max_fps},
+              {"nodes", nodes},
+              {"edges", edges}};
+  if (!g.executor.cpus.empty()) out["cpus"] = g.executor.cpus;
+  return out;
 }
 
 }  // namespace

@@ -191,7 +191,15 @@ json graph_schema(const Registry& registry) {
                 {"on_error", {{"enum", {"stop", "skip"}}}},
                 {"spin_us", {{"type", "number"}, {"minimum", 0}}},
                 {"anticipate_us", {{"type", "number"}, {"minimum", 0}}},
-                {"threads", {{"type", "integer"}, {"minimum", 1}, {"maximum", 1024}}}}}}},
+                {"threads", {{"type", "integer"}, {"minimum", 1}, {"maximum", 1024}}},
+                {"cpus",
+                 {{"type", "array"},
+                  {"minItems", 1},
+                  {"uniqueItems", true},
+                  {"items", {{"type", "integer"}, {"minimum", 0}, {"maximum", 1023}}},
+                  {"description",
+                   "the cores every thread of the process runs on during the run, as "
+                   "taskset -c numbers them"}}}}}}},
             {"nodes",
              {{"type", "array"}, {"minItems", 1}, {"items", {{"$ref", "#/definitions/node"}}}}}}},
           {"definitions", defs}};

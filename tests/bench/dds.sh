@@ -17,7 +17,10 @@
 #     batched, and for the linger). A rate moves by a fifth from one minute to the next on
 #     this VM, so the best of the four then runs against ddsperf in THROUGHPUT_ROUNDS rounds
 #     (default 3), one run of each a round, who goes first alternating; the figure is the
-#     median of the rounds' ratios (and of their rates and CPU);
+#     median of the rounds' ratios (and of their rates and CPU). The rounds run twice: with
+#     the processes where the scheduler puts them, then with each process pinned to a core of
+#     its own (Kestrel's by executor.cpus in its graphs, ddsperf's by taskset from its start;
+#     Kestrel's publisher then sequential, with the queue picked unpinned);
 #   latency: the frame at 100 Hz, capture -> the subscriber's node end (the still frame costs
 #     its source nothing, so this is publish -> subscriber's node end), against ddsperf's own
 #     one-way latency: `ddsperf pub 100Hz size S` to `ddsperf -l sub`, which takes each sample
@@ -28,13 +31,14 @@
 #     5) alternate Kestrel and ddsperf, and the ratio is the median of the rounds' ratios.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
-# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 8 minutes.
+# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 10 minutes.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
 kestrel="$build/bin/kestrel"
 [[ -x "$kestrel" ]] || { echo "no $kestrel: build first (make build)" >&2; exit 1; }
 command -v ddsperf >/dev/null || bash "$root/.ci/install-deps"
+command -v taskset >/dev/null || { echo "no taskset (util-linux): needed for the pinned rounds" >&2; exit 1; }
 export CYCLONEDDS_URI="file://$root/graphs/dds/loopback.xml"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
@@ -42,6 +46,10 @@ domain=42
 secs=8
 rounds=${ROUNDS:-5}
 t_rounds=${THROUGHPUT_ROUNDS:-3}
+
+# Two cores this process may use, for the pinned rounds (none: no pinned rounds).
+read -r pub_cpu sub_cpu <<< "$(python3 -c "import os; c = sorted(os.sched_getaffinity(0)); print(*c[:2]) if len(c) > 1 else print()")"
+pin=""
 
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'
@@ -51,15 +59,17 @@ jq_() { python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(eval(
 graphs() {  # width height encoding count (0: endless) max_fps (0: unpaced) queue [executor]
   local pace=""
   [[ $5 == 0 ]] || pace="\"max_fps\": $5,"
+  local pub_cpus="" sub_cpus=""
+  [[ -z $pin ]] || pub_cpus=", \"cpus\": [$pub_cpu]" sub_cpus=", \"cpus\": [$sub_cpu]"
   cat > "$work/pub.json" <<EOF
-{"name": "bench_pub", "executor": {"kind": "${7:-sequential}"}, "nodes": [
+{"name": "bench_pub", "executor": {"kind": "${7:-sequential}"$pub_cpus}, "nodes": [
   {"id": "frame", "type": "test_pattern", $pace
    "params": {"width": $1, "height": $2, "encoding": "$3", "pattern": "still", "count": $4}},
   {"id": "pub", "type": "dds_publish", "inputs": {"image": "frame.image"},
    "params": {"topic": "bench/image", "domain": $domain, "wait_readers": 1, "queue": $6}}]}
 EOF
   cat > "$work/sub.json" <<EOF
-{"name": "bench_sub", "executor": {"kind": "sequential"}, "nodes": [
+{"name": "bench_sub", "executor": {"kind": "sequential"$sub_cpus}, "nodes": [
   {"id": "sub", "type": "dds_subscribe",
    "params": {"topic": "bench/image", "domain": $domain, "count": $4, "queue": $6,
               "idle_end_s": 5}}]}
@@ -123,11 +133,13 @@ kestrel_throughput() {  # width height encoding queue executor
 }
 
 ddsperf_throughput() {  # size -> "rate_per_s cpu_us_per_sample"
-  /usr/bin/time -f '%U %S' -o "$work/dsub.time" ddsperf -i $domain -D $secs -T KS sub \
-    > "$work/dsub.log" 2>&1 &
+  local sub_pin=() pub_pin=()
+  [[ -z $pin ]] || sub_pin=(taskset -c "$sub_cpu") pub_pin=(taskset -c "$pub_cpu")
+  "${sub_pin[@]}" /usr/bin/time -f '%U %S' -o "$work/dsub.time" \
+    ddsperf -i $domain -D $secs -T KS sub > "$work/dsub.log" 2>&1 &
   local sub=$!
-  /usr/bin/time -f '%U %S' -o "$work/dpub.time" ddsperf -i $domain -D $secs -T KS pub size "$1" \
-    > /dev/null 2>&1
+  "${pub_pin[@]}" /usr/bin/time -f '%U %S' -o "$work/dpub.time" \
+    ddsperf -i $domain -D $secs -T KS pub size "$1" > /dev/null 2>&1
   wait $sub
   # Seconds 3.. of the sub's per-second lines: "delta N" samples in that second.
   local rate total
@@ -187,40 +199,50 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   # The best of the tries against ddsperf in the same minutes: t_rounds rounds, each one run
   # of both, who goes first alternating; the ratio is the median of the rounds' ratios.
   # A round where either side got nothing through is printed and left out of the medians
-  # (the low median, as median() picks, for an even count).
-  ratios="" k_rates="" d_rates="" k_cpus="" d_cpus="" counted=0
-  for r in $(seq "$t_rounds"); do
-    k_ok=1 drate=0 dcpu=0
-    for who in $( ((r % 2)) && echo "kestrel ddsperf" || echo "ddsperf kestrel"); do
-      if [[ $who == ddsperf ]]; then
-        read -r drate dcpu <<< "$(ddsperf_throughput $size)" || true
-      elif ! kestrel_throughput "$w" "$h" "$enc" "$best_q" "$best_ex"; then
-        k_ok=0
+  # (the low median, as median() picks, for an even count). Twice: with the processes where
+  # the scheduler puts them, then each pinned to a core of its own (Kestrel's by its graphs'
+  # executor.cpus, ddsperf's by taskset), publisher on one, subscriber on the other.
+  for pin in "" ${pub_cpu:+1}; do
+    # Pinned, each process has one core: the publisher's graph runs sequential there (a
+    # pipelined one would put its two threads on one core), with the queue picked unpinned.
+    placement=$([[ -z $pin ]] && echo "unpinned" ||
+      echo "pinned: publisher on cpu $pub_cpu, subscriber on cpu $sub_cpu")
+    ex=$([[ -z $pin ]] && echo "$best_ex" || echo sequential)
+    ratios="" k_rates="" d_rates="" k_cpus="" d_cpus="" counted=0
+    for r in $(seq "$t_rounds"); do
+      k_ok=1 drate=0 dcpu=0
+      for who in $( ((r % 2)) && echo "kestrel ddsperf" || echo "ddsperf kestrel"); do
+        if [[ $who == ddsperf ]]; then
+          read -r drate dcpu <<< "$(ddsperf_throughput $size)" || true
+        elif ! kestrel_throughput "$w" "$h" "$enc" "$best_q" "$ex"; then
+          k_ok=0
+        fi
+      done
+      [[ ${drate:-} =~ ^[0-9.]+$ && ${dcpu:-} =~ ^[0-9.]+$ ]] || drate=0 dcpu=0
+      why=""
+      ((k_ok)) || why="Kestrel's run failed"
+      python3 -c "import sys; sys.exit(0 if $drate > 0 else 1)" || why="${why:+$why; }ddsperf got no samples"
+      if [[ -n $why ]]; then
+        echo "  throughput, round $r${pin:+, pinned}: $why; left out"
+        continue
       fi
+      ratio=$(python3 -c "print($k_rate / $drate)")
+      ratios="$ratios $ratio" k_rates="$k_rates $k_rate" d_rates="$d_rates $drate"
+      k_cpus="$k_cpus $k_cpu" d_cpus="$d_cpus $dcpu"
+      counted=$((counted + 1))
+      printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f\n' "  round $r${pin:+, pinned}" "$k_rate" \
+        "$drate" "$ratio" "$k_cpu" "$dcpu"
     done
-    [[ ${drate:-} =~ ^[0-9.]+$ && ${dcpu:-} =~ ^[0-9.]+$ ]] || drate=0 dcpu=0
-    why=""
-    ((k_ok)) || why="Kestrel's run failed"
-    python3 -c "import sys; sys.exit(0 if $drate > 0 else 1)" || why="${why:+$why; }ddsperf got no samples"
-    if [[ -n $why ]]; then
-      echo "  throughput, round $r: $why; left out"
-      continue
+    if ((counted == 0)); then
+      echo "${w}x${h} $enc: no round counted ($placement)"
+    else
+      printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; medians of %s rounds; target >= 0.8x; %s)\n' \
+        "${w}x${h} $enc" "$(printf '%s\n' $k_rates | median)" "$(printf '%s\n' $d_rates | median)" \
+        "$(printf '%s\n' $ratios | median)" "$(printf '%s\n' $k_cpus | median)" \
+        "$(printf '%s\n' $d_cpus | median)" "$ex" "$best_q" "$counted" "$placement"
     fi
-    ratio=$(python3 -c "print($k_rate / $drate)")
-    ratios="$ratios $ratio" k_rates="$k_rates $k_rate" d_rates="$d_rates $drate"
-    k_cpus="$k_cpus $k_cpu" d_cpus="$d_cpus $dcpu"
-    counted=$((counted + 1))
-    printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f\n' "  throughput, round $r" "$k_rate" \
-      "$drate" "$ratio" "$k_cpu" "$dcpu"
   done
-  if ((counted == 0)); then
-    echo "${w}x${h} $enc: no round counted"
-  else
-    printf '%-22s %14.0f %14.0f %9.2fx %12.1f %12.1f   (publisher %s, queue %s; medians of %s rounds; target >= 0.8x)\n' \
-      "${w}x${h} $enc" "$(printf '%s\n' $k_rates | median)" "$(printf '%s\n' $d_rates | median)" \
-      "$(printf '%s\n' $ratios | median)" "$(printf '%s\n' $k_cpus | median)" \
-      "$(printf '%s\n' $d_cpus | median)" "$best_ex" "$best_q" "$counted"
-  fi
+  pin=""
   ratios=""
   for r in $(seq "$rounds"); do
     graphs "$w" "$h" "$enc" 600 100 8

@@ -11,6 +11,12 @@ trap 'rm -rf "$out"' EXIT
   --report "$out/run.json" --html "$out/run.html" --trace "$out/trace.json" >/dev/null
 validate() { "$ajv" validate --spec=draft7 --strict=false -s "$root/schemas/report.schema.json" -d "$1" >/dev/null 2>&1; }
 validate "$out/run.json" || { "$ajv" validate --spec=draft7 --strict=false -s "$root/schemas/report.schema.json" -d "$out/run.json"; exit 1; }
+# Pinned to a core, under the pool: the report says which.
+cpu=$(python3 -c "import os; print(min(os.sched_getaffinity(0)))")
+"$runner" run "$root/tests/graphs/loop.json" --log-level warn --set executor.kind=pool \
+  --set "executor.cpus=[$cpu]" --report "$out/pinned.json" >/dev/null
+validate "$out/pinned.json" || { "$ajv" validate --spec=draft7 --strict=false -s "$root/schemas/report.schema.json" -d "$out/pinned.json"; exit 1; }
+python3 -c "import json, sys; g = json.load(open(sys.argv[1]))['graph']; assert g['cpus'] == [$cpu] and g['executor'] == 'pool', g" "$out/pinned.json"
 python3 - "$out/run.json" "$out/bad.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))

@@ -1,12 +1,17 @@
 // Both executors, the same expectations: order, header propagation, matching, policies,
 // back edges, errors, limits and stop requests. Also run under ThreadSanitizer in CI.
 #include <gtest/gtest.h>
+#include <pthread.h>
+#include <sched.h>
 #include <sys/resource.h>
 
+#include <algorithm>
 #include <atomic>
+#include <condition_variable>
 #include <cstdio>
 #include <fstream>
 #include <mutex>
+#include <set>
 #include <thread>
 
 #include "../plugins/testnodes/test_value.hpp"
@@ -547,6 +552,140 @@ TEST(Pipelined, WorkerThatCannotStartIsARunError) {
       run_without_room(), testing::ExitedWithCode(0),
       "ok=0 stopped=1 error=cannot start worker thread for node '(src|p[0-9]+|out)' \\(type "
       "'test_[a-z]+'\\): Resource temporarily unavailable");
+}
+
+// The cores a thread may run on, ascending.
+std::vector<int> cpus_of(pthread_t thread) {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  EXPECT_EQ(pthread_getaffinity_np(thread, sizeof set, &set), 0);
+  std::vector<int> cpus;
+  for (int c = 0; c < CPU_SETSIZE; ++c) {
+    if (CPU_ISSET(c, &set)) cpus.push_back(c);
+  }
+  return cpus;
+}
+
+// executor.cpus pins every thread of the run to the cores listed: the nodes' threads (the
+// caller's, the workers the executor starts) run on the one core given, and the caller has its
+// own cores back after the run.
+TEST_P(Executors, CpusPinTheThreadsOfTheRunAndTheCallerGetsItsCoresBack) {
+  const std::vector<int> before = cpus_of(pthread_self());
+  if (before.size() < 2) GTEST_SKIP() << "one cpu: a pin to it changes nothing";
+  const int cpu = before.back();
+  auto p = load(kChain, {"executor.cpus=[" + std::to_string(cpu) + "]"});
+  std::mutex mu;
+  std::set<std::vector<int>> seen;  // on the threads that ran src, p1 and p2
+  for (const char* port : {"src.image", "p1.image", "p2.image"}) {
+    p->tap(port, [&](const kestrel::Packet&) {
+      std::vector<int> mine = cpus_of(pthread_self());
+      std::lock_guard lock(mu);
+      seen.insert(std::move(mine));
+    });
+  }
+  auto r = p->run(opts());
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_EQ(seen, (std::set<std::vector<int>>{{cpu}}));
+  EXPECT_EQ(cpus_of(pthread_self()), before);
+}
+
+// A thread the process ran before the run (a library's, an embedder's) is pinned too while the
+// graph runs, and gets its cores back after it.
+TEST(Pipeline, CpusPinAThreadThatWasRunningBeforeTheRunUntilItEnds) {
+  const std::vector<int> before = cpus_of(pthread_self());
+  if (before.size() < 2) GTEST_SKIP() << "one cpu: a pin to it changes nothing";
+  const int cpu = before.front();
+  std::mutex mu;
+  std::condition_variable cv;
+  bool done = false;
+  std::thread bystander([&] {
+    std::unique_lock lock(mu);
+    cv.wait(lock, [&] { return done; });
+  });
+  const pthread_t handle = bystander.native_handle();
+  // Ended and joined before any check, so that a failing one leaves no thread behind.
+  auto end_bystander = [&] {
+    {
+      std::lock_guard lock(mu);
+      done = true;
+    }
+    cv.notify_one();
+    bystander.join();
+  };
+  std::vector<int> during, after;
+  kestrel::RunResult r;
+  try {
+    auto p = load(kChain, {"executor.cpus=[" + std::to_string(cpu) + "]"});
+    p->tap("p2.image", [&](const kestrel::Packet&) {
+      if (during.empty()) during = cpus_of(handle);
+    });
+    r = p->run();
+    after = cpus_of(handle);
+  } catch (...) {
+    end_bystander();
+    throw;
+  }
+  end_bystander();
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_EQ(during, std::vector<int>{cpu});
+  EXPECT_EQ(after, before);
+}
+
+// A cpu the process may not use (taskset, a cgroup cpuset, a smaller board) fails the run
+// before any node starts, naming the cpu and the ones it may use; nothing stays pinned.
+TEST(Pipeline, CpusThisProcessMayNotUseFailTheRunNamingThem) {
+  const std::vector<int> before = cpus_of(pthread_self());
+  int missing = 1023;
+  while (missing > 0 && std::find(before.begin(), before.end(), missing) != before.end()) --missing;
+  ASSERT_EQ(std::find(before.begin(), before.end(), missing), before.end())
+      << "this process may use every cpu";
+  auto p = load(
+      R"({"nodes": [
+    {"id": "src", "type": "test_counter", "params": {"count": 3}},
+    {"id": "out", "type": "test_sink", "inputs": {"image": "src.image"}}]})",
+      {"executor.cpus=[" + std::to_string(before.front()) + "," + std::to_string(missing) + "]"});
+  try {
+    p->run();
+    FAIL() << "the run went ahead";
+  } catch (const kestrel::Error& e) {
+    EXPECT_EQ(e.code(), kestrel::ErrorCode::kGraph);
+    EXPECT_THAT(e.what(), HasSubstr(": executor.cpus: cpu " + std::to_string(missing) +
+                                    " is not one this process may run on (its thread may use "));
+  }
+  EXPECT_EQ(cpus_of(pthread_self()), before);
+  // From the command line, with the file and the key's place in it.
+  const std::string graph = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/chain.json";
+  auto c = kestrel::test::run_command(std::string(KESTREL_RUNNER) + " run " + graph +
+                                      " --log-level warn --set 'executor.cpus=[" +
+                                      std::to_string(missing) + "]'");
+  EXPECT_EQ(c.status, 2) << c.out;
+  EXPECT_THAT(c.out, HasSubstr("chain.json:"));
+  EXPECT_THAT(c.out, HasSubstr(": executor.cpus: cpu " + std::to_string(missing) + " is not one"));
+}
+
+// A run pinned while another pinned one is in place in the process is refused, naming why;
+// the first keeps its pin.
+TEST(Pipeline, OnePinnedRunAtATimeInAProcess) {
+  const std::vector<int> before = cpus_of(pthread_self());
+  if (before.size() < 2) GTEST_SKIP() << "one cpu: a pin to it changes nothing";
+  const std::string pin = "executor.cpus=[" + std::to_string(before.front()) + "]";
+  auto second = load(kChain, {pin});
+  std::string refused;
+  auto first = load(kChain, {pin});
+  first->tap("p2.image", [&](const kestrel::Packet&) {
+    if (!refused.empty()) return;
+    try {
+      second->run();
+      refused = "(ran)";
+    } catch (const kestrel::Error& e) {
+      refused = e.what();
+    }
+  });
+  auto r = first->run();
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_THAT(refused, HasSubstr("executor.cpus: another graph of this process runs pinned; "
+                                 "one pinned run at a time"));
+  EXPECT_EQ(cpus_of(pthread_self()), before);
 }
 
 TEST(Pipeline, TapOnUnknownPortSuggests) {

@@ -136,6 +136,27 @@ TEST(GraphLoad, ShapeErrors) {
               HasSubstr("/nodes/1/inputs/image/queue: expected an integer in [1, 1048576], got 0"));
 }
 
+// executor.cpus: a list of distinct cpu numbers; which the machine has is the run's to say.
+TEST(GraphLoad, ExecutorCpusAreDistinctCpuNumbers) {
+  const std::string expected =
+      "expected a list of distinct cpu numbers from 0 to 1023 (as taskset -c numbers them), got ";
+  for (const char* bad : {"[]", "[-1]", "[1.5]", "[1024]", "\"0-1\"", "3", "[\"0\"]"}) {
+    EXPECT_THAT(graph_error(std::string(R"({"executor": {"cpus": )") + bad + R"(}, "nodes": []})"),
+                HasSubstr(std::string("/executor/cpus: ") + expected + bad))
+        << bad;
+  }
+  EXPECT_THAT(graph_error(R"({"executor": {"cpus": [2, 0, 2]}, "nodes": []})"),
+              HasSubstr("/executor/cpus: cpu 2 is listed twice, in [2,0,2]"));
+  auto g = parse(R"({"executor": {"cpus": [3, 0, 1]}, "nodes": [
+      {"id": "src", "type": "test_counter"}]})");
+  EXPECT_EQ(g.executor.cpus, (std::vector<int>{3, 0, 1}));
+  kestrel::apply_sets(g, {"executor.cpus=[1000]"});
+  EXPECT_EQ(g.executor.cpus, (std::vector<int>{1000}));  // not on this machine: the run says
+  EXPECT_EQ(
+      graph_error(R"({"nodes": [{"id": "src", "type": "test_counter"}]})", {"executor.cpus=[0,0]"}),
+      "--set 'executor.cpus=[0,0]': cpu 0 is listed twice, in [0,0]");
+}
+
 TEST(GraphLoad, SetOverridesAndChecksParams) {
   auto g = parse(kChain);
   kestrel::apply_sets(g, {"src.count=9", "x2.mode=floor"});
@@ -422,7 +443,7 @@ TEST(GraphSet, NodeKeysAndExecutorKeys) {
 
   EXPECT_EQ(graph_error(kChain, {"executor.maxfps=1"}),
             "--set 'executor.maxfps=1': no executor key 'maxfps' (did you mean 'max_fps'?); "
-            "executor keys: kind, max_fps, on_error, spin_us, anticipate_us, threads");
+            "executor keys: kind, max_fps, on_error, spin_us, anticipate_us, threads, cpus");
   EXPECT_EQ(
       graph_error(kChain, {"executor.kind=parallel"}),
       "--set 'executor.kind=parallel': expected \"sequential\", \"pipelined\" or \"pool\", got "

@@ -196,6 +196,25 @@ TEST(Pool, DefaultThreadsAreTheCoresThisProcessMayUse) {
   EXPECT_EQ(metric(r, "r", "max_concurrent"), cores);
 }
 
+// With executor.cpus the default is a worker for each core listed: pinned to one core, the pool
+// runs one call at a time, and a reentrant node that waits for two calls at once times out.
+TEST(Pool, DefaultThreadsAreTheCpusListed) {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  ASSERT_EQ(sched_getaffinity(0, sizeof set, &set), 0);
+  int cpu = 0;
+  while (!CPU_ISSET(cpu, &set)) ++cpu;
+  auto p = load(pool_graph(0, source(6) + R"(,
+    {"id": "r", "type": "test_reentrant", "inputs": {"image": "src.image"},
+     "params": {"meet": 2, "wait_s": 0.05}})",
+                           R"(, "cpus": [)" + std::to_string(cpu) + "]"));
+  auto r = p->run();
+  ASSERT_TRUE(r.ok) << r.error;
+  EXPECT_EQ(metric(r, "r", "max_concurrent"), 1);
+  EXPECT_EQ(metric(r, "r", "met"), false);
+  EXPECT_EQ(metric(r, "r", "calls"), 6);
+}
+
 // 25 frames at 50 fps through trivial nodes on two workers: half a second in which there is
 // next to nothing to do. Workers that slept between frames used a small part of one core;
 // spinning ones would have used up to two.

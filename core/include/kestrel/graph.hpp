@@ -63,8 +63,12 @@ struct ExecutorDecl {
   /// pipelined: how long before a paced packet is due its worker wakes to meet it spinning
   /// (0: off); only where the paced workers are no more than the cores.
   double anticipate_us = 50;
-  /// pool: how many workers; 0: the cores this process may use (sched_getaffinity).
+  /// pool: how many workers; 0: the cores this process may use (sched_getaffinity), which
+  /// are the cpus listed where `cpus` is set.
   unsigned threads = 0;
+  /// The cores every thread of the process runs on during the run (as taskset -c lists them,
+  /// one number each); empty: wherever the process may.
+  std::vector<int> cpus;
 };
 
 /// How deep objects and arrays may nest in a graph file (and a `--set` value): deeper is an
