@@ -26,9 +26,12 @@ class DdsSubscribe final : public kestrel::Node {
         "the packet its sequence number and capture time, so latency spans processes; other\n"
         "samples are numbered here and stamped with header.stamp. Samples are taken and\n"
         "converted as they arrive, on the thread Cyclone DDS delivers them on (as its ddsperf\n"
-        "takes them; an image's pixels are deserialised straight into the block of the image\n"
-        "the inbox's slot held before, where it holds them), and wait for the node's tick: the\n"
-        "newest queue of them (1 under policy latest), older ones dropped. Each tick waits up\n"
+        "takes them; an image's pixels are not copied at all where the sample is XCDR1\n"
+        "little-endian with unpadded rows, as Kestrel and ROS 2 write them: the image views\n"
+        "them in the sample, which it keeps until the last view goes; others are deserialised\n"
+        "into the block of the image the inbox's slot held before), and wait for the node's\n"
+        "tick: the newest queue of them (1 under policy latest), older ones dropped. Each\n"
+        "tick waits up\n"
         "to wait_s for a sample and emits nothing if none comes. While samples come less than\n"
         "half of coalesce_us apart, the node's thread is woken for several at once (a quarter\n"
         "of the queue, at most 16, or what came within coalesce_us after it began to wait,\n"
@@ -89,6 +92,7 @@ class DdsSubscribe final : public kestrel::Node {
   }
   void start() override {
     topic_.emplace(link_);
+    domain_ = topic_->shared_domain();
     received_ns_.store(0, std::memory_order_relaxed);
     status_changed_.store(true, std::memory_order_relaxed);
     inbox_ = std::make_unique<dds::Inbox<Received>>(link_.qos.reliable ? link_.qos.queue : 1,
@@ -221,6 +225,17 @@ class DdsSubscribe final : public kestrel::Node {
     r.why.clear();
     switch (link_.message) {
       case dds::Message::kImage: {
+        // No copy where the sample's layout allows (as Kestrel and ROS 2 write them): the
+        // image views the pixels in the sample, which it keeps until the last view goes.
+        dds::ImageView v;
+        v.header = r.header;
+        if (dds::view_serdata(sd, max_bytes_, r.image, v, domain_)) {
+          r.why = std::move(v.why);
+          r.header = v.header;
+          r.numbered = v.numbered;
+          r.bytes = v.bytes;
+          break;
+        }
         dds::Received<sensor_msgs_msg_dds__Image_> s;
         r.why = dds::from_serdata(sd, max_bytes_, s, r.image);
         r.numbered = dds::read_header(s.msg.header, r.header);
@@ -417,6 +432,9 @@ class DdsSubscribe final : public kestrel::Node {
   std::size_t max_bytes_ = 0;
   cv::Size frame_size_;
   std::optional<dds::Topic> topic_;
+  // The topic's participant, for the images that view received samples to keep (the listener
+  // reads it; set in start(), before the reader exists).
+  std::shared_ptr<const dds::Participant> domain_;
   dds_entity_t reader_ = 0;
   std::unique_ptr<dds::Inbox<Received>> inbox_;  // from the listener to the node's thread
   Received got_;  // the sample being emitted; its old buffers go back to the inbox

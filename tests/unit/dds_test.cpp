@@ -3,13 +3,14 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
-#include <optional>
 #include <kestrel/clock.hpp>
 #include <kestrel/dds/dds.hpp>
 #include <kestrel/error.hpp>
 #include <kestrel/testing.hpp>
 #include <kestrel/types.hpp>
 #include <nlohmann/json.hpp>
+#include <optional>
+#include <tuple>
 
 namespace {
 
@@ -202,10 +203,11 @@ class SerializedImages {
     dds_delete(writer_);
     dds_delete(topic_);
   }
-  // `rows` x `cols` pixels of `encoding` counting up from `first`, `extra` bytes past them.
+  // `rows` x `cols` pixels of `encoding` counting up from `first`, `extra` bytes past them,
+  // rows `pad` bytes longer than their pixels.
   ddsi_serdata* write_and_take(int rows, int cols, const char* encoding, int elem,
-                               std::uint8_t first, int extra = 0) {
-    std::vector<std::uint8_t> data(std::size_t(rows) * cols * elem + extra);
+                               std::uint8_t first, int extra = 0, int pad = 0) {
+    std::vector<std::uint8_t> data(std::size_t(rows) * (cols * elem + pad) + extra);
     for (std::size_t i = 0; i < data.size(); ++i) data[i] = std::uint8_t(first + i);
     sensor_msgs_msg_dds__Image_ m{};
     char frame[] = "cam#7";
@@ -213,7 +215,7 @@ class SerializedImages {
     m.encoding = const_cast<char*>(encoding);
     m.height = static_cast<std::uint32_t>(rows);
     m.width = static_cast<std::uint32_t>(cols);
-    m.step = static_cast<std::uint32_t>(cols * elem);
+    m.step = static_cast<std::uint32_t>(cols * elem + pad);
     m.data._buffer = data.data();
     m.data._length = m.data._maximum = static_cast<std::uint32_t>(data.size());
     if (dds_write(writer_, &m) != DDS_RETCODE_OK) return nullptr;
@@ -301,6 +303,93 @@ TEST(DdsImage, ASerializedSampleLandsInTheBlockOfTheFrameBefore) {
   EXPECT_EQ(out.mat.type(), CV_16UC1);
   EXPECT_EQ(out.encoding, "mono16");
   EXPECT_EQ(cv::norm(out.mat, counting(3, 4, CV_16UC1, 100), cv::NORM_INF), 0.0);
+}
+
+// The serialized bytes of `sd`, as Cyclone DDS holds them.
+std::pair<const std::uint8_t*, std::size_t> serialized(ddsi_serdata* sd) {
+  ddsrt_iovec_t ref{};
+  ddsi_serdata* held = ddsi_serdata_to_ser_ref(sd, 0, ddsi_serdata_size(sd), &ref);
+  std::pair<const std::uint8_t*, std::size_t> bytes{static_cast<const std::uint8_t*>(ref.iov_base),
+                                                    ref.iov_len};
+  ddsi_serdata_to_ser_unref(held, &ref);
+  return bytes;
+}
+
+// An image as Kestrel and ROS 2 write it is not copied: its Mat views the pixels inside the
+// sample's serialized bytes and keeps the sample until the last Mat that shares them goes
+// (under ASan a view that outlived it, or a sample never given back, fails the test).
+TEST(DdsImage, ASerializedSampleIsViewedInPlaceUntilItsLastViewGoes) {
+  SerializedImages link;
+  kestrel::Image out;
+  ddsi_serdata* sd = link.write_and_take(4, 5, "mono8", 1, 10);
+  ASSERT_NE(sd, nullptr);
+  dds::ImageView v;
+  ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v));
+  EXPECT_EQ(v.why, "");
+  EXPECT_TRUE(v.numbered);
+  EXPECT_EQ(v.header.seq, 7u);  // "cam#7"
+  EXPECT_EQ(v.bytes, ddsi_serdata_size(sd));
+  EXPECT_EQ(out.encoding, "mono8");
+  EXPECT_TRUE(dds::is_sample_view(out.mat));
+  EXPECT_TRUE(out.mat.isContinuous());
+  EXPECT_EQ(cv::norm(out.mat, counting(4, 5, CV_8UC1, 10), cv::NORM_INF), 0.0);
+  const auto [bytes, size] = serialized(sd);
+  EXPECT_GE(out.mat.data, bytes);
+  EXPECT_LE(out.mat.data + 20, bytes + size);  // the pixels, where the sample holds them
+  ddsi_serdata_unref(sd);                      // the take's reference: the view keeps the sample
+  cv::Mat shared = out.mat;
+  out.mat.release();
+  EXPECT_EQ(cv::norm(shared, counting(4, 5, CV_8UC1, 10), cv::NORM_INF), 0.0);
+  EXPECT_FALSE(dds::is_sample_view(cv::Mat(shared.clone())));  // a copy is a block of its own
+  shared.release();
+
+  // Pixels of two and three bytes, aligned as the stream has them, are viewed too.
+  for (auto [enc, elem, type] : {std::tuple{"mono16", 2, CV_16UC1}, {"bgr8", 3, CV_8UC3}}) {
+    sd = link.write_and_take(3, 4, enc, elem, 90);
+    ASSERT_NE(sd, nullptr);
+    ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v)) << enc;
+    ddsi_serdata_unref(sd);
+    EXPECT_EQ(v.why, "") << enc;
+    EXPECT_EQ(out.encoding, enc);
+    EXPECT_TRUE(dds::is_sample_view(out.mat)) << enc;
+    EXPECT_EQ(cv::norm(out.mat, counting(3, 4, type, 90), cv::NORM_INF), 0.0) << enc;
+  }
+}
+
+// An unusable image says why and leaves the image as it was; rows with padding are not
+// viewed (false: from_serdata copies them), and from_serdata never writes into a view.
+TEST(DdsImage, AViewIsRefusedForABadImageOrPaddedRowsAndNeverWrittenInto) {
+  SerializedImages link;
+  kestrel::Image out;
+  dds::ImageView v;
+  ddsi_serdata* sd = link.write_and_take(1, 2, "bgr8", 3, 40);
+  ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v));
+  ddsi_serdata_unref(sd);
+  const cv::Mat kept = out.mat;  // the view, shared
+  sd = link.write_and_take(1, 2, "bgr8", 3, 0, 1);
+  ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v));
+  ddsi_serdata_unref(sd);
+  EXPECT_EQ(v.why, "oversized: data holds 7 bytes, height x step needs 6");
+  EXPECT_EQ(out.mat.data, kept.data);  // as it was
+  sd = link.write_and_take(1, 2, "rgb9", 3, 0);
+  ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v));
+  ddsi_serdata_unref(sd);
+  EXPECT_EQ(v.why, "encoding 'rgb9' is not one Kestrel has");
+  sd = link.write_and_take(1, 2, "bgr8", 3, 0);
+  ASSERT_TRUE(dds::view_serdata(*sd, 4, out, v));
+  ddsi_serdata_unref(sd);
+  EXPECT_EQ(v.why, "height x step is 6 bytes, over max_bytes 4");
+
+  // Two rows of two bgr8 pixels and a byte of padding each: copied row by row.
+  sd = link.write_and_take(2, 2, "bgr8", 3, 60, 0, 1);
+  EXPECT_FALSE(dds::view_serdata(*sd, 1 << 20, out, v));
+  EXPECT_EQ(out.mat.data, kept.data);  // nothing changed
+  dds::Received<sensor_msgs_msg_dds__Image_> r;
+  EXPECT_EQ(dds::from_serdata(*sd, 1 << 20, r, out), "");
+  ddsi_serdata_unref(sd);
+  EXPECT_FALSE(dds::is_sample_view(out.mat));
+  EXPECT_EQ(out.mat.at<cv::Vec3b>(1, 0), cv::Vec3b(67, 68, 69));  // the second row's first
+  EXPECT_EQ(cv::norm(kept, counting(1, 2, CV_8UC3, 40), cv::NORM_INF), 0.0);  // untouched
 }
 
 TEST(DdsTwist, UsesRos2sAxesOnTheWire) {

@@ -1,15 +1,15 @@
 #include "kestrel/dds/dds.hpp"
 
 #include <array>
+#include <bit>
 #include <chrono>
 #include <cstdlib>
 #include <cstring>
-#include <map>
-#include <mutex>
 #include <filesystem>
-
 #include <kestrel/clock.hpp>
 #include <kestrel/error.hpp>
+#include <map>
+#include <mutex>
 
 #include "dds_loopback_config.hpp"  // generated: kLoopbackConfig, graphs/dds/loopback.xml
 
@@ -70,6 +70,82 @@ class CdrSize {
  private:
   std::size_t pos_ = 0;
 };
+
+// Reads XCDR1 little-endian from a sample's serialized form in place: primitives aligned to
+// their size from the start of the payload, strings and byte sequences as a length and the
+// bytes (a string's with its NUL). A read past the end, or a string without its NUL, makes
+// ok() false; what it read then is not to be used.
+class CdrReader {
+ public:
+  CdrReader(const unsigned char* payload, std::size_t size) : p_(payload), size_(size) {}
+  std::uint32_t u32() {
+    std::uint32_t v = 0;
+    if (const unsigned char* at = take(4, 4)) std::memcpy(&v, at, 4);
+    return v;
+  }
+  std::uint8_t u8() {
+    const unsigned char* at = take(1, 1);
+    return at ? *at : 0;
+  }
+  const char* string() {
+    const std::uint32_t n = u32();
+    const unsigned char* at = n > 0 ? take(n, 1) : nullptr;
+    if (!at || at[n - 1] != '\0') return fail();
+    return reinterpret_cast<const char*>(at);
+  }
+  const unsigned char* bytes(std::uint32_t& n) {
+    n = u32();
+    return take(n, 1);
+  }
+  bool ok() const { return ok_; }
+
+ private:
+  const unsigned char* take(std::size_t n, std::size_t align) {
+    const std::size_t at = (pos_ + align - 1) / align * align;
+    if (!ok_ || at > size_ || n > size_ - at) return fail();
+    pos_ = at + n;
+    return p_ + at;
+  }
+  std::nullptr_t fail() {
+    ok_ = false;
+    return nullptr;
+  }
+  const unsigned char* p_;
+  std::size_t size_, pos_ = 0;
+  bool ok_ = true;
+};
+
+// A cv::Mat's hold on a received sample: the reference on its serdata that the Mat's pixels
+// live in, given back when the last Mat sharing them goes.
+struct SerdataHold : cv::UMatData {
+  SerdataHold(const cv::MatAllocator* a, ddsi_serdata* sd, const ddsrt_iovec_t& iov,
+              std::shared_ptr<const Participant> d)
+      : cv::UMatData(a), serdata(sd), ref(iov), domain(std::move(d)) {}
+  ddsi_serdata* serdata;
+  ddsrt_iovec_t ref;
+  std::shared_ptr<const Participant> domain;  // goes after the sample: see view_serdata
+};
+
+// What the Mats of image views are made with: they are only ever released, never allocated
+// (a create() on one goes to OpenCV's own allocator, since the Mat names none).
+class SerdataAllocator final : public cv::MatAllocator {
+ public:
+  cv::UMatData* allocate(int, const int*, int, void*, std::size_t*, cv::AccessFlag,
+                         cv::UMatUsageFlags) const override {
+    return nullptr;
+  }
+  bool allocate(cv::UMatData*, cv::AccessFlag, cv::UMatUsageFlags) const override { return false; }
+  void deallocate(cv::UMatData* u) const override {
+    auto* hold = static_cast<SerdataHold*>(u);
+    ddsi_serdata_to_ser_unref(hold->serdata, &hold->ref);
+    delete hold;
+  }
+};
+
+const SerdataAllocator& serdata_allocator() {
+  static const SerdataAllocator* a = new SerdataAllocator;  // Mats may outlive statics
+  return *a;
+}
 
 }  // namespace
 
@@ -452,6 +528,8 @@ std::string from_serdata(const ddsi_serdata& sd, std::size_t max_bytes,
   // that fills the block may have been cut short). A view this function made of a block's
   // first rows grows back over the block's next row.
   const int rows = block.rows, cols = block.cols, type = block.type();
+  // A view of an earlier sample (view_serdata) is that sample's memory: not written into.
+  if (is_sample_view(block)) block.release();
   bool direct = block.dims == 2 && rows > 0 && cols > 0 && block.isContinuous() &&
                 (block.total() + cols) * block.elemSize() < UINT32_MAX;  // a sequence's bound
   if (direct) {
@@ -495,6 +573,68 @@ std::string from_serdata(const ddsi_serdata& sd, std::size_t max_bytes,
   image.encoding = other.encoding;
   m.data._buffer = nullptr;  // into that block: gone
   return why;
+}
+
+bool is_sample_view(const cv::Mat& m) { return m.u && m.u->currAllocator == &serdata_allocator(); }
+
+bool view_serdata(const ddsi_serdata& sd, std::size_t max_bytes, Image& image, ImageView& out,
+                  std::shared_ptr<const Participant> domain) {
+  if constexpr (std::endian::native != std::endian::little) return false;
+  const std::uint32_t size = ddsi_serdata_size(&sd);
+  if (size < 4) return false;
+  ddsrt_iovec_t ref{};
+  ddsi_serdata* held = ddsi_serdata_to_ser_ref(&sd, 0, size, &ref);
+  const auto* p = static_cast<const unsigned char*>(ref.iov_base);
+  // XCDR1, little-endian (CDR_LE, as ROS 2 and Kestrel write it); another is deserialised.
+  bool ours = held && ref.iov_len == size && p[0] == 0x00 && p[1] == 0x01;
+  sensor_msgs_msg_dds__Image_ m{};
+  const unsigned char* pixels = nullptr;
+  if (ours) {
+    CdrReader r(p + 4, size - 4);
+    m.header.stamp.sec = static_cast<std::int32_t>(r.u32());
+    m.header.stamp.nanosec = r.u32();
+    m.header.frame_id = const_cast<char*>(r.string());
+    m.height = r.u32();
+    m.width = r.u32();
+    m.encoding = const_cast<char*>(r.string());
+    m.is_bigendian = r.u8();
+    m.step = r.u32();
+    pixels = r.bytes(m.data._length);
+    ours = r.ok();
+  }
+  if (!ours) {
+    // Not a layout read here (or cut short: Cyclone DDS's deserialiser says how).
+    if (held) ddsi_serdata_to_ser_unref(held, &ref);
+    return false;
+  }
+  out.numbered = read_header(m.header, out.header);
+  out.bytes = size;
+  std::string encoding;
+  int type = 0;
+  std::size_t row = 0, need = 0;
+  out.why = check_image(m, max_bytes, encoding, type, row, need);
+  // Rows with padding, or pixels of more than a byte off their alignment, are copied into a
+  // block of their own (from_serdata): a Mat that views them would be neither continuous nor
+  // safe to read as its type on every core.
+  if (out.why.empty() && (m.step != row || reinterpret_cast<std::uintptr_t>(pixels) %
+                                               static_cast<std::size_t>(CV_ELEM_SIZE1(type)))) {
+    ddsi_serdata_to_ser_unref(held, &ref);
+    return false;
+  }
+  if (!out.why.empty()) {
+    ddsi_serdata_to_ser_unref(held, &ref);
+    return true;  // unusable: the caller drops it, and image is as it was
+  }
+  cv::Mat view(static_cast<int>(m.height), static_cast<int>(m.width), type,
+               const_cast<unsigned char*>(pixels), row);
+  auto* hold = new SerdataHold(&serdata_allocator(), held, ref, std::move(domain));
+  hold->data = hold->origdata = view.data;
+  hold->size = need;
+  hold->refcount = 1;
+  view.u = hold;  // the view now owns the hold; its release gives the sample back
+  image.mat = std::move(view);
+  image.encoding = std::move(encoding);
+  return true;
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -109,6 +109,8 @@ class KESTREL_API Topic {
   dds_entity_t participant() const { return participant_->entity(); }
   dds_entity_t entity() const { return topic_; }
   const Participant& domain() const { return *participant_; }
+  /// The participant itself, for what must keep its domain (a received sample) alive.
+  std::shared_ptr<const Participant> shared_domain() const { return participant_; }
   /// A writer or reader on the topic with the link's QoS; throws Error(kNode) naming the
   /// topic when Cyclone DDS refuses it. The caller deletes it before the Topic goes.
   /// `listener`, if given, is set at creation, so that it misses no sample. A writer with
@@ -197,6 +199,27 @@ struct Received {
 KESTREL_API std::string from_serdata(const ddsi_serdata& sd, std::size_t max_bytes,
                                      Received<sensor_msgs_msg_dds__Image_>& out, Image& image);
 
+/// A received image with no copy of its pixels: what view_serdata found.
+struct ImageView {
+  std::string why;        ///< not empty: the sample is unusable, and why (as from_ros says)
+  PacketHeader header;    ///< from its std_msgs/Header, as read_header reads it
+  bool numbered = false;  ///< its header carried a Kestrel sequence number
+  std::size_t bytes = 0;  ///< on the wire
+};
+/// The pixels of a received image left where the sample's serialized form holds them:
+/// `image.mat` views them and holds a reference on the sample (Cyclone DDS's serdata) until
+/// the last Mat sharing them goes, on whatever thread that is. For a sample in XCDR1
+/// little-endian (as ROS 2 and Kestrel write it) whose rows have no padding and whose
+/// pixels are aligned to their type; false for another (or one cut short), and then nothing
+/// is changed and from_serdata takes it. True with `out.why` set for an unusable image (a
+/// data length that is not height x step, an encoding Kestrel has not), leaving `image` as
+/// it was. A view is read-only: a node writes its output into a block of its own. `domain`
+/// is kept with the sample until its last view goes: Cyclone DDS gives a small sample back to
+/// its domain's pool, so the domain must outlive it (nullptr where the caller's does anyway).
+KESTREL_API bool view_serdata(const ddsi_serdata& sd, std::size_t max_bytes, Image& image,
+                              ImageView& out, std::shared_ptr<const Participant> domain = nullptr);
+/// Whether `m` is a view of a received sample (view_serdata).
+KESTREL_API bool is_sample_view(const cv::Mat& m);
 /// A body-frame command in ROS's convention (REP 103: x forward, y left, z up, yaw
 /// counter-clockwise) from Kestrel's (forward, right, down, yaw rate clockwise), and back.
 KESTREL_API void to_ros(const VelocitySetpoint& in, geometry_msgs_msg_dds__Twist_& out);
