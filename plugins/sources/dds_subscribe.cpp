@@ -31,31 +31,28 @@ class DdsSubscribe final : public kestrel::Node {
         "them in the sample, which it keeps until the last view goes; others are deserialised\n"
         "into the block of the image the inbox's slot held before), and wait for the node's\n"
         "tick: the newest queue of them (1 under policy latest), older ones dropped. Each\n"
-        "tick waits up\n"
-        "to wait_s for a sample and emits nothing if none comes. While samples come less than\n"
-        "half of coalesce_us apart, the node's thread is woken for several at once (a quarter\n"
-        "of the queue, at most 16, or what came within coalesce_us after it began to wait,\n"
-        "its own timer waking it then): a sample then waits up to that much longer, and the\n"
-        "thread sleeps and wakes once a batch rather than once a sample; 0 wakes it for each.\n"
-        "Before the first publisher matches it waits without end; when the last one goes\n"
-        "(ends, or its liveliness lapses) on_lost `end` ends the stream once what came is\n"
-        "taken, `wait` waits for another, and each such gap is counted. idle_end_s ends the\n"
-        "stream that long after the last sample.\n"
+        "tick waits up to wait_s for a sample and emits nothing if none comes. While samples\n"
+        "come less than half of coalesce_us apart, the node's thread is woken for several at\n"
+        "once (a quarter of the queue, at most 16, or what came within coalesce_us after it\n"
+        "began to wait, its own timer waking it then): a sample then waits up to that much\n"
+        "longer, and the thread sleeps and wakes once a batch rather than once a sample; 0\n"
+        "wakes it for each. Before the first publisher matches it waits without end; when the\n"
+        "last one goes (ends, or its liveliness lapses) on_lost `end` ends the stream once\n"
+        "what came is taken, `wait` waits for another, and each such gap is counted.\n"
+        "idle_end_s ends the stream that long after the last sample.\n"
         "A sample that cannot be used (an image whose data is shorter or longer than height x\n"
         "step, over max_bytes, or of an encoding Kestrel has not) is dropped, counted and\n"
         "logged; a writer of another type on the topic is counted as inconsistent.\n"
         "Metrics: samples, bytes, rate_hz (from the first sample to the last), bad, lost\n"
-        "(sequence numbers that never came, and samples the middleware reports lost),\n"
-        "dropped (taken, then replaced by newer ones before a tick emitted them; after the\n"
-        "first one emitted, a Kestrel publisher's also count in lost), receive_thread_s\n"
-        "(seconds spent taking and converting, almost all on Cyclone DDS's threads, outside\n"
-        "the node's CPU time: its receive thread, or a publisher's node thread in the same\n"
-        "process),\n"
-        "wakes (the times the node's thread slept waiting for samples),\n"
-        "first_seq (the first sample's number: what a Kestrel publisher wrote before this\n"
-        "reader had matched it never comes, as DDS's volatile durability has it),\n"
-        "publishers, gaps, gap_s (the longest), deadline_missed, inconsistent,\n"
-        "incompatible_qos.\n"
+        "(sequence numbers that never came, and samples the middleware reports lost), dropped\n"
+        "(taken, then replaced by newer ones before a tick emitted them; after the first one\n"
+        "emitted, a Kestrel publisher's also count in lost), receive_thread_s (seconds spent\n"
+        "taking and converting, almost all on Cyclone DDS's threads, outside the node's CPU\n"
+        "time: its receive thread, or a publisher's node thread in the same process), wakes\n"
+        "(the times the node's thread slept waiting for samples), first_seq (the first\n"
+        "sample's number: what a Kestrel publisher wrote before this reader had matched it\n"
+        "never comes, as DDS's volatile durability has it), publishers, gaps, gap_s (the\n"
+        "longest), deadline_missed, inconsistent, incompatible_qos.\n"
         "  {\"id\": \"mask\", \"type\": \"dds_subscribe\",\n"
         "   \"params\": {\"topic\": \"drone/mask\", \"message\": \"sensor_msgs/msg/Image\"}}");
     s.output<kestrel::Image>("image").doc("sensor_msgs/msg/Image");
@@ -196,11 +193,12 @@ class DdsSubscribe final : public kestrel::Node {
     // Uncontended but at the stream's end, when the node's thread takes what is left.
     std::lock_guard lock(receive_mutex_);
     const std::int64_t began = kestrel::now_ns();
-    // The serialized samples, deserialised here: an image's pixels straight into the slot's
-    // block, rather than into a loan and then from the loan into the slot. Up to kTakeAtOnce
-    // a take, as ddsperf's listener takes them: a take that comes back short has emptied the
-    // history, so the second take that would find it empty (an entity pin and the reader's
-    // locks) is spared. Cyclone DDS calls this again for a sample stored after it.
+    // The serialized samples, converted here: an image's pixels left in the sample, which
+    // the image then holds (or, for a layout not read in place, deserialised straight into the
+    // slot's block), rather than into a loan and then from the loan into the slot. Up to
+    // kTakeAtOnce a take, as ddsperf's listener takes them: a take that comes back short has
+    // emptied the history, so the second take that would find it empty (an entity pin and the
+    // reader's locks) is spared. Cyclone DDS calls this again for a sample stored after it.
     ddsi_serdata* sd[kTakeAtOnce];
     dds_sample_info_t info[kTakeAtOnce];
     for (;;) {
@@ -211,7 +209,8 @@ class DdsSubscribe final : public kestrel::Node {
           r = inbox_->begin();
           convert(*sd[i], *r);
         }
-        // Freed before the node's thread is woken for it, not while that thread starts.
+        // The take's reference, given back before the node's thread is woken for it, not
+        // while that thread starts (a viewed image keeps one of its own).
         ddsi_serdata_unref(sd[i]);
         if (r) inbox_->commit(r);
       }

@@ -183,7 +183,7 @@ TEST(DdsImage, ABadImageSaysWhatIsWrong) {
 // delivers them locally, with no network.
 class SerializedImages {
  public:
-  SerializedImages() : participant_(dds::Participant::open(80, "")) {
+  explicit SerializedImages(int domain = 80) : participant_(dds::Participant::open(domain, "")) {
     topic_ = dds_create_topic(participant_->entity(), dds::descriptor(dds::Message::kImage),
                               "rt/test/serdata", nullptr, nullptr);
     dds::LinkQos q;
@@ -319,29 +319,40 @@ std::pair<const std::uint8_t*, std::size_t> serialized(ddsi_serdata* sd) {
 // sample's serialized bytes and keeps the sample until the last Mat that shares them goes
 // (under ASan a view that outlived it, or a sample never given back, fails the test).
 TEST(DdsImage, ASerializedSampleIsViewedInPlaceUntilItsLastViewGoes) {
-  SerializedImages link;
+  SerializedImages link(81);
   kestrel::Image out;
-  ddsi_serdata* sd = link.write_and_take(4, 5, "mono8", 1, 10);
+  ddsi_serdata* sd = link.write_and_take(32, 32, "mono8", 1, 10);
   ASSERT_NE(sd, nullptr);
   dds::ImageView v;
   ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v));
   EXPECT_EQ(v.why, "");
   EXPECT_TRUE(v.numbered);
   EXPECT_EQ(v.header.seq, 7u);  // "cam#7"
-  EXPECT_EQ(v.bytes, ddsi_serdata_size(sd));
+  {
+    dds::Received<sensor_msgs_msg_dds__Image_> copied;
+    kestrel::Image elsewhere;
+    ASSERT_EQ(dds::from_serdata(*sd, 1 << 20, copied, elsewhere), "");
+    EXPECT_EQ(v.bytes, dds::wire_size(copied.msg));  // counted as the copying path counts it
+  }
   EXPECT_EQ(out.encoding, "mono8");
   EXPECT_TRUE(dds::is_sample_view(out.mat));
   EXPECT_TRUE(out.mat.isContinuous());
-  EXPECT_EQ(cv::norm(out.mat, counting(4, 5, CV_8UC1, 10), cv::NORM_INF), 0.0);
+  EXPECT_EQ(cv::norm(out.mat, counting(32, 32, CV_8UC1, 10), cv::NORM_INF), 0.0);
   const auto [bytes, size] = serialized(sd);
   EXPECT_GE(out.mat.data, bytes);
-  EXPECT_LE(out.mat.data + 20, bytes + size);  // the pixels, where the sample holds them
-  ddsi_serdata_unref(sd);                      // the take's reference: the view keeps the sample
+  EXPECT_LE(out.mat.data + 32 * 32, bytes + size);  // the pixels, where the sample holds them
+  // The take's reference: the view keeps the sample.
+  ddsi_serdata_unref(sd);
   cv::Mat shared = out.mat;
   out.mat.release();
-  EXPECT_EQ(cv::norm(shared, counting(4, 5, CV_8UC1, 10), cv::NORM_INF), 0.0);
+  EXPECT_EQ(cv::norm(shared, counting(32, 32, CV_8UC1, 10), cv::NORM_INF), 0.0);
   EXPECT_FALSE(dds::is_sample_view(cv::Mat(shared.clone())));  // a copy is a block of its own
+  // A pooled Image that held the view gives it up before it is filled again.
+  kestrel::Image pooled;
+  pooled.mat = shared;
   shared.release();
+  kestrel::Recycle<kestrel::Image>::prepare(pooled);
+  EXPECT_TRUE(pooled.mat.empty());
 
   // Pixels of two and three bytes, aligned as the stream has them, are viewed too.
   for (auto [enc, elem, type] : {std::tuple{"mono16", 2, CV_16UC1}, {"bgr8", 3, CV_8UC3}}) {
@@ -359,10 +370,11 @@ TEST(DdsImage, ASerializedSampleIsViewedInPlaceUntilItsLastViewGoes) {
 // An unusable image says why and leaves the image as it was; rows with padding are not
 // viewed (false: from_serdata copies them), and from_serdata never writes into a view.
 TEST(DdsImage, AViewIsRefusedForABadImageOrPaddedRowsAndNeverWrittenInto) {
-  SerializedImages link;
+  SerializedImages link(82);
   kestrel::Image out;
   dds::ImageView v;
   ddsi_serdata* sd = link.write_and_take(1, 2, "bgr8", 3, 40);
+  ASSERT_NE(sd, nullptr);
   ASSERT_TRUE(dds::view_serdata(*sd, 1 << 20, out, v));
   ddsi_serdata_unref(sd);
   const cv::Mat kept = out.mat;  // the view, shared

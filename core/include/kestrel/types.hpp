@@ -14,13 +14,17 @@ namespace kestrel {
 
 /// For Recycle<T>::prepare of a type holding a Mat: drops `m`'s block when anything else may
 /// still share it (a shallow copy or an ROI a reader kept after dropping the packet; a Mat
-/// over memory it does not own), so that the next create() allocates a fresh one instead of
-/// writing into it. A block the Mat alone holds is kept for create() to reuse.
+/// over memory it does not own: one made over user data, or one whose UMatData says
+/// USER_ALLOCATED, such as a view of a received DDS sample), so that the next create()
+/// allocates a fresh one instead of writing into it. A block the Mat alone holds is kept for
+/// create() to reuse.
 inline void release_if_shared(cv::Mat& m) {
   if (!m.data) return;
   // Acquire: pairs with the release of the reader's decrement, so that its last read of the
   // pixels happens before the next writer's.
-  if (!m.u || __atomic_load_n(&m.u->refcount, __ATOMIC_ACQUIRE) > 1) m.release();
+  if (!m.u || (m.u->flags & cv::UMatData::USER_ALLOCATED) ||
+      __atomic_load_n(&m.u->refcount, __ATOMIC_ACQUIRE) > 1)
+    m.release();
 }
 
 /// A frame. `encoding` names the layout: "bgr8", "rgb8", "mono8", "mono16", "f32".

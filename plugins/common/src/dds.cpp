@@ -3,6 +3,7 @@
 #include <array>
 #include <bit>
 #include <chrono>
+#include <climits>
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
@@ -121,25 +122,28 @@ struct SerdataHold : cv::UMatData {
   SerdataHold(const cv::MatAllocator* a, ddsi_serdata* sd, const ddsrt_iovec_t& iov,
               std::shared_ptr<const Participant> d)
       : cv::UMatData(a), serdata(sd), ref(iov), domain(std::move(d)) {}
+  ~SerdataHold() { ddsi_serdata_to_ser_unref(serdata, &ref); }
+  SerdataHold(const SerdataHold&) = delete;
+  SerdataHold& operator=(const SerdataHold&) = delete;
   ddsi_serdata* serdata;
   ddsrt_iovec_t ref;
   std::shared_ptr<const Participant> domain;  // goes after the sample: see view_serdata
 };
 
 // What the Mats of image views are made with: they are only ever released, never allocated
-// (a create() on one goes to OpenCV's own allocator, since the Mat names none).
+// (a create() of another size or type goes to OpenCV's own allocator, since the Mat names
+// none; one of the same would keep the view, so the views are marked USER_ALLOCATED, which
+// release_if_shared drops before a pooled Image is filled again).
 class SerdataAllocator final : public cv::MatAllocator {
  public:
   cv::UMatData* allocate(int, const int*, int, void*, std::size_t*, cv::AccessFlag,
                          cv::UMatUsageFlags) const override {
-    return nullptr;
+    CV_Error(cv::Error::StsNotImplemented, "a view of a received DDS sample allocates nothing");
   }
-  bool allocate(cv::UMatData*, cv::AccessFlag, cv::UMatUsageFlags) const override { return false; }
-  void deallocate(cv::UMatData* u) const override {
-    auto* hold = static_cast<SerdataHold*>(u);
-    ddsi_serdata_to_ser_unref(hold->serdata, &hold->ref);
-    delete hold;
+  bool allocate(cv::UMatData*, cv::AccessFlag, cv::UMatUsageFlags) const override {
+    CV_Error(cv::Error::StsNotImplemented, "a view of a received DDS sample allocates nothing");
   }
+  void deallocate(cv::UMatData* u) const override { delete static_cast<SerdataHold*>(u); }
 };
 
 const SerdataAllocator& serdata_allocator() {
@@ -480,6 +484,10 @@ std::string check_image(const sensor_msgs_msg_dds__Image_& in, std::size_t max_b
                         std::string& encoding, int& type, std::size_t& row, std::size_t& need) {
   if (!kestrel_encoding(in.encoding ? in.encoding : "", encoding, type))
     return "encoding '" + std::string(in.encoding ? in.encoding : "") + "' is not one Kestrel has";
+  if (in.width > INT_MAX || in.height > INT_MAX) {
+    return "the image is " + std::to_string(in.width) + "x" + std::to_string(in.height) +
+           ": over OpenCV's largest side";
+  }
   if (in.width == 0 || in.height == 0) return "the image is empty (" +
                                                 std::to_string(in.width) + "x" +
                                                 std::to_string(in.height) + ")";
@@ -528,8 +536,13 @@ std::string from_serdata(const ddsi_serdata& sd, std::size_t max_bytes,
   // that fills the block may have been cut short). A view this function made of a block's
   // first rows grows back over the block's next row.
   const int rows = block.rows, cols = block.cols, type = block.type();
-  // A view of an earlier sample (view_serdata) is that sample's memory: not written into.
-  if (is_sample_view(block)) block.release();
+  // A view of an earlier sample (view_serdata) is that sample's memory, never written into: a
+  // block of its own of the same shape takes its place.
+  if (is_sample_view(block)) {
+    const int r = block.rows, c = block.cols, t = block.type();
+    block = cv::Mat();
+    if (r > 0 && c > 0) block.create(r, c, t);
+  }
   bool direct = block.dims == 2 && rows > 0 && cols > 0 && block.isContinuous() &&
                 (block.total() + cols) * block.elemSize() < UINT32_MAX;  // a sequence's bound
   if (direct) {
@@ -608,7 +621,7 @@ bool view_serdata(const ddsi_serdata& sd, std::size_t max_bytes, Image& image, I
     return false;
   }
   out.numbered = read_header(m.header, out.header);
-  out.bytes = size;
+  out.bytes = wire_size(m);  // as from_serdata's callers count it (Cyclone's padding not)
   std::string encoding;
   int type = 0;
   std::size_t row = 0, need = 0;
@@ -625,13 +638,15 @@ bool view_serdata(const ddsi_serdata& sd, std::size_t max_bytes, Image& image, I
     ddsi_serdata_to_ser_unref(held, &ref);
     return true;  // unusable: the caller drops it, and image is as it was
   }
+  // The hold first, so that the sample is given back if the Mat cannot be made.
+  auto hold = std::make_unique<SerdataHold>(&serdata_allocator(), held, ref, std::move(domain));
   cv::Mat view(static_cast<int>(m.height), static_cast<int>(m.width), type,
                const_cast<unsigned char*>(pixels), row);
-  auto* hold = new SerdataHold(&serdata_allocator(), held, ref, std::move(domain));
   hold->data = hold->origdata = view.data;
   hold->size = need;
   hold->refcount = 1;
-  view.u = hold;  // the view now owns the hold; its release gives the sample back
+  hold->flags |= cv::UMatData::USER_ALLOCATED;  // Cyclone DDS's memory: see SerdataAllocator
+  view.u = hold.release();  // the view now owns the hold; its release gives the sample back
   image.mat = std::move(view);
   image.encoding = std::move(encoding);
   return true;

@@ -208,12 +208,14 @@ struct ImageView {
 };
 /// The pixels of a received image left where the sample's serialized form holds them:
 /// `image.mat` views them and holds a reference on the sample (Cyclone DDS's serdata) until
-/// the last Mat sharing them goes, on whatever thread that is. For a sample in XCDR1
-/// little-endian (as ROS 2 and Kestrel write it) whose rows have no padding and whose
-/// pixels are aligned to their type; false for another (or one cut short), and then nothing
-/// is changed and from_serdata takes it. True with `out.why` set for an unusable image (a
-/// data length that is not height x step, an encoding Kestrel has not), leaving `image` as
-/// it was. A view is read-only: a node writes its output into a block of its own. `domain`
+/// the last Mat sharing them goes, on whatever thread that is. For a sample Cyclone DDS holds
+/// as XCDR1 little-endian (as ROS 2 and Kestrel write it; Cyclone puts a big-endian sender's
+/// into this machine's order as it receives it) whose rows have no padding and whose pixels
+/// are aligned to their type; false for another (XCDR2, one cut short), and then `image` is
+/// unchanged and from_serdata takes it. True with `out.why` set for an unusable image (a data
+/// length that is not height x step, an encoding Kestrel has not), leaving `image` as it
+/// was. A view is read-only, marked USER_ALLOCATED (release_if_shared drops it): a node
+/// writes its output into a block of its own. `domain`
 /// is kept with the sample until its last view goes: Cyclone DDS gives a small sample back to
 /// its domain's pool, so the domain must outlive it (nullptr where the caller's does anyway).
 KESTREL_API bool view_serdata(const ddsi_serdata& sd, std::size_t max_bytes, Image& image,
