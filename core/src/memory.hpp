@@ -56,6 +56,16 @@ void add_helper_cpu(std::uint32_t tag, std::uint64_t ns);
 /// Whether Kestrel's malloc is the process's (not where a sanitizer owns the heap).
 bool active();
 
+/// glibc's heap thresholds, as libkestrel set them when it was loaded (memory.cpp).
+struct HeapPolicy {
+  /// "kestrel": the thresholds below; "environment": GLIBC_TUNABLES or a MALLOC_*_ variable
+  /// named one, and glibc has them; "sanitizer": the sanitizer's allocator has the heap;
+  /// "glibc": mallopt refused them, glibc's defaults stay.
+  const char* by = "sanitizer";
+  std::size_t trim_threshold = 0, mmap_threshold = 0;  ///< bytes; 0 but by "kestrel"
+};
+HeapPolicy heap_policy();
+
 /// Debits allocations on this thread to `tag` for the scope's lifetime.
 class TagScope {
  public:

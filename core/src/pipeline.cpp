@@ -543,6 +543,10 @@ RunResult Pipeline::run(const RunOptions& options) {
   std::stable_sort(r.param_changes.begin(), r.param_changes.end(),
                    [](const ParamChange& a, const ParamChange& b) { return a.t_s < b.t_s; });
   r.memory_attributed = detail::mem::active();
+  const detail::mem::HeapPolicy heap = detail::mem::heap_policy();
+  r.heap_policy = heap.by;
+  r.heap_trim_threshold = heap.trim_threshold;
+  r.heap_mmap_threshold = heap.mmap_threshold;
   double wall_s = r.process.run.wall_s > 0 ? r.process.run.wall_s : double(r.wall_ns) / 1e9;
   auto lifecycle = [](const detail::LivePhase& p) {
     return LifecycleStats{double(p.wall_ns) / 1e9, double(p.cpu_ns) / 1e9, p.alloc_bytes,

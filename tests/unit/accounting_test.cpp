@@ -6,6 +6,7 @@
 #include <malloc.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -726,6 +727,50 @@ TEST(Allocator, ThreadsAllocatingAtOnceLeaveNothingBehind) {
     });
   }
   for (auto& t : threads) t.join();
+}
+
+// glibc's heap thresholds are libkestrel's (memory.cpp): heap memory freed is kept for the
+// next blocks, not handed back to the kernel and faulted in again. Here 24 MiB of blocks, each
+// the size of a 176x144 mono8 sensor_msgs/msg/Image sample, freed in the order they came on
+// another thread (as images that view DDS samples free them), then allocated again.
+TEST(Allocator, FreedHeapMemoryIsKeptForTheNextBlocks) {
+  auto r = load(R"({"nodes": [{"id": "src", "type": "test_counter", "params": {"count": 1}}]})")
+               ->run({});
+  if (r.heap_policy == "environment")
+    GTEST_SKIP() << "GLIBC_TUNABLES or a MALLOC_*_ variable sets the heap's thresholds";
+  if (!r.memory_attributed) {
+    EXPECT_EQ(r.heap_policy, "sanitizer");
+    GTEST_SKIP() << "a sanitizer owns the heap in this build";
+  }
+  EXPECT_EQ(r.heap_policy, "kestrel");
+  EXPECT_EQ(r.heap_trim_threshold, std::uint64_t(64) << 20);
+  EXPECT_EQ(r.heap_mmap_threshold, std::uint64_t(32) << 20);
+
+  constexpr std::size_t kSize = 25400, kBlocks = 960;  // 24 MiB in all
+  auto faults = [] {
+    rusage u{};
+    getrusage(RUSAGE_SELF, &u);
+    return u.ru_minflt;
+  };
+  auto fill = [](std::vector<void*>& blocks) {
+    for (void*& p : blocks) {
+      p = std::malloc(kSize);
+      ASSERT_NE(p, nullptr);
+      std::memset(p, 1, kSize);
+    }
+  };
+  std::vector<void*> blocks(kBlocks);
+  fill(blocks);
+  std::thread([&] {
+    for (void* p : blocks) std::free(p);
+  }).join();
+  const long before = faults();
+  fill(blocks);
+  const long taken = faults() - before;
+  for (void* p : blocks) std::free(p);
+  // 6 000 (a page each 4 KiB) where glibc gives the pages back; none where they were kept.
+  EXPECT_LT(taken, 200) << "page faults allocating " << kBlocks << " blocks of " << kSize
+                        << " bytes again";
 }
 
 // Memory tags are reused once a pipeline is destroyed: graphs built and destroyed in a loop,

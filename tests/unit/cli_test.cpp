@@ -341,6 +341,32 @@ TEST(Cli, OutputPathsAreCheckedBeforeAnythingRuns) {
   EXPECT_EQ(left, (std::vector<std::string>{"a", "b", "c", "file", "run.json", "t.json"}));
 }
 
+// The report says whose heap thresholds the process ran with: libkestrel's, or the user's
+// where the environment sets one (then glibc keeps them).
+TEST(Cli, TheReportSaysWhoseHeapThresholdsTheRunHad) {
+  Scratch scratch("cli_heap");
+  const auto& dir = scratch.dir;
+  const std::string run = " " + kRunner + " run " + kGraphs + "chain.json --log-level warn --report ";
+  for (const char* env : {"", "GLIBC_TUNABLES=glibc.malloc.trim_threshold=131072",
+                          "MALLOC_MMAP_THRESHOLD_=65536"}) {
+    auto c = run_command(std::string(env) + run + (dir / "run.json").string());
+    ASSERT_EQ(c.status, 0) << env << "\n" << c.out;
+    const auto heap = nlohmann::json::parse(slurp(dir / "run.json"))["process"]["heap"];
+#ifdef KESTREL_SANITIZED
+    EXPECT_EQ(heap["policy"], "sanitizer") << env;
+#else
+    if (*env == 0) {
+      EXPECT_EQ(heap["policy"], "kestrel");
+      EXPECT_EQ(heap["trim_threshold_bytes"], 64 << 20);
+      EXPECT_EQ(heap["mmap_threshold_bytes"], 32 << 20);
+      continue;
+    }
+    EXPECT_EQ(heap["policy"], "environment") << env;
+    EXPECT_EQ(heap["trim_threshold_bytes"], 0) << env;
+#endif
+  }
+}
+
 // An output that cannot be written when the run ends (here its folder became a file) is
 // reported, exit 1, and the other outputs are written all the same.
 TEST(Cli, OneOutputFailingAfterTheRunDoesNotStopTheOthers) {
