@@ -9,13 +9,12 @@
 #include <cstdlib>
 #include <cstring>
 #include <memory>
+#include <opencv2/core/utility.hpp>
 
 #include "kestrel/error.hpp"
 
 namespace kestrel::detail {
 namespace {
-
-static_assert(CPU_SETSIZE == 1024, "executor.cpus numbers cpus from 0 to 1023");
 
 // One pin at a time in a process: a second would check its cpus against the first's mask and
 // undo it when it ended.
@@ -80,7 +79,7 @@ CpuPin::CpuPin(const std::vector<int>& cpus, const std::string& where) {
     cpu_set_t want;
     CPU_ZERO(&want);
     for (int c : cpus) {
-      if (c < 0 || c >= CPU_SETSIZE || !CPU_ISSET(c, &allowed)) {
+      if (c < 0 || c > kMaxCpu || !CPU_ISSET(c, &allowed)) {
         throw Error(ErrorCode::kGraph, at + "cpu " + std::to_string(c) +
                                            " is not one this process may run on (its thread "
                                            "may use " +
@@ -114,6 +113,14 @@ CpuPin::CpuPin(const std::vector<int>& cpus, const std::string& where) {
         changed = true;
       }
     }
+    // OpenCV's regions on no more threads than the cores listed: workers beyond them would
+    // only take turns on those cores, each region waking them all. A lower count the process
+    // set stays.
+    cv_threads_before_ = cv::getNumThreads();
+    if (cv_threads_before_ > static_cast<int>(cpus.size())) {
+      cv::setNumThreads(static_cast<int>(cpus.size()));
+      cv_threads_set_ = static_cast<int>(cpus.size());
+    }
   } catch (...) {
     restore();
     throw;
@@ -134,6 +141,14 @@ void CpuPin::restore() noexcept {
       sched_setaffinity(tid, sizeof old, &old);
   }
   saved_.clear();
+  // OpenCV's count back, unless someone set another meanwhile.
+  if (cv_threads_set_ > 0) {
+    try {
+      if (cv::getNumThreads() == cv_threads_set_) cv::setNumThreads(cv_threads_before_);
+    } catch (...) {  // OpenCV's error: the pin's count stays, which costs only speed
+    }
+    cv_threads_set_ = 0;
+  }
   owns_ = false;
   g_pinned.store(false);
 }

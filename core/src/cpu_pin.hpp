@@ -12,11 +12,15 @@
 
 namespace kestrel::detail {
 
+/// The highest cpu number executor.cpus takes, as taskset -c numbers them (a cpu_set_t's).
+inline constexpr int kMaxCpu = CPU_SETSIZE - 1;
+
 /// Pins every thread of this process to `cpus` for its lifetime; threads started meanwhile
 /// (executor workers, a node's middleware threads, OpenCV's workers on their first parallel
-/// region) inherit the pin from the thread that starts them and keep it. The threads it
-/// pinned that are still in the process get their own masks back when it goes. One at a time
-/// in a process.
+/// region) inherit the pin from the thread that starts them and keep it. OpenCV's parallel
+/// regions use no more threads than the cpus listed meanwhile. The threads it pinned that are
+/// still in the process get their own masks back when it goes, and OpenCV its thread count.
+/// One at a time in a process.
 class CpuPin {
  public:
   /// Throws a graph Error starting with `where` (the graph file and the key's place in it) if
@@ -33,6 +37,7 @@ class CpuPin {
 
   std::vector<std::pair<pid_t, cpu_set_t>> saved_;  // each thread pinned, and its old mask
   bool owns_ = false;                               // this one holds the process's pin
+  int cv_threads_before_ = 0, cv_threads_set_ = 0;  // OpenCV's, and ours (0: left alone)
 };
 
 /// `cpus` as taskset writes a list, ascending: "0-3,6".

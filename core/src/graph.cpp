@@ -7,6 +7,7 @@
 #include <set>
 #include <sstream>
 
+#include "cpu_pin.hpp"
 #include "kestrel/params.hpp"
 #include "kestrel/registry.hpp"
 
@@ -131,9 +132,6 @@ const std::vector<std::string> kExecutorKeys = {"kind",          "max_fps", "on_
 // Node keys that are not params; --set NODE.KEY sets them too.
 const std::vector<std::string> kNodeSettableKeys = {"max_fps", "on_error", "log_level"};
 
-// The highest cpu number executor.cpus takes: CPU_SETSIZE - 1 on Linux (cpu_pin.cpp checks).
-constexpr int kMaxCpu = 1023;
-
 // Sets executor key `key` (one of kExecutorKeys) from `v`.
 std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json& v) {
   if (key == "kind") {
@@ -155,12 +153,13 @@ std::string set_executor_key(ExecutorDecl& e, const std::string& key, const json
     // Whether this machine has them is for the run to say (CpuPin): a graph is checked on
     // one machine and flown on another.
     const std::string expected = "expected a list of distinct cpu numbers from 0 to " +
-                                 std::to_string(kMaxCpu) + " (as taskset -c numbers them), got " +
-                                 show(v);
+                                 std::to_string(detail::kMaxCpu) +
+                                 " (as taskset -c numbers them), got " + show(v);
     if (!v.is_array() || v.empty()) return expected;
     std::vector<int> cpus;
     for (const json& c : v) {
-      if (!c.is_number_integer() || c.get<std::int64_t>() < 0 || c.get<std::int64_t>() > kMaxCpu)
+      if (!c.is_number_integer() || c.get<std::int64_t>() < 0 ||
+          c.get<std::int64_t>() > detail::kMaxCpu)
         return expected;
       const int cpu = static_cast<int>(c.get<std::int64_t>());
       if (std::find(cpus.begin(), cpus.end(), cpu) != cpus.end()) {

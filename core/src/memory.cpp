@@ -252,49 +252,44 @@ void* allocate_or_throw(std::size_t size, std::size_t align) {
 
 // glibc's heap thresholds. By default glibc gives the free top of a heap back to the kernel
 // once it passes trim_threshold (128 KiB at first), and maps blocks of mmap_threshold and over
-// (128 KiB at first) on their own, raising both as it sees such blocks freed, up to 32 MiB and
-// 64 MiB. A stream of blocks freed in another order than they were allocated, or on another
-// thread, keeps pushing a heap's top past 128 KiB: each free then hands pages back
-// (madvise) and the next allocations fault them in again, zeroed. DDS samples are such a
-// stream: Cyclone DDS allocates each on its receive thread, and an image that views one
-// frees it on the node's thread once its last view goes. For 300 000 samples of 25 kB on the
-// 2-core development VM, glibc's starting thresholds gave the subscriber's process 134 000 to
-// 364 000 page faults (6 500 with these) and 5-18 µs more CPU a sample, more than the whole
-// of Cyclone's receive in ddsperf. So libkestrel starts glibc where its rule would end:
-// blocks up to 32 MiB come from the heaps, and a heap keeps up to 64 MiB free at its top for
-// the next ones. What a run once used stays resident, up to that, instead of being faulted in
-// again, as a real-time process wants; it shows in rss_bytes, never in peak_rss_bytes.
-// Thresholds the environment sets (GLIBC_TUNABLES, MALLOC_*_) are the user's: then glibc
-// keeps them. The run report says which (process.heap).
+// (128 KiB at first) on their own; freeing such a block raises mmap_threshold to its size, up
+// to 32 MiB on 64-bit, and trim_threshold to twice that. A stream of blocks freed in another
+// order than they were allocated, or on another thread, keeps pushing a heap's top past its
+// threshold: each such free hands pages back (madvise in a thread's heap, brk in the main
+// one) and the next allocations fault them in again, zeroed. DDS samples are such a stream:
+// Cyclone DDS allocates each on its receive thread, and an image that views one frees it on
+// the node's thread once its last view goes; at 25 kB that cost the subscriber more CPU than
+// Cyclone DDS's whole receive (README, "Drone and ground over DDS" in Measured here). So
+// libkestrel starts glibc where its rule ends: blocks up to 32 MiB come from the heaps, and a
+// heap keeps up to 64 MiB free at its top for the next ones, as a real-time process wants:
+// what a run once used stays resident rather than being faulted in again (rss_bytes shows
+// it). Setting either stops glibc's adjusting both. Where the environment sets a threshold
+// (GLIBC_TUNABLES, MALLOC_*_), both are the user's and glibc keeps them; the run report says
+// which (process.heap).
 constexpr std::size_t kTrimThreshold = std::size_t(64) << 20;
-constexpr std::size_t kMmapThreshold = std::size_t(32) << 20;  // glibc's highest
+constexpr std::size_t kMmapThreshold = std::size_t(32) << 20;  // where glibc's rule stops
 
-bool heap_set_by_environment() {
+bool thresholds_set_by_environment() {
   if (const char* t = std::getenv("GLIBC_TUNABLES")) {
-    for (const char* key : {"glibc.malloc.trim_threshold", "glibc.malloc.mmap_threshold",
-                            "glibc.malloc.top_pad", "glibc.malloc.mmap_max"}) {
-      if (std::strstr(t, key)) return true;
-    }
+    if (std::strstr(t, "glibc.malloc.trim_threshold") ||
+        std::strstr(t, "glibc.malloc.mmap_threshold"))
+      return true;
   }
-  for (const char* var : {"MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_",
-                          "MALLOC_MMAP_MAX_"}) {
-    if (std::getenv(var)) return true;
-  }
-  return false;
+  return std::getenv("MALLOC_TRIM_THRESHOLD_") || std::getenv("MALLOC_MMAP_THRESHOLD_");
 }
 
 HeapPolicy set_heap_policy() {
-  if (heap_set_by_environment()) return {"environment"};
-  // Either call stops glibc adjusting both, so both are set (mallopt answers 1 when it took
-  // the value).
+  if (thresholds_set_by_environment()) return {"environment"};
+  // mallopt answers 1 when it took the value.
   if (mallopt(M_MMAP_THRESHOLD, int(kMmapThreshold)) != 1 ||
       mallopt(M_TRIM_THRESHOLD, int(kTrimThreshold)) != 1)
     return {"glibc"};  // not expected of glibc: its defaults stay
   return {"kestrel", kTrimThreshold, kMmapThreshold};
 }
 
-// Set while libkestrel's constructors run, before main and before any node.
-const HeapPolicy g_heap_policy = set_heap_policy();
+// At load, among libkestrel's constructors, before main and before any node; heap_policy()
+// sets them first if another constructor asks before this one runs.
+__attribute__((constructor)) void set_heap_policy_at_load() { heap_policy(); }
 
 #endif  // KESTREL_NO_ALLOC_HOOKS
 
@@ -302,9 +297,10 @@ const HeapPolicy g_heap_policy = set_heap_policy();
 
 HeapPolicy heap_policy() {
 #ifdef KESTREL_NO_ALLOC_HOOKS
-  return {};
+  return {"sanitizer"};
 #else
-  return g_heap_policy;
+  static const HeapPolicy policy = set_heap_policy();  // once, whoever asks first
+  return policy;
 #endif
 }
 

@@ -58,11 +58,11 @@ bool active();
 
 /// glibc's heap thresholds, as libkestrel set them when it was loaded (memory.cpp).
 struct HeapPolicy {
-  /// "kestrel": the thresholds below; "environment": GLIBC_TUNABLES or a MALLOC_*_ variable
-  /// named one, and glibc has them; "sanitizer": the sanitizer's allocator has the heap;
-  /// "glibc": mallopt refused them, glibc's defaults stay.
-  const char* by = "sanitizer";
-  std::size_t trim_threshold = 0, mmap_threshold = 0;  ///< bytes; 0 but by "kestrel"
+  /// "kestrel": libkestrel set the thresholds below; "environment": GLIBC_TUNABLES or a
+  /// MALLOC_*_ variable set one, and glibc keeps the user's; "sanitizer": a sanitizer's
+  /// allocator has the heap; "glibc": mallopt refused them, glibc's defaults stay.
+  const char* policy;
+  std::size_t trim_threshold = 0, mmap_threshold = 0;  ///< bytes; 0 but for "kestrel"
 };
 HeapPolicy heap_policy();
 

@@ -544,7 +544,7 @@ RunResult Pipeline::run(const RunOptions& options) {
                    [](const ParamChange& a, const ParamChange& b) { return a.t_s < b.t_s; });
   r.memory_attributed = detail::mem::active();
   const detail::mem::HeapPolicy heap = detail::mem::heap_policy();
-  r.heap_policy = heap.by;
+  r.heap_policy = heap.policy;
   r.heap_trim_threshold = heap.trim_threshold;
   r.heap_mmap_threshold = heap.mmap_threshold;
   double wall_s = r.process.run.wall_s > 0 ? r.process.run.wall_s : double(r.wall_ns) / 1e9;

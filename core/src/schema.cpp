@@ -4,6 +4,7 @@
 #include <cstdint>
 #include <sstream>
 
+#include "cpu_pin.hpp"
 #include "kestrel/graph.hpp"
 #include "kestrel/registry.hpp"
 
@@ -196,7 +197,7 @@ json graph_schema(const Registry& registry) {
                  {{"type", "array"},
                   {"minItems", 1},
                   {"uniqueItems", true},
-                  {"items", {{"type", "integer"}, {"minimum", 0}, {"maximum", 1023}}},
+                  {"items", {{"type", "integer"}, {"minimum", 0}, {"maximum", detail::kMaxCpu}}},
                   {"description",
                    "the cores every thread of the process runs on during the run, as "
                    "taskset -c numbers them"}}}}}}},

@@ -15,6 +15,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <future>
 #include <kestrel/error.hpp>
 #include <kestrel/metrics_server.hpp>
 #include <limits>
@@ -22,6 +23,7 @@
 #include <opencv2/core.hpp>
 #include <regex>
 #include <thread>
+#include <utility>
 
 #include "test_util.hpp"
 
@@ -730,9 +732,10 @@ TEST(Allocator, ThreadsAllocatingAtOnceLeaveNothingBehind) {
 }
 
 // glibc's heap thresholds are libkestrel's (memory.cpp): heap memory freed is kept for the
-// next blocks, not handed back to the kernel and faulted in again. Here 24 MiB of blocks, each
-// the size of a 176x144 mono8 sensor_msgs/msg/Image sample, freed in the order they came on
-// another thread (as images that view DDS samples free them), then allocated again.
+// next blocks, not handed back to the kernel and faulted in again. Here a thread allocates
+// 960 blocks (23 MiB), each the size of a 176x144 mono8 sensor_msgs/msg/Image sample, in its
+// own heap; another frees them in the order they came (as images that view DDS samples free
+// them); then the first allocates them again.
 TEST(Allocator, FreedHeapMemoryIsKeptForTheNextBlocks) {
   auto r = load(R"({"nodes": [{"id": "src", "type": "test_counter", "params": {"count": 1}}]})")
                ->run({});
@@ -746,29 +749,38 @@ TEST(Allocator, FreedHeapMemoryIsKeptForTheNextBlocks) {
   EXPECT_EQ(r.heap_trim_threshold, std::uint64_t(64) << 20);
   EXPECT_EQ(r.heap_mmap_threshold, std::uint64_t(32) << 20);
 
-  constexpr std::size_t kSize = 25400, kBlocks = 960;  // 24 MiB in all
-  auto faults = [] {
-    rusage u{};
-    getrusage(RUSAGE_SELF, &u);
-    return u.ru_minflt;
-  };
-  auto fill = [](std::vector<void*>& blocks) {
+  constexpr std::size_t kSize = 25400, kBlocks = 960;
+  std::vector<void*> blocks(kBlocks, nullptr);
+  auto fill = [&] {
     for (void*& p : blocks) {
-      p = std::malloc(kSize);
-      ASSERT_NE(p, nullptr);
+      if (!(p = std::malloc(kSize))) return false;
       std::memset(p, 1, kSize);
     }
+    return true;
   };
-  std::vector<void*> blocks(kBlocks);
-  fill(blocks);
-  std::thread([&] {
-    for (void* p : blocks) std::free(p);
-  }).join();
-  const long before = faults();
-  fill(blocks);
-  const long taken = faults() - before;
-  for (void* p : blocks) std::free(p);
-  // 6 000 (a page each 4 KiB) where glibc gives the pages back; none where they were kept.
+  auto free_all = [&] {
+    for (void*& p : blocks) std::free(std::exchange(p, nullptr));
+  };
+  std::promise<void> filled, freed;
+  bool first = false, second = false;
+  long taken = 0;
+  std::thread allocator([&] {
+    first = fill();
+    filled.set_value();
+    freed.get_future().wait();
+    rusage before{}, after{};
+    getrusage(RUSAGE_THREAD, &before);
+    second = fill();
+    getrusage(RUSAGE_THREAD, &after);
+    taken = after.ru_minflt - before.ru_minflt;
+  });
+  filled.get_future().wait();
+  free_all();  // on this thread, into the allocator's heap
+  freed.set_value();
+  allocator.join();
+  free_all();
+  ASSERT_TRUE(first && second) << "malloc failed";
+  // 5 900 (a page each 4 KiB) where glibc gives the pages back; none where they were kept.
   EXPECT_LT(taken, 200) << "page faults allocating " << kBlocks << " blocks of " << kSize
                         << " bytes again";
 }

@@ -342,27 +342,33 @@ TEST(Cli, OutputPathsAreCheckedBeforeAnythingRuns) {
 }
 
 // The report says whose heap thresholds the process ran with: libkestrel's, or the user's
-// where the environment sets one (then glibc keeps them).
+// where the environment sets one. Variables that are not thresholds leave them libkestrel's.
 TEST(Cli, TheReportSaysWhoseHeapThresholdsTheRunHad) {
   Scratch scratch("cli_heap");
-  const auto& dir = scratch.dir;
-  const std::string run = " " + kRunner + " run " + kGraphs + "chain.json --log-level warn --report ";
-  for (const char* env : {"", "GLIBC_TUNABLES=glibc.malloc.trim_threshold=131072",
-                          "MALLOC_MMAP_THRESHOLD_=65536"}) {
-    auto c = run_command(std::string(env) + run + (dir / "run.json").string());
-    ASSERT_EQ(c.status, 0) << env << "\n" << c.out;
-    const auto heap = nlohmann::json::parse(slurp(dir / "run.json"))["process"]["heap"];
+  const auto report = scratch.dir / "run.json";
+  // Without the variables the test's own environment may have.
+  const std::string run =
+      "env -u GLIBC_TUNABLES -u MALLOC_TRIM_THRESHOLD_ "
+      "-u MALLOC_MMAP_THRESHOLD_ ";
+  const std::string args = " " + kRunner + " run " + kGraphs + "chain.json --log-level warn " +
+                           "--report " + report.string();
+  struct Case {
+    const char* env;
+    bool users;
+  };
+  for (const Case& c : {Case{"", false}, Case{"MALLOC_TOP_PAD_=65536", false},
+                        Case{"GLIBC_TUNABLES=glibc.malloc.trim_threshold=131072", true},
+                        Case{"MALLOC_MMAP_THRESHOLD_=65536", true}}) {
+    std::filesystem::remove(report);
+    auto out = run_command(run + c.env + args);
+    ASSERT_EQ(out.status, 0) << c.env << "\n" << out.out;
+    const auto heap = nlohmann::json::parse(slurp(report))["process"]["heap"];
 #ifdef KESTREL_SANITIZED
-    EXPECT_EQ(heap["policy"], "sanitizer") << env;
+    EXPECT_EQ(heap["policy"], "sanitizer") << c.env;
 #else
-    if (*env == 0) {
-      EXPECT_EQ(heap["policy"], "kestrel");
-      EXPECT_EQ(heap["trim_threshold_bytes"], 64 << 20);
-      EXPECT_EQ(heap["mmap_threshold_bytes"], 32 << 20);
-      continue;
-    }
-    EXPECT_EQ(heap["policy"], "environment") << env;
-    EXPECT_EQ(heap["trim_threshold_bytes"], 0) << env;
+    EXPECT_EQ(heap["policy"], c.users ? "environment" : "kestrel") << c.env;
+    EXPECT_EQ(heap["trim_threshold_bytes"], c.users ? 0 : 64 << 20) << c.env;
+    EXPECT_EQ(heap["mmap_threshold_bytes"], c.users ? 0 : 32 << 20) << c.env;
 #endif
   }
 }

@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <fstream>
 #include <mutex>
+#include <opencv2/core/utility.hpp>
 #include <set>
 #include <thread>
 
@@ -629,6 +630,32 @@ TEST(Pipeline, CpusPinAThreadThatWasRunningBeforeTheRunUntilItEnds) {
   ASSERT_TRUE(r.ok) << r.error;
   EXPECT_EQ(during, std::vector<int>{cpu});
   EXPECT_EQ(after, before);
+}
+
+// Pinned, OpenCV's parallel regions run on no more threads than the cpus listed, and OpenCV
+// has its own count back after the run; a lower count the process set stays as it was.
+TEST(Pipeline, CpusBoundOpenCvsThreadsForTheRun) {
+  const std::vector<int> before = cpus_of(pthread_self());
+  if (before.size() < 2) GTEST_SKIP() << "one cpu: a pin to it changes nothing";
+  const int threads = cv::getNumThreads();
+  struct Case {
+    std::string cpus;
+    int set, during;
+  };
+  const std::string one = std::to_string(before.back());
+  const std::string two = std::to_string(before[0]) + "," + std::to_string(before[1]);
+  for (const Case& c : {Case{one, 4, 1}, Case{two, 4, 2}, Case{two, 1, 1}}) {
+    cv::setNumThreads(c.set);
+    std::atomic<int> seen{0};
+    auto p = load(kChain, {"executor.cpus=[" + c.cpus + "]"});
+    p->tap("p1.image", [&](const kestrel::Packet&) { seen = cv::getNumThreads(); });
+    auto r = p->run();
+    const int after = cv::getNumThreads();
+    cv::setNumThreads(threads);
+    ASSERT_TRUE(r.ok) << r.error;
+    EXPECT_EQ(seen.load(), c.during) << "cpus " << c.cpus << ", " << c.set << " set";
+    EXPECT_EQ(after, c.set) << "cpus " << c.cpus;
+  }
 }
 
 // A cpu the process may not use (taskset, a cgroup cpuset, a smaller board) fails the run

@@ -45,7 +45,8 @@ struct KESTREL_API RunResult {
   std::vector<ParamChange> param_changes;  ///< live changes, in the order they were applied
   bool memory_attributed = false;  ///< false where a sanitizer owns operator new
   /// glibc's heap thresholds: "kestrel" (libkestrel set them, bytes below), "environment"
-  /// (GLIBC_TUNABLES or MALLOC_*_ set one: glibc's own then), "sanitizer" or "glibc".
+  /// (GLIBC_TUNABLES or MALLOC_*_ set one: the user's then), "sanitizer" or "glibc" (mallopt
+  /// refused them).
   std::string heap_policy;
   std::uint64_t heap_trim_threshold = 0, heap_mmap_threshold = 0;
   /// With RunOptions::trace: Chrome Trace Event Format (Perfetto, chrome://tracing), a
