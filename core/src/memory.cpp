@@ -258,12 +258,12 @@ void* allocate_or_throw(std::size_t size, std::size_t align) {
 // threshold: each such free hands pages back (madvise in a thread's heap, brk in the main
 // one) and the next allocations fault them in again, zeroed. DDS samples are such a stream:
 // Cyclone DDS allocates each on its receive thread, and an image that views one frees it on
-// the node's thread once its last view goes; at 25 kB that cost the subscriber more CPU than
-// Cyclone DDS's whole receive (README, "Drone and ground over DDS" in Measured here). So
+// the node's thread once its last view goes; at 25 kB the faults took a third or more of the
+// subscriber's CPU (README, "Drone and ground over DDS" in Measured here). So
 // libkestrel starts glibc where its rule ends: blocks up to 32 MiB come from the heaps, and a
 // heap keeps up to 64 MiB free at its top for the next ones, as a real-time process wants:
 // what a run once used stays resident rather than being faulted in again (rss_bytes shows
-// it). Setting either stops glibc's adjusting both. Where the environment sets a threshold
+// it). Setting either stops glibc adjusting both. Where the environment sets a threshold
 // (GLIBC_TUNABLES, MALLOC_*_), both are the user's and glibc keeps them; the run report says
 // which (process.heap).
 constexpr std::size_t kTrimThreshold = std::size_t(64) << 20;
