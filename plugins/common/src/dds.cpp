@@ -539,9 +539,8 @@ std::string from_serdata(const ddsi_serdata& sd, std::size_t max_bytes,
   // A view of an earlier sample (view_serdata) is that sample's memory, never written into: a
   // block of its own of the same shape takes its place.
   if (is_sample_view(block)) {
-    const int r = block.rows, c = block.cols, t = block.type();
     block = cv::Mat();
-    if (r > 0 && c > 0) block.create(r, c, t);
+    if (rows > 0 && cols > 0) block.create(rows, cols, type);
   }
   bool direct = block.dims == 2 && rows > 0 && cols > 0 && block.isContinuous() &&
                 (block.total() + cols) * block.elemSize() < UINT32_MAX;  // a sequence's bound

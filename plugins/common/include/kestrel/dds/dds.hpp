@@ -215,9 +215,9 @@ struct ImageView {
 /// unchanged and from_serdata takes it. True with `out.why` set for an unusable image (a data
 /// length that is not height x step, an encoding Kestrel has not), leaving `image` as it
 /// was. A view is read-only, marked USER_ALLOCATED (release_if_shared drops it): a node
-/// writes its output into a block of its own. `domain`
-/// is kept with the sample until its last view goes: Cyclone DDS gives a small sample back to
-/// its domain's pool, so the domain must outlive it (nullptr where the caller's does anyway).
+/// writes its output into a block of its own. `domain` is kept with the sample until its last
+/// view goes: Cyclone DDS gives a small sample back to its domain's pool, so the domain must
+/// outlive it (nullptr where the caller's does anyway).
 KESTREL_API bool view_serdata(const ddsi_serdata& sd, std::size_t max_bytes, Image& image,
                               ImageView& out, std::shared_ptr<const Participant> domain = nullptr);
 /// Whether `m` is a view of a received sample (view_serdata).
