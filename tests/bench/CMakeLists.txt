@@ -24,3 +24,15 @@ add_dependencies(cap_vs_loop kestrel_bench_nodes kestrel_sources kestrel_preproc
 add_executable(mavlink_bench mavlink_bench.cpp)
 target_link_libraries(mavlink_bench PRIVATE kestrel_link benchmark::benchmark
   benchmark::benchmark_main)
+
+# Cyclone DDS alone with Kestrel's sensor_msgs/msg/Image and QoS, for tests/bench/dds.sh: the
+# generated types compiled in, not linked from kestrel_dds, so that libkestrel (its allocator
+# hooks and heap thresholds) is not in the process.
+set(_dds_gen ${PROJECT_BINARY_DIR}/plugins/common/dds_gen)
+add_executable(dds_bare dds_bare.cpp ${_dds_gen}/ros2_msgs.c)
+target_include_directories(dds_bare PRIVATE ${_dds_gen})
+find_package(CycloneDDS REQUIRED)  # imported targets are seen only in the directory that finds them
+target_link_libraries(dds_bare PRIVATE CycloneDDS::ddsc)
+add_dependencies(dds_bare kestrel_dds)  # which generates ros2_msgs.{c,h}
+set_source_files_properties(${_dds_gen}/ros2_msgs.c PROPERTIES SKIP_PRECOMPILE_HEADERS ON
+  SKIP_UNITY_BUILD_INCLUDE ON)

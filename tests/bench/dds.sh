@@ -29,6 +29,14 @@
 #     round trip (ddsperf divides by 2 before it prints), for reference.
 #     Latency on this VM moves by half from one minute to the next, so ROUNDS rounds (default
 #     5) alternate Kestrel and ddsperf, and the ratio is the median of the rounds' ratios.
+#     Each round also runs, for what the target's ratio is made of (not part of the target):
+#     `ddsperf -l sub waitset`, which takes each sample on a thread of its own woken by a
+#     waitset, as a framework that runs its nodes on threads of its own has to; and dds_bare
+#     (tests/bench/dds_bare.cpp), Cyclone DDS alone with Kestrel's sensor_msgs/msg/Image and
+#     QoS, taking in its listener as ddsperf does: its pair, and its publisher to Kestrel's
+#     subscriber. Kestrel's pair over dds_bare's pair is what Kestrel adds with the same type;
+#     dds_bare -> Kestrel over dds_bare's pair is the subscriber's part of that, and Kestrel's
+#     pair over dds_bare -> Kestrel the publisher's.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
 # p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 10 minutes.
@@ -36,7 +44,9 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
 kestrel="$build/bin/kestrel"
+bare="$build/bin/dds_bare"
 [[ -x "$kestrel" ]] || { echo "no $kestrel: build first (make build)" >&2; exit 1; }
+[[ -x "$bare" ]] || { echo "no $bare: build first (make build, with the tests)" >&2; exit 1; }
 command -v ddsperf >/dev/null || bash "$root/.ci/install-deps"
 command -v taskset >/dev/null || { echo "no taskset (util-linux): needed for the pinned rounds" >&2; exit 1; }
 export CYCLONEDDS_URI="file://$root/graphs/dds/loopback.xml"
@@ -52,6 +62,7 @@ read -r pub_cpu sub_cpu <<< "$(python3 -c "import os; c = sorted(os.sched_getaff
 pin=""
 
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
+us() { [[ $1 =~ ^[0-9.]+$ ]] && printf '%.1f' "$1" || printf '?'; }  # a figure, or ? for none
 cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'
 jq_() { python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
 
@@ -164,6 +175,36 @@ ddsperf_one_way() {  # size -> "p50_us p99_us", publish -> the listener's take
   echo "$(ddsperf_pct "$work/lsub.log" sublat 50%) $(ddsperf_pct "$work/lsub.log" sublat 99%)"
 }
 
+ddsperf_waitset() {  # size -> "p50_us p99_us", publish -> the take on the waitset's thread
+  ddsperf -i $domain -D $secs -l sub waitset > "$work/wsub.log" 2>&1 &
+  local sub=$!
+  ddsperf -i $domain -D $secs pub 100Hz size "$1" > /dev/null 2>&1
+  wait $sub || true
+  echo "$(ddsperf_pct "$work/wsub.log" sublat 50%) $(ddsperf_pct "$work/wsub.log" sublat 99%)"
+}
+
+# dds_bare's publisher at 100 Hz, 600 samples, to its own subscriber ("p50_us p99_us"), or to
+# Kestrel's (bare_to_kestrel: its graph from graphs(), the run report's figures).
+bare_pub() {  # width height channels
+  "$bare" pub $domain rt/bench/image "$1" "$2" "$3" 600 100 8 > /dev/null
+}
+bare_pair() {  # width height channels -> "p50_us p99_us"
+  "$bare" sub $domain rt/bench/image 600 8 > "$work/bare.out" &
+  local sub=$!
+  bare_pub "$@" || true
+  wait $sub || true
+  awk '{print $4, $6}' "$work/bare.out"
+}
+bare_to_kestrel() {  # width height channels -> "p50_us p99_us"
+  rm -f "$work/sub_report.json"
+  "$kestrel" run "$work/sub.json" --log-level warn --report "$work/sub_report.json" >/dev/null &
+  local sub=$!
+  bare_pub "$@" || true
+  wait $sub || true
+  jq_ "$work/sub_report.json" \
+    "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)"
+}
+
 ddsperf_ping() {  # size -> "p50_us p99_us" as ddsperf prints them: half the round trip
   ddsperf -i $domain -D $secs pong > /dev/null 2>&1 &
   local pong=$!
@@ -243,19 +284,35 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
     fi
   done
   pin=""
-  ratios=""
+  ratios="" w_ratios="" b_ratios="" sub_parts="" pub_parts=""
   for r in $(seq "$rounds"); do
     graphs "$w" "$h" "$enc" 600 100 8
     kestrel_pair
     read -r kp50 kp99 <<< "$(jq_ "$work/sub_report.json" \
       "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)")"
     read -r dp50 dp99 <<< "$(ddsperf_one_way $size)"
+    read -r wp50 wp99 <<< "$(ddsperf_waitset $size)"
+    read -r bp50 bp99 <<< "$(bare_pair "$w" "$h" "$ch")"
+    read -r bk50 bk99 <<< "$(bare_to_kestrel "$w" "$h" "$ch")"
     ratio=$(python3 -c "print($kp50 / $dp50)")
     ratios="$ratios $ratio"
+    # A run that printed nothing (a number missing) is left out of these medians.
+    if [[ $wp50 =~ ^[0-9.]+$ ]]; then w_ratios="$w_ratios $(python3 -c "print($kp50 / $wp50)")"; fi
+    if [[ $bp50 =~ ^[0-9.]+$ ]]; then
+      b_ratios="$b_ratios $(python3 -c "print($kp50 / $bp50)")"
+      [[ $bk50 =~ ^[0-9.]+$ ]] && sub_parts="$sub_parts $(python3 -c "print($bk50 / $bp50)")"
+    fi
+    if [[ $bk50 =~ ^[0-9.]+$ ]]; then pub_parts="$pub_parts $(python3 -c "print($kp50 / $bk50)")"; fi
     printf '%-22s p50 %8.1f us  p99 %8.1f us | ddsperf one way p50 %8.1f us  p99 %8.1f us | %.2fx\n' \
       "  latency, round $r" "$kp50" "$kp99" "$dp50" "$dp99" "$ratio"
+    printf '%-22s ddsperf waitset p50 %s us  p99 %s us | dds_bare pair p50 %s us  p99 %s us | dds_bare -> Kestrel p50 %s us  p99 %s us\n' \
+      "" "$(us "${wp50:-}")" "$(us "${wp99:-}")" "$(us "${bp50:-}")" "$(us "${bp99:-}")" \
+      "$(us "${bk50:-}")" "$(us "${bk99:-}")"
   done
   read -r pp50 pp99 <<< "$(ddsperf_ping $size)"
   printf '%-22s p50 ratio %.2fx, the median of %s rounds (target <= 1.5x); ddsperf ping/pong: p50 %.1f us  p99 %.1f us\n' \
     "  latency at 100 Hz" "$(printf '%s\n' $ratios | median)" "$rounds" "$pp50" "$pp99"
+  med_or() { [[ -n $1 ]] && printf '%.2fx' "$(printf '%s\n' $1 | median)" || printf 'none'; }
+  printf '%-22s medians over the rounds: Kestrel / ddsperf waitset %s; Kestrel / dds_bare %s, of which the subscriber (dds_bare -> Kestrel / dds_bare) %s and the publisher (Kestrel / dds_bare -> Kestrel) %s\n' \
+    "" "$(med_or "$w_ratios")" "$(med_or "$b_ratios")" "$(med_or "$sub_parts")" "$(med_or "$pub_parts")"
 done
