@@ -34,5 +34,3 @@ target_include_directories(dds_bare PRIVATE ${_dds_gen})
 find_package(CycloneDDS REQUIRED)  # imported targets are seen only in the directory that finds them
 target_link_libraries(dds_bare PRIVATE CycloneDDS::ddsc)
 add_dependencies(dds_bare kestrel_dds)  # which generates ros2_msgs.{c,h}
-set_source_files_properties(${_dds_gen}/ros2_msgs.c PROPERTIES SKIP_PRECOMPILE_HEADERS ON
-  SKIP_UNITY_BUILD_INCLUDE ON)

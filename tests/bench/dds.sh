@@ -39,7 +39,7 @@
 #     pair over dds_bare -> Kestrel the publisher's.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
-# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 10 minutes.
+# p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 20 minutes.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=$(cd "${1:-$root/build}" && pwd)
@@ -63,6 +63,19 @@ pin=""
 
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 us() { [[ $1 =~ ^[0-9.]+$ ]] && printf '%.1f' "$1" || printf '?'; }  # a figure, or ? for none
+fx() { [[ $1 =~ ^[0-9.]+$ ]] && printf '%.2fx' "$1" || printf '?'; }  # a ratio, or ? for none
+# a / b, or nothing where either is missing or b is not above 0 (a run that took no sample).
+ratio() {
+  python3 - "$1" "$2" <<'PY'
+import sys
+try:
+    a, b = float(sys.argv[1]), float(sys.argv[2])
+except ValueError:
+    sys.exit(0)
+if b > 0:
+    print(a / b)
+PY
+}
 cpu_s() { awk '{print $1 + $2}' "$1"; }  # user + system seconds from /usr/bin/time -f '%U %S'
 jq_() { python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
 
@@ -188,21 +201,25 @@ ddsperf_waitset() {  # size -> "p50_us p99_us", publish -> the take on the waits
 bare_pub() {  # width height channels
   "$bare" pub $domain rt/bench/image "$1" "$2" "$3" 600 100 8 > /dev/null
 }
+# A run that took fewer than all 600 gives no figure. Kestrel's subscriber waits without end
+# for a first publisher, so it is stopped if dds_bare's publisher failed.
 bare_pair() {  # width height channels -> "p50_us p99_us"
+  rm -f "$work/bare.out"
   "$bare" sub $domain rt/bench/image 600 8 > "$work/bare.out" &
   local sub=$!
   bare_pub "$@" || true
   wait $sub || true
-  awk '{print $4, $6}' "$work/bare.out"
+  awk '$1 == "samples" && $2 == 600 {print $4, $6}' "$work/bare.out" 2>/dev/null || true
 }
 bare_to_kestrel() {  # width height channels -> "p50_us p99_us"
   rm -f "$work/sub_report.json"
   "$kestrel" run "$work/sub.json" --log-level warn --report "$work/sub_report.json" >/dev/null &
   local sub=$!
-  bare_pub "$@" || true
+  bare_pub "$@" || kill $sub 2>/dev/null || true
   wait $sub || true
   jq_ "$work/sub_report.json" \
-    "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)"
+    "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3) if r['nodes']['sub']['metrics']['samples'] == 600 else ''" \
+    2>/dev/null || true
 }
 
 ddsperf_ping() {  # size -> "p50_us p99_us" as ddsperf prints them: half the round trip
@@ -294,25 +311,34 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
     read -r wp50 wp99 <<< "$(ddsperf_waitset $size)"
     read -r bp50 bp99 <<< "$(bare_pair "$w" "$h" "$ch")"
     read -r bk50 bk99 <<< "$(bare_to_kestrel "$w" "$h" "$ch")"
-    ratio=$(python3 -c "print($kp50 / $dp50)")
-    ratios="$ratios $ratio"
-    # A run that printed nothing (a number missing) is left out of these medians.
-    if [[ $wp50 =~ ^[0-9.]+$ ]]; then w_ratios="$w_ratios $(python3 -c "print($kp50 / $wp50)")"; fi
-    if [[ $bp50 =~ ^[0-9.]+$ ]]; then
-      b_ratios="$b_ratios $(python3 -c "print($kp50 / $bp50)")"
-      [[ $bk50 =~ ^[0-9.]+$ ]] && sub_parts="$sub_parts $(python3 -c "print($bk50 / $bp50)")"
+    ratio=$(ratio "${kp50:-}" "${dp50:-}")
+    if [[ -z $ratio ]]; then
+      echo "  latency, round $r: Kestrel's or ddsperf's run took no sample; left out"
+      continue
     fi
-    if [[ $bk50 =~ ^[0-9.]+$ ]]; then pub_parts="$pub_parts $(python3 -c "print($kp50 / $bk50)")"; fi
+    ratios="$ratios $ratio"
+    # The parts, each from this round's runs; a run that gave no figure leaves its ratios out.
+    # Each median below is over the rounds that have its two figures (the count in brackets),
+    # so the medians of the two parts need not multiply to the median of the whole.
+    wr=$(ratio "$kp50" "${wp50:-}") br=$(ratio "$kp50" "${bp50:-}")
+    sp=$(ratio "${bk50:-}" "${bp50:-}") pp=$(ratio "$kp50" "${bk50:-}")
+    w_ratios="$w_ratios $wr" b_ratios="$b_ratios $br" sub_parts="$sub_parts $sp" pub_parts="$pub_parts $pp"
     printf '%-22s p50 %8.1f us  p99 %8.1f us | ddsperf one way p50 %8.1f us  p99 %8.1f us | %.2fx\n' \
       "  latency, round $r" "$kp50" "$kp99" "$dp50" "$dp99" "$ratio"
     printf '%-22s ddsperf waitset p50 %s us  p99 %s us | dds_bare pair p50 %s us  p99 %s us | dds_bare -> Kestrel p50 %s us  p99 %s us\n' \
       "" "$(us "${wp50:-}")" "$(us "${wp99:-}")" "$(us "${bp50:-}")" "$(us "${bp99:-}")" \
       "$(us "${bk50:-}")" "$(us "${bk99:-}")"
+    printf '%-22s Kestrel / waitset %s, Kestrel / dds_bare %s = subscriber %s x publisher %s\n' \
+      "" "$(fx "$wr")" "$(fx "$br")" "$(fx "$sp")" "$(fx "$pp")"
   done
   read -r pp50 pp99 <<< "$(ddsperf_ping $size)"
   printf '%-22s p50 ratio %.2fx, the median of %s rounds (target <= 1.5x); ddsperf ping/pong: p50 %.1f us  p99 %.1f us\n' \
     "  latency at 100 Hz" "$(printf '%s\n' $ratios | median)" "$rounds" "$pp50" "$pp99"
-  med_or() { [[ -n $1 ]] && printf '%.2fx' "$(printf '%s\n' $1 | median)" || printf 'none'; }
-  printf '%-22s medians over the rounds: Kestrel / ddsperf waitset %s; Kestrel / dds_bare %s, of which the subscriber (dds_bare -> Kestrel / dds_bare) %s and the publisher (Kestrel / dds_bare -> Kestrel) %s\n' \
+  med_or() {  # the median of the figures and their count, or none
+    local n
+    n=$(printf '%s\n' $1 | grep -c . || true)
+    ((n > 0)) && printf '%.2fx (%s)' "$(printf '%s\n' $1 | median)" "$n" || printf 'none'
+  }
+  printf '%-22s medians over the rounds (rounds): Kestrel / ddsperf waitset %s; Kestrel / dds_bare %s; the subscriber, dds_bare -> Kestrel / dds_bare, %s; the publisher, Kestrel / dds_bare -> Kestrel, %s\n' \
     "" "$(med_or "$w_ratios")" "$(med_or "$b_ratios")" "$(med_or "$sub_parts")" "$(med_or "$pub_parts")"
 done

@@ -38,6 +38,7 @@
 namespace {
 
 using Clock = std::chrono::steady_clock;
+constexpr long kMaxCount = 10'000'000;  // the subscriber keeps a latency for each
 
 std::int64_t wall_ns() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
@@ -131,8 +132,13 @@ int publish(int domain, const std::string& topic, int width, int height, int cha
     check(dds_write(wr, &m), "dds_write");
     dds_write_flush(wr);
   }
-  dds_wait_for_acks(wr, DDS_SECS(5));
+  const dds_return_t acked = dds_wait_for_acks(wr, DDS_SECS(5));
   dds_delete(dp);
+  if (acked != DDS_RETCODE_OK) {
+    std::fprintf(stderr, "dds_bare: not every sample was acknowledged within 5 s: %s\n",
+                 dds_strretcode(acked));
+    return 1;
+  }
   return 0;
 }
 
@@ -194,8 +200,9 @@ int subscribe(int domain, const std::string& topic, long count, int queue) {
     return 1;
   }
   std::sort(v.begin(), v.end());
+  // The rank Kestrel's histograms take, floor(p (n - 1)), so that both count alike.
   const auto at = [&](double p) {
-    return v[std::min(v.size() - 1, static_cast<std::size_t>(p * static_cast<double>(v.size())))];
+    return v[static_cast<std::size_t>(p * static_cast<double>(v.size() - 1))];
   };
   std::printf("samples %zu p50_us %.1f p99_us %.1f\n", v.size(), at(0.5) / 1e3, at(0.99) / 1e3);
   return 0;
@@ -222,13 +229,13 @@ int main(int argc, char** argv) {
     return publish(static_cast<int>(number(argv[2], "DOMAIN", 0, 232)), argv[3],
                    static_cast<int>(number(argv[4], "WIDTH", 1, 1 << 14)),
                    static_cast<int>(number(argv[5], "HEIGHT", 1, 1 << 14)),
-                   static_cast<int>(channels), number(argv[7], "COUNT", 1, 1L << 30),
+                   static_cast<int>(channels), number(argv[7], "COUNT", 1, kMaxCount),
                    number(argv[8], "RATE_HZ", 1, 100000),
                    static_cast<int>(number(argv[9], "QUEUE", 1, 1 << 20)));
   }
   if (mode == "sub" && argc == 6) {
     return subscribe(static_cast<int>(number(argv[2], "DOMAIN", 0, 232)), argv[3],
-                     number(argv[4], "COUNT", 1, 1L << 30),
+                     number(argv[4], "COUNT", 1, kMaxCount),
                      static_cast<int>(number(argv[5], "QUEUE", 1, 1 << 20)));
   }
   usage();
