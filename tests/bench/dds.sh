@@ -34,9 +34,9 @@
 #     waitset, as a framework that runs its nodes on threads of its own has to; and dds_bare
 #     (tests/bench/dds_bare.cpp), Cyclone DDS alone with Kestrel's sensor_msgs/msg/Image and
 #     QoS, taking in its listener as ddsperf does: its pair, and its publisher to Kestrel's
-#     subscriber. Kestrel's pair over dds_bare's pair is what Kestrel adds with the same type;
-#     dds_bare -> Kestrel over dds_bare's pair is the subscriber's part of that, and Kestrel's
-#     pair over dds_bare -> Kestrel the publisher's.
+#     subscriber. Kestrel's pair over dds_bare's pair is Kestrel's cost against Cyclone DDS
+#     alone with the same type, as a ratio; dds_bare -> Kestrel over dds_bare's pair is the
+#     subscriber's part of it, and Kestrel's pair over dds_bare -> Kestrel the publisher's.
 # Sizes: 176x144 mono8 (the AR.Drone's mask) and 640x480 bgr8, as their sensor_msgs/msg/Image
 # samples. Prints the figures and the ratios against the targets (throughput >= 0.8x ddsperf's,
 # p50 latency <= 1.5x). Uses the build tree $1 (default: build). Takes about 20 minutes.
@@ -318,7 +318,7 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
     fi
     ratios="$ratios $ratio"
     # The parts, each from this round's runs; a run that gave no figure leaves its ratios out.
-    # Each median below is over the rounds that have its two figures (the count in brackets),
+    # Each median below is over the rounds that have its two figures (their count printed),
     # so the medians of the two parts need not multiply to the median of the whole.
     wr=$(ratio "$kp50" "${wp50:-}") br=$(ratio "$kp50" "${bp50:-}")
     sp=$(ratio "${bk50:-}" "${bp50:-}") pp=$(ratio "$kp50" "${bk50:-}")
@@ -332,8 +332,14 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
       "" "$(fx "$wr")" "$(fx "$br")" "$(fx "$sp")" "$(fx "$pp")"
   done
   read -r pp50 pp99 <<< "$(ddsperf_ping $size)"
-  printf '%-22s p50 ratio %.2fx, the median of %s rounds (target <= 1.5x); ddsperf ping/pong: p50 %.1f us  p99 %.1f us\n' \
-    "  latency at 100 Hz" "$(printf '%s\n' $ratios | median)" "$rounds" "$pp50" "$pp99"
+  counted=$(printf '%s\n' $ratios | grep -c . || true)
+  if ((counted == 0)); then
+    echo "  latency at 100 Hz: no round counted"
+  else
+    printf '%-22s p50 ratio %.2fx, the median of %s rounds (target <= 1.5x); ddsperf ping/pong: p50 %s us  p99 %s us\n' \
+      "  latency at 100 Hz" "$(printf '%s\n' $ratios | median)" "$counted" "$(us "${pp50:-}")" \
+      "$(us "${pp99:-}")"
+  fi
   med_or() {  # the median of the figures and their count, or none
     local n
     n=$(printf '%s\n' $1 | grep -c . || true)
