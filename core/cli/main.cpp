@@ -367,12 +367,25 @@ void own_stop_signals() {
 // at once (nothing has run, nothing is to be written). Once a pipeline is attached, the first
 // signal asks it to stop and drain, the second to stop at once (request_abort); the run then
 // ends as usual, with its summary and outputs. After detach, signals are left pending: the
-// outputs are being written.
+// outputs are being written. The thread sleeps until a signal comes, with no periodic wake:
+// the destructor ends it with a SIGTERM of its own, sent to that thread alone (which blocks
+// it, as every thread of `run` does).
 class SignalWatcher {
  public:
-  SignalWatcher() : thread_([this] { loop(); }) {}
+  // With the stop signals not blocked (own_stop_signals not called) there is nothing to
+  // take: they keep their default action, and no thread is started.
+  SignalWatcher() {
+    sigset_t mask;
+    pthread_sigmask(SIG_BLOCK, nullptr, &mask);
+    if (sigismember(&mask, SIGINT) == 1 && sigismember(&mask, SIGTERM) == 1) {
+      thread_ = std::thread([this] { loop(); });
+      pthread_setname_np(thread_.native_handle(), "kestrel-signals");
+    }
+  }
   ~SignalWatcher() {
+    if (!thread_.joinable()) return;
     done_ = true;
+    pthread_kill(thread_.native_handle(), SIGTERM);
     thread_.join();
   }
   void attach(kestrel::Pipeline& p) {
@@ -392,11 +405,14 @@ class SignalWatcher {
 
  private:
   void loop() {
-    sigset_t set = stop_signals();
-    timespec slice{0, 100 * 1000 * 1000};  // how soon the destructor's join returns
-    while (!done_.load()) {
-      int sig = sigtimedwait(&set, nullptr, &slice);
-      if (sig == SIGINT || sig == SIGTERM) take(sig);
+    const sigset_t set = stop_signals();
+    for (;;) {
+      const int sig = sigwaitinfo(&set, nullptr);
+      if (sig < 0) continue;  // EINTR: a stop of the process under a debugger, say
+      // Once the destructor has begun, any signal ends the loop: its own, or one that came
+      // just before it (the run is over, and detach left such signals alone).
+      if (done_.load()) return;
+      take(sig);
     }
   }
   void take(int sig) {
@@ -429,7 +445,7 @@ class SignalWatcher {
   bool detached_ = false;
   int count_ = 0, abort_signal_ = 0;
   std::atomic<bool> done_{false};
-  std::thread thread_;  // last: starts once the members above exist
+  std::thread thread_;  // last: started once the members above exist
 };
 
 // An output file of `run` and the flag that named it.

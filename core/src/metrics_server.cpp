@@ -33,7 +33,9 @@
 
 namespace kestrel {
 
-namespace {
+// A named namespace, not an anonymous one: MetricsServer::Impl and ControlServer::Impl,
+// which have external linkage, hold a Listener.
+namespace metrics_http {
 
 constexpr std::size_t kMaxRequestLine = 8 * 1024;        // longer: 414
 constexpr std::size_t kMaxHead = 16 * 1024;              // request line and headers; longer: 431
@@ -469,7 +471,9 @@ std::vector<std::string> path_parts(const std::string& path) {
   return parts;
 }
 
-}  // namespace
+}  // namespace metrics_http
+
+using namespace metrics_http;  // this file's own helpers, below
 
 struct MetricsServer::Impl {
   Listener listener;

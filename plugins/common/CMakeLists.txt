@@ -63,5 +63,5 @@ kestrel_common_library(kestrel_dds dds src/dds.cpp ${_dds_gen}/ros2_msgs.c
   LINK kestrel_core opencv_core CycloneDDS::ddsc)
 target_include_directories(kestrel_dds PUBLIC $<BUILD_INTERFACE:${_dds_gen}>)
 set_source_files_properties(${_dds_gen}/ros2_msgs.c PROPERTIES SKIP_PRECOMPILE_HEADERS ON
-  SKIP_UNITY_BUILD_INCLUDE ON)
+  SKIP_UNITY_BUILD_INCLUSION ON)
 install(FILES ${_dds_gen}/ros2_msgs.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/kestrel/dds)

@@ -96,7 +96,7 @@ class Disparity final : public kestrel::Node {
     auto out = ctx.reuse<kestrel::Image>("disparity");
     // Fixed point, 4 fractional bits; what is not matched is below min_disparity. No depth
     // has a disparity of 0 or less: those are unknown too.
-    raw_.convertTo(out->mat, CV_32F, 1.0 / cv::StereoMatcher::DISP_SCALE);
+    raw_.convertTo(out->mat, CV_32F, 1.0 / static_cast<int>(cv::StereoMatcher::DISP_SCALE));
     cv::threshold(out->mat, out->mat, 1e-3, 0, cv::THRESH_TOZERO);
     out->encoding = "f32";
     ctx.emit("disparity", std::move(out));

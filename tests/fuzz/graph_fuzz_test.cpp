@@ -66,7 +66,7 @@ std::string mutate(std::string s, std::mt19937& rng) {
 }
 
 TEST(GraphFuzz, MutatedGraphsLoadOrFailCleanly) {
-  const std::string dir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
+  const std::string dir = std::string(KESTREL_SOURCE_DIR "/tests/graphs/");
   std::vector<std::string> seeds;
   for (const char* f : {"chain.json", "loop.json", "endless.json", "throwing.json"})
     seeds.push_back(read(dir + f));
@@ -99,7 +99,7 @@ TEST(GraphFuzz, MutatedGraphsLoadOrFailCleanly) {
 // Runs of brackets (up to 100,000 deep), repeated keys and type swaps spliced in anywhere:
 // refused with a message naming the file, never a crash or a stack overflow.
 TEST(GraphFuzz, DeepAndRepeatedStructuresFailCleanly) {
-  const std::string dir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
+  const std::string dir = std::string(KESTREL_SOURCE_DIR "/tests/graphs/");
   const std::string base = read(dir + "chain.json");
   std::mt19937 rng(11);
   auto pick = [&](std::size_t n) {
@@ -139,7 +139,7 @@ TEST(GraphFuzz, DeepAndRepeatedStructuresFailCleanly) {
 
 TEST(GraphFuzz, MutatedSetOverridesFailCleanly) {
   std::mt19937 rng(7);
-  const std::string dir = std::string(KESTREL_SOURCE_DIR) + "/tests/graphs/";
+  const std::string dir = std::string(KESTREL_SOURCE_DIR "/tests/graphs/");
   std::string base = read(dir + "chain.json");
   for (int i = 0; i < 500; ++i) {
     std::string set = mutate("src.count=12", rng);

@@ -158,9 +158,15 @@ class BackgroundRun {
     return poll([&] { return std::filesystem::exists(dir_ / name); });
   }
   void signal(int sig) {
-    ASSERT_TRUE(poll([&] { return std::filesystem::exists(dir_ / "pid.txt"); }));
-    if (pid_ <= 0) pid_ = std::stoi(slurp(dir_ / "pid.txt"));
-    ASSERT_EQ(kill(pid_, sig), 0);
+    const pid_t p = pid();
+    ASSERT_GT(p, 0) << "the shell wrote no pid";  // kill(-1) would signal every process
+    ASSERT_EQ(kill(p, sig), 0);
+  }
+  // The runner's process id, once the shell has written it; -1 if it never does.
+  pid_t pid() {
+    if (pid_ <= 0 && poll([&] { return slurp(dir_ / "pid.txt").find('\n') != std::string::npos; }))
+      pid_ = std::stoi(slurp(dir_ / "pid.txt"));
+    return pid_;
   }
   // The runner's exit status once it has exited; -1 (and the runner killed) after kPatience.
   int status() {
@@ -213,6 +219,38 @@ TEST(Cli, SigintStopsCleanlyAndStillReports) {
   EXPECT_EQ(std::stoull(m[1]), emitted);  // drained: every packet reached the sink
   auto report = nlohmann::json::parse(slurp(dir / "run.json"));
   EXPECT_EQ(report["process"]["stopped"], true);
+}
+
+// The thread that takes the stop signals sleeps until one comes: no periodic wake-up on a
+// small board's idle core (it once woke every 100 ms). Its context switches over half a
+// second of a run are counted from /proc; the destructor's own signal then ends it (a run that
+// did not end would fail status()).
+TEST(Cli, TheSignalThreadSleepsUntilASignalComes) {
+  Scratch scratch("cli_signal_thread");
+  const auto& dir = scratch.dir;
+  BackgroundRun run(dir, "run " + kGraphs + "endless.json");
+  ASSERT_TRUE(run.wait_for_log("running 3 nodes with the pipelined executor")) << run.err();
+  ASSERT_GT(run.pid(), 0);
+  const std::string task = "/proc/" + std::to_string(run.pid()) + "/task/";
+  std::filesystem::path watcher;
+  for (const auto& t : std::filesystem::directory_iterator(task)) {
+    if (slurp(t.path() / "comm") == "kestrel-signals\n") watcher = t.path();
+  }
+  ASSERT_FALSE(watcher.empty()) << "no thread named kestrel-signals in " << task;
+  auto switches = [&] {
+    std::smatch m;
+    const std::string status = slurp(watcher / "status");
+    EXPECT_TRUE(std::regex_search(status, m, std::regex(R"(voluntary_ctxt_switches:\s+(\d+))")))
+        << status;
+    return m.empty() ? 0ull : std::stoull(m[1]);
+  };
+  const auto before = switches();
+  // Half a second measured: a thread that woke every 100 ms to look would switch 5 times.
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  EXPECT_EQ(switches(), before);
+  run.signal(SIGINT);
+  ASSERT_EQ(run.status(), 0) << run.err() << run.out();
+  EXPECT_THAT(run.err(), HasSubstr("SIGINT received: stopping sources and draining"));
 }
 
 // KESTREL_OPENCV_PARALLEL=opencv keeps OpenCV's own parallel_for_ backend, and says so; by

@@ -283,10 +283,14 @@ TEST(CnnPatches, OneBatchGivesEachPatchsVerdictAndTheTargetsAsDetections) {
       const auto& d = dets->items[j];
       EXPECT_EQ(d.name, target);
       EXPECT_NE(std::find(want.begin(), want.end(), d.box), want.end());
-      if (j) EXPECT_GE(dets->items[j - 1].score, d.score);
+      if (j) {
+        EXPECT_GE(dets->items[j - 1].score, d.score);
+      }
       // The score is that patch's probability of the target class.
       for (const auto& c : classes->items) {
-        if (cv::Rect2f(c.roi) == d.box) EXPECT_NEAR(d.score, c.scores[std::size_t(d.label)], 1e-6);
+        if (cv::Rect2f(c.roi) == d.box) {
+          EXPECT_NEAR(d.score, c.scores[std::size_t(d.label)], 1e-6);
+        }
       }
     }
     h.stop();

@@ -2,10 +2,11 @@
 // libspdlog's, shared with libkestrel, so a test that includes this links spdlog::spdlog.
 #pragma once
 
-#include <spdlog/sinks/ostream_sink.h>
+#include <spdlog/sinks/base_sink.h>
 #include <spdlog/spdlog.h>
 
 #include <memory>
+#include <mutex>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -14,26 +15,30 @@ namespace kestrel::test {
 
 // While alive, the default logger writes "[level] message" lines to a string, at `global`
 // (the runner's --log-level LEVEL).
+//
+// A thread of a library (a GStreamer streaming thread, say) may log at any time, and may
+// have taken the default logger just before the capture restores the previous one. So the
+// text lives in the sink, which the logger owns and such a thread keeps alive with it, and
+// every write and read of it is under the sink's lock: a late line is kept or lost, never
+// written into freed memory or read while half written.
 class LogCapture {
  public:
   explicit LogCapture(spdlog::level::level_enum global)
       : previous_(spdlog::default_logger()),
-        logger_(std::make_shared<spdlog::logger>(
-            "test", std::make_shared<spdlog::sinks::ostream_sink_mt>(out_))) {
+        sink_(std::make_shared<Sink>()),
+        logger_(std::make_shared<spdlog::logger>("test", sink_)) {
     logger_->set_level(global);
     logger_->set_pattern("[%l] %v");
     spdlog::set_default_logger(logger_);
   }
-  // The capture's logger lives on past the restore, to the end of the destructor: a thread
-  // that took it as the default just before (a library's own, logging late) has that long.
   ~LogCapture() { spdlog::set_default_logger(previous_); }
   LogCapture(const LogCapture&) = delete;
   LogCapture& operator=(const LogCapture&) = delete;
 
-  // Every line so far, in order. Read once the threads that log are done.
+  // Every line so far, in order.
   std::vector<std::string> lines() const {
     std::vector<std::string> v;
-    std::istringstream in(out_.str());
+    std::istringstream in(text());
     for (std::string l; std::getline(in, l);) v.push_back(l);
     return v;
   }
@@ -45,11 +50,31 @@ class LogCapture {
     }
     return v;
   }
-  std::string text() const { return out_.str(); }
+  std::string text() const { return sink_->text(); }
 
  private:
-  std::ostringstream out_;
-  std::shared_ptr<spdlog::logger> previous_, logger_;
+  class Sink final : public spdlog::sinks::base_sink<std::mutex> {
+   public:
+    std::string text() {
+      std::lock_guard lock(this->mutex_);
+      return text_;
+    }
+
+   protected:
+    void sink_it_(const spdlog::details::log_msg& msg) override {
+      spdlog::memory_buf_t line;
+      this->formatter_->format(msg, line);
+      text_.append(line.data(), line.size());
+    }
+    void flush_() override {}
+
+   private:
+    std::string text_;
+  };
+
+  std::shared_ptr<spdlog::logger> previous_;
+  std::shared_ptr<Sink> sink_;
+  std::shared_ptr<spdlog::logger> logger_;
 };
 
 }  // namespace kestrel::test

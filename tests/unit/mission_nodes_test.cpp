@@ -146,7 +146,7 @@ TEST(CcdNode, FeaturesAndShapeBoxesInFramePixels) {
 
   EXPECT_THROW(Harness("ccd", {{"fixed_point", {1, 2, 3}}}), kestrel::Error);
   Harness color("ccd");
-  kv::Patches bgr{{cv::Mat(70, 70, CV_8UC3)}, {cv::Rect(0, 0, 70, 70)}, {70, 70}, "bgr8"};
+  kv::Patches bgr{{cv::Mat(70, 70, CV_8UC3)}, {cv::Rect(0, 0, 70, 70)}, {70, 70}, "bgr8", {}};
   color.input("patches", bgr);
   EXPECT_THROW(color.process(), kestrel::Error);
 }
@@ -334,7 +334,7 @@ TEST(ClassifierEval, AccuracyAndConfusion) {
   Harness h("classifier_eval");
   auto verdict = [](const std::string& name) {
     kv::Classes c;
-    c.items.push_back({name == "cap" ? 0 : 1, name, 1.0f, -0.5f, {}, {}});
+    c.items.push_back({name == "cap" ? 0 : 1, name, 1.0f, -0.5f, {}, {}, {}});
     return c;
   };
   const char* pairs[][2] = {

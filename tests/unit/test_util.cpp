@@ -23,7 +23,7 @@ std::shared_ptr<const Registry> registry() {
 }
 
 GraphDecl parse(const std::string& text, const std::string& file) {
-  return parse_graph_text(text, file, std::string(KESTREL_SOURCE_DIR) + "/tests/graphs");
+  return parse_graph_text(text, file, std::string(KESTREL_SOURCE_DIR "/tests/graphs"));
 }
 
 std::unique_ptr<Pipeline> load(const std::string& text, const std::vector<std::string>& sets) {

@@ -161,7 +161,7 @@ GlvqModel GlvqModel::load(const fs::path& file) {
     bad(file, "/", std::string("not JSON: ") + e.what());
   }
   if (!j.is_object() || j.value("format", "") != kFormat) {
-    bad(file, "/format", std::string("expected \"") + kFormat + "\"");
+    bad(file, "/format", std::string("expected \"").append(kFormat).append("\""));
   }
   if (j.value("version", 0) != kVersion) {
     bad(file, "/version",
