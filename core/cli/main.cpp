@@ -366,10 +366,10 @@ void own_stop_signals() {
 // Takes the stop signals on its own thread. While the graph loads, a signal ends the runner
 // at once (nothing has run, nothing is to be written). Once a pipeline is attached, the first
 // signal asks it to stop and drain, the second to stop at once (request_abort); the run then
-// ends as usual, with its summary and outputs. After detach, signals are left pending: the
-// outputs are being written. The thread sleeps until a signal comes, with no periodic wake:
-// the destructor ends it with a SIGTERM of its own, sent to that thread alone (which blocks
-// it, as every thread of `run` does).
+// ends as usual, with its summary and outputs. After detach, signals are taken and ignored:
+// the outputs are being written (SIGKILL still ends the process). The thread sleeps until a
+// signal comes, with no periodic wake: the destructor ends it with a SIGTERM of its own, sent
+// to that thread alone (which blocks it, as every thread of `run` does).
 class SignalWatcher {
  public:
   // With the stop signals not blocked (own_stop_signals not called) there is nothing to

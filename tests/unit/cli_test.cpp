@@ -246,8 +246,9 @@ TEST(Cli, TheSignalThreadSleepsUntilASignalComes) {
   };
   const auto before = switches();
   // Half a second measured: a thread that woke every 100 ms to look would switch 5 times.
+  // One is allowed: the thread's first sleep, had it not begun when `before` was read.
   std::this_thread::sleep_for(std::chrono::milliseconds(500));
-  EXPECT_EQ(switches(), before);
+  EXPECT_LE(switches(), before + 1);
   run.signal(SIGINT);
   ASSERT_EQ(run.status(), 0) << run.err() << run.out();
   EXPECT_THAT(run.err(), HasSubstr("SIGINT received: stopping sources and draining"));

@@ -17,10 +17,10 @@ namespace kestrel::test {
 // (the runner's --log-level LEVEL).
 //
 // A thread of a library (a GStreamer streaming thread, say) may log at any time, and may
-// have taken the default logger just before the capture restores the previous one. So the
-// text lives in the sink, which the logger owns and such a thread keeps alive with it, and
-// every write and read of it is under the sink's lock: a late line is kept or lost, never
-// written into freed memory or read while half written.
+// have taken the default logger (spdlog's raw pointer to it) just before the capture restores
+// the previous one. So the text lives in the sink, every write and read of it is under the
+// sink's lock, and the capture's logger and sink are kept to the end of the process: a late
+// line is kept or lost, never written into freed memory or read while half written.
 class LogCapture {
  public:
   explicit LogCapture(spdlog::level::level_enum global)
@@ -31,7 +31,13 @@ class LogCapture {
     logger_->set_pattern("[%l] %v");
     spdlog::set_default_logger(logger_);
   }
-  ~LogCapture() { spdlog::set_default_logger(previous_); }
+  ~LogCapture() {
+    spdlog::set_default_logger(previous_);
+    static std::mutex mutex;
+    static auto* kept = new std::vector<std::shared_ptr<spdlog::logger>>;  // never freed
+    std::lock_guard lock(mutex);
+    kept->push_back(std::move(logger_));
+  }
   LogCapture(const LogCapture&) = delete;
   LogCapture& operator=(const LogCapture&) = delete;
 
