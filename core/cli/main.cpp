@@ -410,7 +410,7 @@ class SignalWatcher {
       const int sig = sigwaitinfo(&set, nullptr);
       if (sig < 0) continue;  // EINTR: a stop of the process under a debugger, say
       // Once the destructor has begun, any signal ends the loop: its own, or one that came
-      // just before it (the run is over, and detach left such signals alone).
+      // just before it (the run is over; after detach take() ignores signals anyway).
       if (done_.load()) return;
       take(sig);
     }
