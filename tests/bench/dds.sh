@@ -64,6 +64,11 @@ pin=""
 median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 us() { [[ $1 =~ ^[0-9.]+$ ]] && printf '%.1f' "$1" || printf '?'; }  # a figure, or ? for none
 fx() { [[ $1 =~ ^[0-9.]+$ ]] && printf '%.2fx' "$1" || printf '?'; }  # a ratio, or ? for none
+med_or() {  # figures -> their median and count, "1.23x (4)", or none
+  local n
+  n=$(printf '%s\n' $1 | grep -c . || true)
+  ((n > 0)) && printf '%.2fx (%s)' "$(printf '%s\n' $1 | median)" "$n" || printf 'none'
+}
 # a / b, or nothing where either is missing or b is not above 0 (a run that took no sample).
 ratio() {
   python3 - "$1" "$2" <<'PY'
@@ -180,20 +185,21 @@ ddsperf_pct() {  # log key pct
       for (i = 1; i < NF; i++) if ($i == pct) print $(i + 1) }' "$1" | tr -d 'us' | median
 }
 
-ddsperf_one_way() {  # size -> "p50_us p99_us", publish -> the listener's take
-  ddsperf -i $domain -D $secs -l sub > "$work/lsub.log" 2>&1 &
+# size [waitset] -> "p50_us p99_us", publish -> the take: in the listener, or with `waitset`
+# on a thread of ddsperf's own that a waitset wakes.
+ddsperf_one_way() {
+  ddsperf -i $domain -D $secs -l sub ${2:-} > "$work/lsub.log" 2>&1 &
   local sub=$!
   ddsperf -i $domain -D $secs pub 100Hz size "$1" > /dev/null 2>&1
   wait $sub || true
   echo "$(ddsperf_pct "$work/lsub.log" sublat 50%) $(ddsperf_pct "$work/lsub.log" sublat 99%)"
 }
 
-ddsperf_waitset() {  # size -> "p50_us p99_us", publish -> the take on the waitset's thread
-  ddsperf -i $domain -D $secs -l sub waitset > "$work/wsub.log" 2>&1 &
-  local sub=$!
-  ddsperf -i $domain -D $secs pub 100Hz size "$1" > /dev/null 2>&1
-  wait $sub || true
-  echo "$(ddsperf_pct "$work/wsub.log" sublat 50%) $(ddsperf_pct "$work/wsub.log" sublat 99%)"
+# report count -> "p50_us p99_us" of the subscriber's latency, or nothing for a run that took
+# fewer than `count` samples.
+kestrel_latency() {
+  jq_ "$1" "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3) if r['nodes']['sub']['metrics']['samples'] == $2 else ''" \
+    2>/dev/null || true
 }
 
 # dds_bare's publisher at 100 Hz, 600 samples, to its own subscriber ("p50_us p99_us"), or to
@@ -217,9 +223,7 @@ bare_to_kestrel() {  # width height channels -> "p50_us p99_us"
   local sub=$!
   bare_pub "$@" || kill $sub 2>/dev/null || true
   wait $sub || true
-  jq_ "$work/sub_report.json" \
-    "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3) if r['nodes']['sub']['metrics']['samples'] == 600 else ''" \
-    2>/dev/null || true
+  kestrel_latency "$work/sub_report.json" 600
 }
 
 ddsperf_ping() {  # size -> "p50_us p99_us" as ddsperf prints them: half the round trip
@@ -305,15 +309,14 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
   for r in $(seq "$rounds"); do
     graphs "$w" "$h" "$enc" 600 100 8
     kestrel_pair
-    read -r kp50 kp99 <<< "$(jq_ "$work/sub_report.json" \
-      "'%g %g' % (r['nodes']['sub']['latency_ns']['p50'] / 1e3, r['nodes']['sub']['latency_ns']['p99'] / 1e3)")"
+    read -r kp50 kp99 <<< "$(kestrel_latency "$work/sub_report.json" 600)"
     read -r dp50 dp99 <<< "$(ddsperf_one_way $size)"
-    read -r wp50 wp99 <<< "$(ddsperf_waitset $size)"
+    read -r wp50 wp99 <<< "$(ddsperf_one_way $size waitset)"
     read -r bp50 bp99 <<< "$(bare_pair "$w" "$h" "$ch")"
     read -r bk50 bk99 <<< "$(bare_to_kestrel "$w" "$h" "$ch")"
     ratio=$(ratio "${kp50:-}" "${dp50:-}")
     if [[ -z $ratio ]]; then
-      echo "  latency, round $r: Kestrel's or ddsperf's run took no sample; left out"
+      echo "  latency, round $r: Kestrel's run took fewer than its 600 samples, or ddsperf's none; left out"
       continue
     fi
     ratios="$ratios $ratio"
@@ -340,11 +343,6 @@ for spec in "176 144 mono8" "640 480 bgr8"; do
       "  latency at 100 Hz" "$(printf '%s\n' $ratios | median)" "$counted" "$(us "${pp50:-}")" \
       "$(us "${pp99:-}")"
   fi
-  med_or() {  # the median of the figures and their count, or none
-    local n
-    n=$(printf '%s\n' $1 | grep -c . || true)
-    ((n > 0)) && printf '%.2fx (%s)' "$(printf '%s\n' $1 | median)" "$n" || printf 'none'
-  }
   printf '%-22s medians over the rounds (rounds): Kestrel / ddsperf waitset %s; Kestrel / dds_bare %s; the subscriber, dds_bare -> Kestrel / dds_bare, %s; the publisher, Kestrel / dds_bare -> Kestrel, %s\n' \
     "" "$(med_or "$w_ratios")" "$(med_or "$b_ratios")" "$(med_or "$sub_parts")" "$(med_or "$pub_parts")"
 done
